@@ -1,0 +1,71 @@
+//! Fixed-size `#[repr(C)]` messages: what the world senses, what agents send, what they broadcast.
+
+/// Position x_i and velocity v_i of one robot.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct RobotState {
+    pub x: [f64; 3],
+    pub v: [f64; 3],
+}
+
+/// What the world's simulated sensors report of one robot at one tick.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Sensed {
+    /// F^e_i, the environment (obstacle) force.
+    pub fe: [f64; 3],
+    /// d_i = |x_i - x_o|.
+    pub obstacle_distance: f64,
+    /// 1 iff d_i < δ_d.
+    pub in_contact: u32,
+    pub reserved: u32,
+}
+
+impl Sensed {
+    pub fn contact(&self) -> bool {
+        self.in_contact != 0
+    }
+}
+
+/// Robot i's control input u_i for one tick, with the quantities the world measures it by.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ControlInput {
+    pub tick: u64,
+    pub robot: u32,
+    pub reserved: u32,
+    /// u_i.
+    pub u: [f64; 3],
+    /// |S_i|, S_i = Σ_j κ_ij (x_i - x_j).
+    pub s_norm: f64,
+    /// |D_i|, D_i = Σ_j β (v_i - v_j).
+    pub d_norm: f64,
+}
+
+/// A coupling scale (α for the spring, γ for the damping).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Scale {
+    pub alpha: f64,
+    pub gamma: f64,
+}
+
+/// Robot `sender` publishes its scale, in effect on all its edges from `effective_tick`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ScaleBroadcast {
+    pub effective_tick: u64,
+    pub sender: u32,
+    pub reserved: u32,
+    pub alpha: f64,
+    pub gamma: f64,
+}
+
+impl ScaleBroadcast {
+    pub fn scale(&self) -> Scale {
+        Scale {
+            alpha: self.alpha,
+            gamma: self.gamma,
+        }
+    }
+}

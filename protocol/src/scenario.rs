@@ -1,0 +1,535 @@
+//! Scenario parameters: the embedded presets, TOML files and `KEY=VALUE` overrides, validated.
+
+use serde::{Deserialize, Serialize};
+use std::fmt;
+use std::str::FromStr;
+
+/// The coupling potential shape.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Potential {
+    /// Leonard & Fiorelli (2001) shifted to the safety distance; force jumps to zero at R.
+    Leonard,
+    /// Force continuous and zero at R.
+    Smooth,
+}
+
+impl FromStr for Potential {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "leonard" => Ok(Self::Leonard),
+            "smooth" => Ok(Self::Smooth),
+            other => Err(format!(
+                "unknown potential '{other}' (expected leonard or smooth)"
+            )),
+        }
+    }
+}
+
+/// How the coupling scale is chosen.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Mode {
+    /// α = α_0 on every edge, always.
+    Nominal,
+    /// Robots in contact tune α* (and γ* when enabled) and broadcast it.
+    Tunable,
+}
+
+impl Mode {
+    pub const ALL: [Mode; 2] = [Mode::Nominal, Mode::Tunable];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Mode::Nominal => "nominal",
+            Mode::Tunable => "tunable",
+        }
+    }
+}
+
+impl fmt::Display for Mode {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl FromStr for Mode {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "nominal" => Ok(Self::Nominal),
+            "tunable" => Ok(Self::Tunable),
+            other => Err(format!(
+                "unknown mode '{other}' (expected nominal or tunable)"
+            )),
+        }
+    }
+}
+
+/// Every parameter of a run. Field names follow the paper's symbols.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    /// Preset or scenario name, used for the output directory.
+    pub name: String,
+    /// N, the number of robots.
+    pub robots: usize,
+    /// δ_s, the safety distance (barrier of the coupling and obstacle potentials).
+    pub delta_s: f64,
+    /// δ_d, the desired inter-robot distance (minimum of the coupling potential).
+    pub delta_d: f64,
+    /// R, the interaction range: no coupling beyond it.
+    pub range: f64,
+    /// Shape of the coupling potential.
+    pub potential: Potential,
+    /// α_0, the nominal coupling scale.
+    pub alpha_0: f64,
+    /// κ_d, the desired stiffness presented to the environment.
+    pub kappa_d: f64,
+    /// Δ, the displacement magnitude in x_i - x̄ = Δ S_i/|S_i|.
+    pub delta: f64,
+    /// α_m, the lower bound of the coupling scale.
+    pub alpha_min: f64,
+    /// α_M, the upper bound of the coupling scale.
+    pub alpha_max: f64,
+    /// m_i, the mass of every robot.
+    pub mass: f64,
+    /// b, the local damping coefficient.
+    pub b: f64,
+    /// β, the inter-robot damping coefficient.
+    pub beta: f64,
+    /// f_c, the x component of the control input F^c = (f_c, 0, 0).
+    pub f_c: f64,
+    /// k_o, the obstacle potential gain; 0 removes the obstacle (no force, no contact).
+    pub k_o: f64,
+    /// T̄, the period of α* recomputation and broadcast while in contact, seconds.
+    pub t_bar: f64,
+    /// Integration step, seconds.
+    pub dt: f64,
+    /// Simulated time, seconds.
+    pub duration: f64,
+    /// Whether robots in contact also tune the damping scale γ*.
+    pub gamma_tuning: bool,
+    /// β_d, the desired damping presented to the environment.
+    pub beta_d: f64,
+    /// Δ_v, the velocity magnitude in the damping objective.
+    pub delta_v: f64,
+    /// γ_m, the lower bound of the damping scale.
+    pub gamma_min: f64,
+    /// γ_M, the upper bound of the damping scale.
+    pub gamma_max: f64,
+    /// Seed of the initial-position jitter.
+    pub seed: u64,
+    /// Half-width of the uniform jitter of each initial coordinate.
+    pub jitter: f64,
+    /// Lattice spacing of the initial positions; δ_d when absent.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub spacing: Option<f64>,
+    /// Obstacle distance ahead (along x) of the foremost robot, when `obstacle` is absent.
+    pub obstacle_offset: f64,
+    /// Obstacle position x_o; (max_i x_i + obstacle_offset, y_0, z_0) when absent.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub obstacle: Option<[f64; 3]>,
+}
+
+/// A scenario that cannot be run, with the field and value at fault.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ScenarioError {
+    #[error("unknown preset '{0}' (available: {list})", list = PRESETS.iter().map(|p| p.0).collect::<Vec<_>>().join(", "))]
+    UnknownPreset(String),
+    #[error("unknown scenario field '{field}'{origin}")]
+    UnknownField { field: String, origin: String },
+    #[error("invalid value for '{field}' = {value}{origin}: {reason}")]
+    BadValue {
+        field: String,
+        value: String,
+        origin: String,
+        reason: String,
+    },
+    #[error("{origin}: {reason}")]
+    Syntax { origin: String, reason: String },
+    #[error("{field} = {value} {reason}")]
+    OutOfRange {
+        field: &'static str,
+        value: String,
+        reason: String,
+    },
+    #[error(
+        "robots {i} and {j} start {distance} apart, inside the safety distance delta_s = {delta_s} (reduce jitter or increase spacing)"
+    )]
+    TooClose {
+        i: usize,
+        j: usize,
+        distance: f64,
+        delta_s: f64,
+    },
+}
+
+/// The embedded presets: (name, TOML text).
+pub const PRESETS: &[(&str, &str)] = &[("paper-64", include_str!("paper-64.toml"))];
+
+/// The name of the preset a run with no arguments uses.
+pub const DEFAULT_PRESET: &str = "paper-64";
+
+impl Default for Scenario {
+    fn default() -> Self {
+        Scenario::preset(DEFAULT_PRESET).expect("the embedded default preset is valid")
+    }
+}
+
+fn preset_table(name: &str) -> Result<toml::Table, ScenarioError> {
+    let (_, text) = PRESETS
+        .iter()
+        .find(|(n, _)| *n == name)
+        .ok_or_else(|| ScenarioError::UnknownPreset(name.to_string()))?;
+    text.parse::<toml::Table>()
+        .map_err(|e| ScenarioError::Syntax {
+            origin: format!("preset {name}"),
+            reason: e.message().to_string(),
+        })
+}
+
+/// Builds a scenario from a preset, an optional TOML file text and `KEY=VALUE` overrides, in that order.
+#[derive(Debug, Clone)]
+pub struct ScenarioBuilder {
+    table: toml::Table,
+}
+
+impl ScenarioBuilder {
+    pub fn from_preset(name: &str) -> Result<Self, ScenarioError> {
+        Ok(Self {
+            table: preset_table(name)?,
+        })
+    }
+
+    /// Merges a TOML document (`origin` names it in errors, e.g. the file path).
+    pub fn merge_toml(mut self, text: &str, origin: &str) -> Result<Self, ScenarioError> {
+        let doc: toml::Table = text.parse().map_err(|e: toml::de::Error| {
+            let line = e
+                .span()
+                .map(|s| format!(" line {}", text[..s.start].lines().count().max(1)))
+                .unwrap_or_default();
+            ScenarioError::Syntax {
+                origin: format!("{origin}{line}"),
+                reason: e.message().trim().to_string(),
+            }
+        })?;
+        for (key, value) in doc {
+            self = self.set_value(&key, value, &format!(" (in {origin})"))?;
+        }
+        Ok(self)
+    }
+
+    /// Applies one `KEY=VALUE` override; VALUE is read as a TOML value, or as a string when it is not one.
+    pub fn set(self, assignment: &str) -> Result<Self, ScenarioError> {
+        let origin = format!(" (in --set {assignment})");
+        let (key, raw) = assignment
+            .split_once('=')
+            .ok_or_else(|| ScenarioError::Syntax {
+                origin: format!("--set {assignment}"),
+                reason: "expected KEY=VALUE".to_string(),
+            })?;
+        let (key, raw) = (key.trim(), raw.trim());
+        let value = format!("v = {raw}")
+            .parse::<toml::Table>()
+            .ok()
+            .and_then(|mut t| t.remove("v"))
+            .unwrap_or_else(|| toml::Value::String(raw.to_string()));
+        self.set_value(key, value, &origin)
+    }
+
+    /// Sets one field to a typed value (used by dedicated command-line options).
+    pub fn set_value(
+        mut self,
+        key: &str,
+        value: toml::Value,
+        origin: &str,
+    ) -> Result<Self, ScenarioError> {
+        if !Scenario::field_names().iter().any(|f| f == key) {
+            return Err(ScenarioError::UnknownField {
+                field: key.to_string(),
+                origin: origin.to_string(),
+            });
+        }
+        let shown = value.to_string();
+        self.table.insert(key.to_string(), value);
+        // Deserialize now, so that a type error names this field and value.
+        Scenario::deserialize(toml::Value::Table(self.table.clone())).map_err(|e| {
+            ScenarioError::BadValue {
+                field: key.to_string(),
+                value: shown,
+                origin: origin.to_string(),
+                reason: e.message().trim().to_string(),
+            }
+        })?;
+        Ok(self)
+    }
+
+    /// The validated scenario.
+    pub fn build(self) -> Result<Scenario, ScenarioError> {
+        let scenario = Scenario::deserialize(toml::Value::Table(self.table)).map_err(|e| {
+            ScenarioError::Syntax {
+                origin: "scenario".to_string(),
+                reason: e.message().trim().to_string(),
+            }
+        })?;
+        scenario.validate()?;
+        Ok(scenario)
+    }
+}
+
+impl Scenario {
+    /// An embedded preset, validated.
+    pub fn preset(name: &str) -> Result<Self, ScenarioError> {
+        ScenarioBuilder::from_preset(name)?.build()
+    }
+
+    /// The names of every scenario field.
+    pub fn field_names() -> Vec<String> {
+        let base: toml::Table = toml::from_str(PRESETS[0].1).expect("embedded preset parses");
+        let mut names: Vec<String> = base.keys().cloned().collect();
+        for optional in ["spacing", "obstacle"] {
+            names.push(optional.to_string());
+        }
+        names
+    }
+
+    /// Number of integration steps, round(duration / dt).
+    pub fn ticks(&self) -> u64 {
+        (self.duration / self.dt).round() as u64
+    }
+
+    /// K̄ = round(T̄ / dt), the broadcast period in ticks.
+    pub fn k_bar(&self) -> u64 {
+        ((self.t_bar / self.dt).round() as u64).max(1)
+    }
+
+    /// a = δ_d - δ_s.
+    pub fn a(&self) -> f64 {
+        self.delta_d - self.delta_s
+    }
+
+    /// The lattice spacing in effect.
+    pub fn lattice_spacing(&self) -> f64 {
+        self.spacing.unwrap_or(self.delta_d)
+    }
+
+    /// Checks every range constraint; the first violation names its field and value.
+    pub fn validate(&self) -> Result<(), ScenarioError> {
+        fn fail(field: &'static str, value: f64, reason: impl Into<String>) -> ScenarioError {
+            ScenarioError::OutOfRange {
+                field,
+                value: value.to_string(),
+                reason: reason.into(),
+            }
+        }
+        let finite = [
+            ("delta_s", self.delta_s),
+            ("delta_d", self.delta_d),
+            ("range", self.range),
+            ("alpha_0", self.alpha_0),
+            ("kappa_d", self.kappa_d),
+            ("delta", self.delta),
+            ("alpha_min", self.alpha_min),
+            ("alpha_max", self.alpha_max),
+            ("mass", self.mass),
+            ("b", self.b),
+            ("beta", self.beta),
+            ("f_c", self.f_c),
+            ("k_o", self.k_o),
+            ("t_bar", self.t_bar),
+            ("dt", self.dt),
+            ("duration", self.duration),
+            ("beta_d", self.beta_d),
+            ("delta_v", self.delta_v),
+            ("gamma_min", self.gamma_min),
+            ("gamma_max", self.gamma_max),
+            ("jitter", self.jitter),
+            ("obstacle_offset", self.obstacle_offset),
+        ];
+        for (field, value) in finite {
+            if !value.is_finite() {
+                return Err(fail(field, value, "is not a finite number"));
+            }
+        }
+        if let Some(s) = self.spacing
+            && !(s.is_finite() && s > 0.0)
+        {
+            return Err(fail("spacing", s, "must be a positive number"));
+        }
+        if let Some(o) = self.obstacle
+            && o.iter().any(|c| !c.is_finite())
+        {
+            return Err(ScenarioError::OutOfRange {
+                field: "obstacle",
+                value: format!("{o:?}"),
+                reason: "must be three finite numbers".into(),
+            });
+        }
+        if self.robots < 2 {
+            return Err(ScenarioError::OutOfRange {
+                field: "robots",
+                value: self.robots.to_string(),
+                reason: "must be at least 2".into(),
+            });
+        }
+        if self.robots > 1 << 20 {
+            return Err(ScenarioError::OutOfRange {
+                field: "robots",
+                value: self.robots.to_string(),
+                reason: "must be at most 1048576".into(),
+            });
+        }
+        let positive = [
+            ("mass", self.mass),
+            ("dt", self.dt),
+            ("duration", self.duration),
+            ("t_bar", self.t_bar),
+            ("delta", self.delta),
+            ("delta_v", self.delta_v),
+            ("alpha_0", self.alpha_0),
+        ];
+        for (field, value) in positive {
+            if value <= 0.0 {
+                return Err(fail(field, value, "must be positive"));
+            }
+        }
+        let non_negative = [
+            ("delta_s", self.delta_s),
+            ("b", self.b),
+            ("beta", self.beta),
+            ("k_o", self.k_o),
+            ("kappa_d", self.kappa_d),
+            ("beta_d", self.beta_d),
+            ("alpha_min", self.alpha_min),
+            ("gamma_min", self.gamma_min),
+            ("jitter", self.jitter),
+        ];
+        for (field, value) in non_negative {
+            if value < 0.0 {
+                return Err(fail(field, value, "must not be negative"));
+            }
+        }
+        if self.delta_d <= self.delta_s {
+            return Err(fail(
+                "delta_d",
+                self.delta_d,
+                format!("must be greater than delta_s = {}", self.delta_s),
+            ));
+        }
+        if self.range <= self.delta_d {
+            return Err(fail(
+                "range",
+                self.range,
+                format!("must be greater than delta_d = {}", self.delta_d),
+            ));
+        }
+        if self.alpha_max <= self.alpha_min {
+            return Err(fail(
+                "alpha_max",
+                self.alpha_max,
+                format!("must be greater than alpha_min = {}", self.alpha_min),
+            ));
+        }
+        if self.gamma_max <= self.gamma_min {
+            return Err(fail(
+                "gamma_max",
+                self.gamma_max,
+                format!("must be greater than gamma_min = {}", self.gamma_min),
+            ));
+        }
+        if self.t_bar < self.dt {
+            return Err(fail(
+                "t_bar",
+                self.t_bar,
+                format!("must not be shorter than dt = {}", self.dt),
+            ));
+        }
+        if self.duration < self.dt {
+            return Err(fail(
+                "duration",
+                self.duration,
+                format!("must not be shorter than dt = {}", self.dt),
+            ));
+        }
+        if self.ticks() > 1 << 32 {
+            return Err(fail(
+                "duration",
+                self.duration,
+                format!("gives more than 2^32 ticks at dt = {}", self.dt),
+            ));
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_preset_is_the_paper() {
+        let s = Scenario::default();
+        assert_eq!(s.robots, 64);
+        assert_eq!((s.delta_s, s.delta_d, s.range), (5.0, 15.0, 22.0));
+        assert_eq!(s.ticks(), 30_000);
+        assert_eq!(s.k_bar(), 20);
+    }
+
+    #[test]
+    fn set_overrides_and_names_bad_fields() {
+        let s = ScenarioBuilder::from_preset("paper-64")
+            .unwrap()
+            .set("robots=8")
+            .unwrap()
+            .set("potential=smooth")
+            .unwrap()
+            .set("obstacle=[1, 2, 3]")
+            .unwrap()
+            .build()
+            .unwrap();
+        assert_eq!(s.robots, 8);
+        assert_eq!(s.potential, Potential::Smooth);
+        assert_eq!(s.obstacle, Some([1.0, 2.0, 3.0]));
+
+        let b = ScenarioBuilder::from_preset("paper-64").unwrap();
+        let e = b.clone().set("nope=1").unwrap_err().to_string();
+        assert!(e.contains("'nope'"), "{e}");
+        let e = b.clone().set("dt=abc").unwrap_err().to_string();
+        assert!(e.contains("'dt'") && e.contains("abc"), "{e}");
+        let e = b.clone().set("potential=cubic").unwrap_err().to_string();
+        assert!(e.contains("'potential'") && e.contains("cubic"), "{e}");
+        let e = b.clone().set("delta_d=3").unwrap().build().unwrap_err();
+        assert!(e.to_string().contains("delta_d = 3"), "{e}");
+        let e = b.clone().set("robots=1").unwrap().build().unwrap_err();
+        assert!(e.to_string().contains("robots = 1"), "{e}");
+        let e = b.clone().set("dt=-1").unwrap().build().unwrap_err();
+        assert!(e.to_string().contains("dt = -1"), "{e}");
+        let e = b
+            .clone()
+            .set("alpha_max=1e-5")
+            .unwrap()
+            .build()
+            .unwrap_err();
+        assert!(e.to_string().contains("alpha_max"), "{e}");
+        let e = b.clone().set("dt=nan").unwrap().build().unwrap_err();
+        assert!(e.to_string().contains("dt = NaN"), "{e}");
+    }
+
+    #[test]
+    fn toml_file_merges_over_preset() {
+        let b = ScenarioBuilder::from_preset("paper-64").unwrap();
+        let s = b
+            .clone()
+            .merge_toml("robots = 27\nduration = 10", "x.toml")
+            .unwrap()
+            .build()
+            .unwrap();
+        assert_eq!((s.robots, s.duration), (27, 10.0));
+        let e = b.clone().merge_toml("robot = 3", "x.toml").unwrap_err();
+        assert!(e.to_string().contains("'robot'") && e.to_string().contains("x.toml"));
+        let e = b.merge_toml("robots = \n", "x.toml").unwrap_err();
+        assert!(e.to_string().contains("x.toml line 1"), "{e}");
+    }
+}
