@@ -1,0 +1,177 @@
+//! The energy ledger: storage H_s, power supplied through the ports, dissipated, and injected by
+//! scale changes, with the balance residual.
+
+use crate::Edge;
+use nalgebra::Vector3;
+use protocol::{Coupling, RobotState, Scales, Scenario, Sensed};
+use serde::Serialize;
+
+/// The ledger's figures for summary.json.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct EnergySummary {
+    pub h0: f64,
+    pub h_final: f64,
+    pub supplied: f64,
+    pub dissipated: f64,
+    pub injected: f64,
+    pub ledger_residual_max: f64,
+    pub passivity_margin_min: f64,
+}
+
+/// Running energy balance H_s(k) - H_s(0) = supplied - dissipated + injected + residual.
+///
+/// Powers use the step's mean velocity v̄ = (v_k + v_{k+1})/2, under which the kinetic part of
+/// the balance is exact for semi-implicit Euler and the potential part errs by O(dt) over a run.
+#[derive(Debug, Clone)]
+pub struct Ledger {
+    coupling: Coupling,
+    mass: f64,
+    b: f64,
+    beta: f64,
+    f_c: f64,
+    alpha_0: f64,
+    dt: f64,
+    /// V(R): what every uncoupled pair stores at unit gain.
+    v_range: f64,
+    pairs: u64,
+    h0: f64,
+    h: f64,
+    supplied: f64,
+    dissipated: f64,
+    injected: f64,
+    residual_max: f64,
+    margin_min: f64,
+}
+
+impl Ledger {
+    pub fn new(s: &Scenario, states: &[RobotState], edges: &[Edge], scales: &Scales) -> Self {
+        let coupling = Coupling::new(s);
+        let n = states.len() as u64;
+        let mut l = Self {
+            coupling,
+            mass: s.mass,
+            b: s.b,
+            beta: s.beta,
+            f_c: s.f_c,
+            alpha_0: s.alpha_0,
+            dt: s.dt,
+            v_range: coupling.v(s.range),
+            pairs: n * (n - 1) / 2,
+            h0: 0.0,
+            h: 0.0,
+            supplied: 0.0,
+            dissipated: 0.0,
+            injected: 0.0,
+            residual_max: 0.0,
+            margin_min: 0.0,
+        };
+        l.h0 = l.storage(states, edges, scales);
+        l.h = l.h0;
+        l.margin_min = l.h0;
+        l
+    }
+
+    /// H_s = Σ ½ m |v_i|^2 + Σ_{pairs k} α_k V(r_k); pairs beyond R store α_0 V(R).
+    pub fn storage(&self, states: &[RobotState], edges: &[Edge], scales: &Scales) -> f64 {
+        let kinetic: f64 = states
+            .iter()
+            .map(|s| 0.5 * self.mass * Vector3::from(s.v).norm_squared())
+            .sum();
+        let coupled: f64 = edges
+            .iter()
+            .map(|e| scales.edge(e.i as usize, e.j as usize, self.alpha_0).alpha * e.v)
+            .sum();
+        let uncoupled = (self.pairs - edges.len() as u64) as f64 * self.alpha_0 * self.v_range;
+        kinetic + coupled + uncoupled
+    }
+
+    /// Books one step from tick k (`before`, edges and scales at k) to k+1 (`after`, edges and scales at k+1).
+    pub fn step(
+        &mut self,
+        before: &[RobotState],
+        after: &[RobotState],
+        sensed: &[Sensed],
+        (edges_k, scales_k): (&[Edge], &Scales),
+        (edges_next, scales_next): (&[Edge], &Scales),
+    ) {
+        let dt = self.dt;
+        let f_c = Vector3::new(self.f_c, 0.0, 0.0);
+        let vbar: Vec<Vector3<f64>> = before
+            .iter()
+            .zip(after)
+            .map(|(a, b)| 0.5 * (Vector3::from(a.v) + Vector3::from(b.v)))
+            .collect();
+        for ((s, vb), se) in before.iter().zip(&vbar).zip(sensed) {
+            self.supplied += dt * (f_c + Vector3::from(se.fe)).dot(vb);
+            self.dissipated += dt * self.b * Vector3::from(s.v).dot(vb);
+        }
+        for e in edges_k {
+            let (i, j) = (e.i as usize, e.j as usize);
+            let gamma = scales_k.edge(i, j, self.alpha_0).gamma;
+            let dv = Vector3::from(before[i].v) - Vector3::from(before[j].v);
+            self.dissipated += dt * gamma * self.beta * dv.dot(&(vbar[i] - vbar[j]));
+        }
+        // Scale changes at the new positions: Σ (α_new - α_old) V_k.
+        for e in edges_next {
+            let (i, j) = (e.i as usize, e.j as usize);
+            let old = scales_k.edge(i, j, self.alpha_0).alpha;
+            let new = scales_next.edge(i, j, self.alpha_0).alpha;
+            if old != new {
+                self.injected += (new - old) * e.v;
+            }
+        }
+        // A scaled pair crossing R switches between its edge scale and α_0 at V(R).
+        if scales_k.any() {
+            for i in scales_k.published() {
+                for j in 0..before.len() {
+                    if j == i || (j < i && scales_k.own(j).is_some()) {
+                        continue;
+                    }
+                    let was = self.coupling.in_range(distance(&before[i], &before[j]));
+                    let is = self.coupling.in_range(distance(&after[i], &after[j]));
+                    if was != is {
+                        let a = scales_k.edge(i, j, self.alpha_0).alpha;
+                        let jump = (a - self.alpha_0) * self.v_range;
+                        self.injected += if is { jump } else { -jump };
+                    }
+                }
+            }
+        }
+        self.h = self.storage(after, edges_next, scales_next);
+        let residual = self.h - self.h0 - self.supplied + self.dissipated - self.injected;
+        self.residual_max = self.residual_max.max(residual.abs());
+        self.margin_min = self.margin_min.min(self.h0 + self.supplied);
+    }
+
+    pub fn h0(&self) -> f64 {
+        self.h0
+    }
+    pub fn h(&self) -> f64 {
+        self.h
+    }
+    pub fn supplied(&self) -> f64 {
+        self.supplied
+    }
+    pub fn dissipated(&self) -> f64 {
+        self.dissipated
+    }
+    pub fn injected(&self) -> f64 {
+        self.injected
+    }
+
+    pub fn summary(&self) -> EnergySummary {
+        EnergySummary {
+            h0: self.h0,
+            h_final: self.h,
+            supplied: self.supplied,
+            dissipated: self.dissipated,
+            injected: self.injected,
+            ledger_residual_max: self.residual_max,
+            passivity_margin_min: self.margin_min,
+        }
+    }
+}
+
+fn distance(a: &RobotState, b: &RobotState) -> f64 {
+    (Vector3::from(a.x) - Vector3::from(b.x)).norm()
+}

@@ -1,0 +1,594 @@
+//! The world: initial conditions, the obstacle's simulated sensor, the integrator step, the energy
+//! ledger and the metrics. [`World`] is the clock: it owns the state, takes every robot's input for
+//! a tick and the broadcasts made at it, and advances one step.
+
+mod ledger;
+mod record;
+
+pub use ledger::{EnergySummary, Ledger};
+pub use record::Recorder;
+
+use nalgebra::Vector3;
+use protocol::{
+    ControlInput, Coupling, Mode, ObstacleField, RobotState, ScaleBroadcast, Scales, Scenario,
+    ScenarioError, Sensed,
+};
+use rand::{Rng, SeedableRng};
+use serde::Serialize;
+use std::time::Instant;
+
+/// Why the world cannot go on.
+#[derive(Debug, thiserror::Error)]
+pub enum WorldError {
+    #[error("invalid scenario: {0}")]
+    Scenario(#[from] ScenarioError),
+    #[error("tick {tick}: expected {expected} control inputs, got {got}")]
+    InputCount {
+        tick: u64,
+        expected: usize,
+        got: usize,
+    },
+    #[error("tick {tick}: input {index} is robot {robot}'s for tick {input_tick}")]
+    InputMismatch {
+        tick: u64,
+        index: usize,
+        robot: u32,
+        input_tick: u64,
+    },
+    #[error(
+        "tick {tick}: robots {i} and {j} came within delta_s ({distance} <= {delta_s}); dt = {dt} is too large for this scenario"
+    )]
+    BarrierCrossed {
+        tick: u64,
+        i: usize,
+        j: usize,
+        distance: f64,
+        delta_s: f64,
+        dt: f64,
+    },
+    #[error("tick {tick}: robot {robot}'s state is not finite")]
+    Diverged { tick: u64, robot: usize },
+    #[error("the run is over: all {0} ticks are done")]
+    Finished(u64),
+    #[error("writing results: {0}")]
+    Io(#[from] std::io::Error),
+}
+
+/// The lattice dimensions for N robots: the smallest near-cubic (c, c-1, c-1), (c, c, c-1), (c, c, c).
+pub fn lattice_dims(n: usize) -> [usize; 3] {
+    let mut c = 1;
+    while c * c * c < n {
+        c += 1;
+    }
+    [[c, c - 1, c - 1], [c, c, c - 1], [c, c, c]]
+        .into_iter()
+        .find(|d| d[0] * d[1] * d[2] >= n)
+        .expect("c^3 >= n")
+}
+
+/// Initial positions (jittered lattice, barycentre at the origin, zero velocity) and the obstacle x_o.
+pub fn initial_conditions(s: &Scenario) -> Result<(Vec<RobotState>, [f64; 3]), ScenarioError> {
+    let [nx, ny, _] = lattice_dims(s.robots);
+    let spacing = s.lattice_spacing();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(s.seed);
+    let mut jitter = || {
+        if s.jitter > 0.0 {
+            rng.random_range(-s.jitter..=s.jitter)
+        } else {
+            0.0
+        }
+    };
+    let mut xs: Vec<Vector3<f64>> = (0..s.robots)
+        .map(|i| {
+            let idx = [i % nx, (i / nx) % ny, i / (nx * ny)];
+            let mut x = Vector3::zeros();
+            for (c, k) in idx.iter().enumerate() {
+                x[c] = spacing * *k as f64 + jitter();
+            }
+            x
+        })
+        .collect();
+    let bary = xs.iter().sum::<Vector3<f64>>() / s.robots as f64;
+    for x in &mut xs {
+        *x -= bary;
+    }
+    for i in 0..xs.len() {
+        for j in i + 1..xs.len() {
+            let r = (xs[i] - xs[j]).norm();
+            if r <= s.delta_s {
+                return Err(ScenarioError::TooClose {
+                    i,
+                    j,
+                    distance: r,
+                    delta_s: s.delta_s,
+                });
+            }
+        }
+    }
+    let obstacle = s.obstacle.unwrap_or_else(|| {
+        let front = xs.iter().map(|x| x.x).fold(f64::NEG_INFINITY, f64::max);
+        [front + s.obstacle_offset, xs[0].y, xs[0].z]
+    });
+    let states = xs
+        .into_iter()
+        .map(|x| RobotState {
+            x: x.into(),
+            v: [0.0; 3],
+        })
+        .collect();
+    Ok((states, obstacle))
+}
+
+/// The obstacle sensor: F^e_i = -(dV_o/dd)(x_i - x_o)/d_i, d_i, and the contact flag.
+pub fn sense(x: &[f64; 3], obstacle: &[f64; 3], field: &ObstacleField) -> Sensed {
+    let dx = Vector3::from(*x) - Vector3::from(*obstacle);
+    let d = dx.norm();
+    let fe = if field.in_contact(d) {
+        -field.dv(d) * dx / d
+    } else {
+        Vector3::zeros()
+    };
+    Sensed {
+        fe: fe.into(),
+        obstacle_distance: d,
+        in_contact: field.in_contact(d) as u32,
+        reserved: 0,
+    }
+}
+
+/// Semi-implicit Euler: v_i ← v_i + dt/m (u_i + F^e_i); x_i ← x_i + dt v_i (new v).
+pub fn integrate(
+    states: &mut [RobotState],
+    inputs: &[ControlInput],
+    sensed: &[Sensed],
+    dt: f64,
+    mass: f64,
+) {
+    for ((st, inp), se) in states.iter_mut().zip(inputs).zip(sensed) {
+        let w = Vector3::from(inp.u) + Vector3::from(se.fe);
+        let v = Vector3::from(st.v) + dt / mass * w;
+        let x = Vector3::from(st.x) + dt * v;
+        st.v = v.into();
+        st.x = x.into();
+    }
+}
+
+/// One coupled pair (i < j) at one tick.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Edge {
+    pub i: u32,
+    pub j: u32,
+    pub r: f64,
+    /// V(r_ij), unit gain.
+    pub v: f64,
+}
+
+/// Every pair within R, and the minimum distance over all pairs.
+pub fn edges(states: &[RobotState], coupling: &Coupling) -> (Vec<Edge>, (f64, usize, usize)) {
+    let mut out = Vec::new();
+    let mut min = (f64::INFINITY, 0, 0);
+    for i in 0..states.len() {
+        let xi = Vector3::from(states[i].x);
+        for (j, sj) in states.iter().enumerate().skip(i + 1) {
+            let r = (xi - Vector3::from(sj.x)).norm();
+            if r < min.0 {
+                min = (r, i, j);
+            }
+            if coupling.in_range(r) {
+                out.push(Edge {
+                    i: i as u32,
+                    j: j as u32,
+                    r,
+                    v: coupling.v(r),
+                });
+            }
+        }
+    }
+    (out, min)
+}
+
+/// Cost statistics over every contact sample f_i(k).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct CostSummary {
+    pub median: Option<f64>,
+    pub mean: Option<f64>,
+    pub max: Option<f64>,
+    pub samples: usize,
+}
+
+impl CostSummary {
+    pub fn of(samples: &[f64]) -> Self {
+        let mut v = samples.to_vec();
+        v.sort_by(f64::total_cmp);
+        let n = v.len();
+        let median = (n > 0).then(|| {
+            if n % 2 == 1 {
+                v[n / 2]
+            } else {
+                0.5 * (v[n / 2 - 1] + v[n / 2])
+            }
+        });
+        Self {
+            median,
+            mean: (n > 0).then(|| v.iter().sum::<f64>() / n as f64),
+            max: v.last().copied(),
+            samples: n,
+        }
+    }
+}
+
+/// Range of the edge scales α_ij in effect over the run.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct AlphaRange {
+    pub min: f64,
+    pub max: f64,
+}
+
+/// One mode's results, as written to summary.json.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ModeSummary {
+    pub trajectory_hash: String,
+    pub ticks: u64,
+    pub min_pair_distance: f64,
+    pub min_obstacle_distance: f64,
+    pub contact_ticks: u64,
+    pub max_simultaneous_contacts: usize,
+    pub cost: CostSummary,
+    pub alpha: AlphaRange,
+    pub energy: EnergySummary,
+    pub barycenter_final: [f64; 3],
+    /// Filled in by the launcher when the nominal run of the same scenario is known.
+    pub barycenter_dev_pct_max: Option<f64>,
+    pub wall_s: f64,
+    pub ticks_per_s: f64,
+}
+
+/// A finished run of one mode: its summary and the per-tick series comparisons need.
+#[derive(Debug, Clone)]
+pub struct ModeOutcome {
+    pub mode: Mode,
+    pub summary: ModeSummary,
+    /// x̄(k) for k = 0..=ticks.
+    pub barycenter: Vec<[f64; 3]>,
+    /// Robots in contact at tick k, for k = 0..ticks.
+    pub contacts: Vec<u32>,
+}
+
+/// The simulated world of one mode's run.
+pub struct World {
+    scenario: Scenario,
+    mode: Mode,
+    coupling: Coupling,
+    field: ObstacleField,
+    obstacle: [f64; 3],
+    tick: u64,
+    ticks: u64,
+    states: Vec<RobotState>,
+    sensed: Vec<Sensed>,
+    scales: Scales,
+    edges: Vec<Edge>,
+    ledger: Ledger,
+    hasher: blake3::Hasher,
+    recorder: Option<Recorder>,
+    started: Instant,
+    costs: Vec<f64>,
+    contacts: Vec<u32>,
+    barycenter: Vec<[f64; 3]>,
+    min_pair: f64,
+    min_obstacle: f64,
+    alpha_range: AlphaRange,
+}
+
+impl World {
+    /// The world at tick 0 of a validated scenario.
+    pub fn new(scenario: &Scenario, mode: Mode) -> Result<Self, WorldError> {
+        scenario.validate()?;
+        let (states, obstacle) = initial_conditions(scenario)?;
+        let coupling = Coupling::new(scenario);
+        let field = ObstacleField::new(scenario);
+        let (edges, min) = edges(&states, &coupling);
+        let scales = Scales::none(states.len());
+        let ledger = Ledger::new(scenario, &states, &edges, &scales);
+        let mut w = Self {
+            scenario: scenario.clone(),
+            mode,
+            coupling,
+            field,
+            obstacle,
+            tick: 0,
+            ticks: scenario.ticks(),
+            sensed: Vec::new(),
+            states,
+            scales,
+            edges,
+            ledger,
+            hasher: blake3::Hasher::new(),
+            recorder: None,
+            started: Instant::now(),
+            costs: Vec::new(),
+            contacts: Vec::with_capacity(scenario.ticks() as usize),
+            barycenter: Vec::with_capacity(scenario.ticks() as usize + 1),
+            min_pair: min.0,
+            min_obstacle: f64::INFINITY,
+            alpha_range: AlphaRange {
+                min: f64::INFINITY,
+                max: f64::NEG_INFINITY,
+            },
+        };
+        w.observe_state();
+        Ok(w)
+    }
+
+    /// Writes trajectory, contacts and energy CSVs while the run goes.
+    pub fn with_recorder(mut self, recorder: Recorder) -> Self {
+        self.recorder = Some(recorder);
+        self
+    }
+
+    pub fn scenario(&self) -> &Scenario {
+        &self.scenario
+    }
+    pub fn mode(&self) -> Mode {
+        self.mode
+    }
+    pub fn tick(&self) -> u64 {
+        self.tick
+    }
+    pub fn ticks(&self) -> u64 {
+        self.ticks
+    }
+    pub fn is_done(&self) -> bool {
+        self.tick >= self.ticks
+    }
+    pub fn states(&self) -> &[RobotState] {
+        &self.states
+    }
+    pub fn sensed(&self) -> &[Sensed] {
+        &self.sensed
+    }
+    pub fn scales(&self) -> &Scales {
+        &self.scales
+    }
+    pub fn obstacle(&self) -> [f64; 3] {
+        self.obstacle
+    }
+    pub fn ledger(&self) -> &Ledger {
+        &self.ledger
+    }
+    /// t = k dt.
+    pub fn time(&self) -> f64 {
+        self.tick as f64 * self.scenario.dt
+    }
+
+    /// Senses, hashes and measures the current state (tick `self.tick`).
+    fn observe_state(&mut self) {
+        self.sensed = self
+            .states
+            .iter()
+            .map(|s| sense(&s.x, &self.obstacle, &self.field))
+            .collect();
+        for s in &self.states {
+            for c in s.x.iter().chain(&s.v) {
+                self.hasher.update(&c.to_bits().to_le_bytes());
+            }
+        }
+        let n = self.states.len() as f64;
+        let mut bary = Vector3::zeros();
+        for s in &self.states {
+            bary += Vector3::from(s.x);
+        }
+        self.barycenter.push((bary / n).into());
+        for s in &self.sensed {
+            self.min_obstacle = self.min_obstacle.min(s.obstacle_distance);
+        }
+    }
+
+    fn record_tick(&mut self) -> Result<(), WorldError> {
+        if let Some(rec) = &mut self.recorder
+            && rec.due(self.tick, self.ticks)
+        {
+            let t = self.tick as f64 * self.scenario.dt;
+            rec.trajectory(
+                self.tick,
+                t,
+                &self.states,
+                &self.sensed,
+                &self.scales,
+                self.scenario.alpha_0,
+            )?;
+            rec.energy(self.tick, t, &self.ledger)?;
+        }
+        Ok(())
+    }
+
+    /// Advances one tick with every robot's input for the current tick (in robot order) and the
+    /// broadcasts made at it.
+    pub fn advance(
+        &mut self,
+        inputs: &[ControlInput],
+        broadcasts: &[ScaleBroadcast],
+    ) -> Result<(), WorldError> {
+        let k = self.tick;
+        if self.is_done() {
+            return Err(WorldError::Finished(self.ticks));
+        }
+        let n = self.states.len();
+        if inputs.len() != n {
+            return Err(WorldError::InputCount {
+                tick: k,
+                expected: n,
+                got: inputs.len(),
+            });
+        }
+        if let Some((index, inp)) = inputs
+            .iter()
+            .enumerate()
+            .find(|(i, inp)| inp.robot as usize != *i || inp.tick != k)
+        {
+            return Err(WorldError::InputMismatch {
+                tick: k,
+                index,
+                robot: inp.robot,
+                input_tick: inp.tick,
+            });
+        }
+        self.record_tick()?;
+        self.measure_contacts(inputs)?;
+        for e in &self.edges {
+            let a = self
+                .scales
+                .edge(e.i as usize, e.j as usize, self.scenario.alpha_0)
+                .alpha;
+            self.alpha_range.min = self.alpha_range.min.min(a);
+            self.alpha_range.max = self.alpha_range.max.max(a);
+        }
+
+        let before = self.states.clone();
+        integrate(
+            &mut self.states,
+            inputs,
+            &self.sensed,
+            self.scenario.dt,
+            self.scenario.mass,
+        );
+        if let Some(robot) = self
+            .states
+            .iter()
+            .position(|s| s.x.iter().chain(&s.v).any(|c| !c.is_finite()))
+        {
+            return Err(WorldError::Diverged { tick: k + 1, robot });
+        }
+        let next_scales = Scales::from_broadcasts(n, k + 1, broadcasts);
+        let (next_edges, min) = edges(&self.states, &self.coupling);
+        if min.0 <= self.scenario.delta_s {
+            return Err(WorldError::BarrierCrossed {
+                tick: k + 1,
+                i: min.1,
+                j: min.2,
+                distance: min.0,
+                delta_s: self.scenario.delta_s,
+                dt: self.scenario.dt,
+            });
+        }
+        self.min_pair = self.min_pair.min(min.0);
+        self.ledger.step(
+            &before,
+            &self.states,
+            &self.sensed,
+            (&self.edges, &self.scales),
+            (&next_edges, &next_scales),
+        );
+        self.edges = next_edges;
+        self.scales = next_scales;
+        self.tick += 1;
+        self.observe_state();
+        Ok(())
+    }
+
+    /// f_i(k) for every robot in contact, from its reported |S_i| and its own scale in effect.
+    fn measure_contacts(&mut self, inputs: &[ControlInput]) -> Result<(), WorldError> {
+        let p = &self.scenario;
+        let t = self.tick as f64 * p.dt;
+        let mut in_contact = 0;
+        for (i, (se, inp)) in self.sensed.iter().zip(inputs).enumerate() {
+            if !se.contact() {
+                continue;
+            }
+            in_contact += 1;
+            let alpha = self.scales.own(i).map_or(p.alpha_0, |s| s.alpha);
+            let e = p.kappa_d * p.delta - alpha * inp.s_norm;
+            let f = e * e;
+            self.costs.push(f);
+            if let Some(rec) = &mut self.recorder {
+                rec.contact(self.tick, t, i, inp.s_norm, alpha, f)?;
+            }
+        }
+        self.contacts.push(in_contact);
+        Ok(())
+    }
+
+    /// Ends the run: records the last tick and returns the summary.
+    pub fn finish(mut self) -> Result<ModeOutcome, WorldError> {
+        let wall_s = self.started.elapsed().as_secs_f64();
+        self.record_tick()?;
+        if let Some(rec) = self.recorder.take() {
+            rec.finish()?;
+        }
+        let ticks = self.tick;
+        let contact_ticks = self.contacts.iter().filter(|&&c| c > 0).count() as u64;
+        let summary = ModeSummary {
+            trajectory_hash: self.hasher.finalize().to_hex().to_string(),
+            ticks,
+            min_pair_distance: self.min_pair,
+            min_obstacle_distance: self.min_obstacle,
+            contact_ticks,
+            max_simultaneous_contacts: self.contacts.iter().copied().max().unwrap_or(0) as usize,
+            cost: CostSummary::of(&self.costs),
+            alpha: self.alpha_range,
+            energy: self.ledger.summary(),
+            barycenter_final: *self.barycenter.last().expect("tick 0 is observed"),
+            barycenter_dev_pct_max: None,
+            wall_s,
+            ticks_per_s: ticks as f64 / wall_s.max(1e-9),
+        };
+        Ok(ModeOutcome {
+            mode: self.mode,
+            summary,
+            barycenter: self.barycenter,
+            contacts: self.contacts,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn lattice_is_near_cubic() {
+        assert_eq!(lattice_dims(64), [4, 4, 4]);
+        assert_eq!(lattice_dims(2), [2, 1, 1]);
+        assert_eq!(lattice_dims(8), [2, 2, 2]);
+        assert_eq!(lattice_dims(12), [3, 2, 2]);
+        assert_eq!(lattice_dims(16), [3, 3, 2]);
+        assert_eq!(lattice_dims(1000), [10, 10, 10]);
+    }
+
+    #[test]
+    fn initial_conditions_are_centred_and_seeded() {
+        let s = Scenario::default();
+        let (a, o) = initial_conditions(&s).unwrap();
+        let (b, _) = initial_conditions(&s).unwrap();
+        assert_eq!(a, b);
+        let bary: Vector3<f64> = a.iter().map(|s| Vector3::from(s.x)).sum::<Vector3<f64>>() / 64.0;
+        assert!(bary.norm() < 1e-12);
+        let front = a.iter().map(|s| s.x[0]).fold(f64::MIN, f64::max);
+        assert_eq!(o, [front + 40.0, a[0].x[1], a[0].x[2]]);
+        assert!(a.iter().all(|s| s.v == [0.0; 3]));
+        let mut other = s.clone();
+        other.seed = 2;
+        assert_ne!(initial_conditions(&other).unwrap().0, a);
+    }
+
+    #[test]
+    fn too_close_start_is_refused() {
+        let s = Scenario {
+            spacing: Some(6.0),
+            jitter: 2.0,
+            ..Default::default()
+        };
+        let e = initial_conditions(&s).unwrap_err();
+        assert!(matches!(e, ScenarioError::TooClose { .. }), "{e}");
+    }
+
+    #[test]
+    fn obstacle_repels_only_in_contact() {
+        let s = Scenario::default();
+        let f = ObstacleField::new(&s);
+        let o = [0.0, 0.0, 0.0];
+        let far = sense(&[20.0, 0.0, 0.0], &o, &f);
+        assert!(!far.contact() && far.fe == [0.0; 3]);
+        let near = sense(&[-10.0, 0.0, 0.0], &o, &f);
+        assert!(near.contact() && near.fe[0] < 0.0 && near.fe[1] == 0.0);
+    }
+}

@@ -1,0 +1,111 @@
+//! CSV outputs written while a run goes: trajectory, contact samples and energy.
+
+use crate::Ledger;
+use protocol::{RobotState, Scales, Sensed};
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::Path;
+
+/// Writes `<dir>/trajectory.csv`, `contacts.csv` and `energy.csv`.
+pub struct Recorder {
+    every: u64,
+    trajectory: BufWriter<File>,
+    contacts: BufWriter<File>,
+    energy: BufWriter<File>,
+}
+
+/// The shortest decimal form that reads back to the same f64.
+fn f(x: f64) -> String {
+    ryu::Buffer::new().format(x).to_string()
+}
+
+impl Recorder {
+    /// Creates the directory and the three files with their headers; samples every `every` ticks.
+    pub fn create(dir: &Path, every: u64) -> std::io::Result<Self> {
+        std::fs::create_dir_all(dir)?;
+        let open = |name: &str, header: &str| -> std::io::Result<BufWriter<File>> {
+            let mut w = BufWriter::new(File::create(dir.join(name))?);
+            writeln!(w, "{header}")?;
+            Ok(w)
+        };
+        Ok(Self {
+            every: every.max(1),
+            trajectory: open(
+                "trajectory.csv",
+                "tick,t,robot,x,y,z,vx,vy,vz,alpha,in_contact",
+            )?,
+            contacts: open("contacts.csv", "tick,t,robot,s_norm,alpha,cost")?,
+            energy: open("energy.csv", "tick,t,h_s,supplied,dissipated,injected")?,
+        })
+    }
+
+    /// Tick 0, every K ticks and the last tick.
+    pub fn due(&self, tick: u64, last: u64) -> bool {
+        tick % self.every == 0 || tick == last
+    }
+
+    pub fn trajectory(
+        &mut self,
+        tick: u64,
+        t: f64,
+        states: &[RobotState],
+        sensed: &[Sensed],
+        scales: &Scales,
+        alpha_0: f64,
+    ) -> std::io::Result<()> {
+        for (i, (s, se)) in states.iter().zip(sensed).enumerate() {
+            let alpha = scales.own(i).map_or(alpha_0, |s| s.alpha);
+            writeln!(
+                self.trajectory,
+                "{tick},{},{i},{},{},{},{},{},{},{},{}",
+                f(t),
+                f(s.x[0]),
+                f(s.x[1]),
+                f(s.x[2]),
+                f(s.v[0]),
+                f(s.v[1]),
+                f(s.v[2]),
+                f(alpha),
+                se.in_contact
+            )?;
+        }
+        Ok(())
+    }
+
+    pub fn contact(
+        &mut self,
+        tick: u64,
+        t: f64,
+        robot: usize,
+        s_norm: f64,
+        alpha: f64,
+        cost: f64,
+    ) -> std::io::Result<()> {
+        writeln!(
+            self.contacts,
+            "{tick},{},{robot},{},{},{}",
+            f(t),
+            f(s_norm),
+            f(alpha),
+            f(cost)
+        )
+    }
+
+    pub fn energy(&mut self, tick: u64, t: f64, l: &Ledger) -> std::io::Result<()> {
+        writeln!(
+            self.energy,
+            "{tick},{},{},{},{},{}",
+            f(t),
+            f(l.h()),
+            f(l.supplied()),
+            f(l.dissipated()),
+            f(l.injected())
+        )
+    }
+
+    pub fn finish(mut self) -> std::io::Result<()> {
+        self.trajectory.flush()?;
+        self.contacts.flush()?;
+        self.energy.flush()
+    }
+}
