@@ -1,0 +1,56 @@
+//! The in-process transport: the world and every agent in one process, stepped in lock-step.
+
+use agent::Agent;
+use protocol::{ControlInput, Mode, ScaleBroadcast, Scales, Scenario};
+use std::path::Path;
+use world::{ModeOutcome, Recorder, World, WorldError};
+
+/// Runs one mode of a scenario; writes `<out>/<mode>/*.csv` when `out` is given.
+pub fn run_mode(
+    scenario: &Scenario,
+    mode: Mode,
+    out: Option<&Path>,
+    record_every: u64,
+) -> Result<ModeOutcome, WorldError> {
+    let mut world = World::new(scenario, mode)?;
+    if let Some(dir) = out {
+        world = world.with_recorder(Recorder::create(&dir.join(mode.as_str()), record_every)?);
+    }
+    let n = scenario.robots;
+    let mut agents: Vec<Agent> = (0..n).map(|i| Agent::new(i, scenario, mode)).collect();
+    let mut scales = Scales::none(n);
+    let mut inputs: Vec<ControlInput> = Vec::with_capacity(n);
+    let mut broadcasts: Vec<ScaleBroadcast> = Vec::new();
+    while !world.is_done() {
+        let tick = world.tick();
+        inputs.clear();
+        broadcasts.clear();
+        for a in &mut agents {
+            let step = a.step(tick, world.states(), &world.sensed()[a.id], &scales);
+            inputs.push(step.input);
+            broadcasts.extend(step.broadcast);
+        }
+        world.advance(&inputs, &broadcasts)?;
+        scales = Scales::from_broadcasts(n, tick + 1, &broadcasts);
+    }
+    world.finish()
+}
+
+/// Runs several modes of one scenario, each on its own thread.
+pub fn run_modes(
+    scenario: &Scenario,
+    modes: &[Mode],
+    out: Option<&Path>,
+    record_every: u64,
+) -> Result<Vec<ModeOutcome>, WorldError> {
+    std::thread::scope(|scope| {
+        let handles: Vec<_> = modes
+            .iter()
+            .map(|&m| scope.spawn(move || run_mode(scenario, m, out, record_every)))
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| h.join().expect("a mode's thread panicked"))
+            .collect()
+    })
+}

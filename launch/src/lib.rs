@@ -1,0 +1,7 @@
+//! The user's entry point: resolves a scenario, runs it on a transport, writes and reports results.
+
+pub mod command;
+pub mod inprocess;
+pub mod report;
+
+pub use report::{RunSummary, Transport};

@@ -1,0 +1,235 @@
+//! summary.json, the comparison of modes, and the printed table.
+
+use protocol::{Mode, Scenario};
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use world::{ModeOutcome, ModeSummary};
+
+/// How the world and the agents talk.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Transport {
+    /// World and agents in one process.
+    InProcess,
+}
+
+impl Transport {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Transport::InProcess => "in-process",
+        }
+    }
+}
+
+/// The barycentre of the tunable run against the nominal one along x.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct BarycenterDeviation {
+    /// max_k |100 (x̄_tun - x̄_nom)/(x̄_nom(k) - x̄_nom(0))| over ticks where the nominal group travelled >= δ_d.
+    pub pct_max: f64,
+    /// The tick of that maximum.
+    pub tick: u64,
+    /// Whether a robot of the tunable run was in contact at that tick.
+    pub in_contact: bool,
+}
+
+/// Percentage deviation of the tunable barycentre from the nominal one along x.
+pub fn barycenter_deviation(
+    nominal: &[[f64; 3]],
+    tunable: &[[f64; 3]],
+    min_travel: f64,
+) -> Option<(f64, u64)> {
+    let x0 = nominal.first()?[0];
+    nominal
+        .iter()
+        .zip(tunable)
+        .enumerate()
+        .filter(|(_, (n, _))| n[0] - x0 >= min_travel)
+        .map(|(k, (n, t))| ((100.0 * (t[0] - n[0]) / (n[0] - x0)).abs(), k as u64))
+        .fold(None, |best: Option<(f64, u64)>, c| match best {
+            Some(b) if b.0 >= c.0 => Some(b),
+            _ => Some(c),
+        })
+}
+
+/// Comparison of the modes of one run.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Comparison {
+    /// Median cost nominal / tunable.
+    pub cost_median_ratio: Option<f64>,
+    pub barycenter_deviation: Option<BarycenterDeviation>,
+}
+
+/// Everything summary.json holds.
+#[derive(Debug, Clone, Serialize)]
+pub struct RunSummary {
+    pub scenario: Scenario,
+    pub transport: Transport,
+    pub modes: BTreeMap<Mode, ModeSummary>,
+    pub comparison: Comparison,
+}
+
+impl RunSummary {
+    /// Summarises the outcomes; `scenario` is resolved (obstacle and spacing filled in).
+    pub fn new(scenario: Scenario, transport: Transport, outcomes: &[ModeOutcome]) -> Self {
+        let find = |m: Mode| outcomes.iter().find(|o| o.mode == m);
+        let mut modes: BTreeMap<Mode, ModeSummary> = outcomes
+            .iter()
+            .map(|o| (o.mode, o.summary.clone()))
+            .collect();
+        let mut comparison = Comparison {
+            cost_median_ratio: None,
+            barycenter_deviation: None,
+        };
+        if let (Some(nom), Some(tun)) = (find(Mode::Nominal), find(Mode::Tunable)) {
+            if let (Some(a), Some(b)) = (nom.summary.cost.median, tun.summary.cost.median) {
+                comparison.cost_median_ratio = Some(a / b);
+            }
+            if let Some((pct, tick)) =
+                barycenter_deviation(&nom.barycenter, &tun.barycenter, scenario.delta_d)
+            {
+                comparison.barycenter_deviation = Some(BarycenterDeviation {
+                    pct_max: pct,
+                    tick,
+                    in_contact: tun.contacts.get(tick as usize).is_some_and(|&c| c > 0),
+                });
+                if let Some(m) = modes.get_mut(&Mode::Tunable) {
+                    m.barycenter_dev_pct_max = Some(pct);
+                }
+            }
+        }
+        Self {
+            scenario,
+            transport,
+            modes,
+            comparison,
+        }
+    }
+
+    /// The comparison table printed after a run.
+    pub fn table(&self) -> String {
+        let s = &self.scenario;
+        let modes: Vec<(&Mode, &ModeSummary)> = self.modes.iter().collect();
+        let mut out = String::new();
+        let _ = writeln!(
+            out,
+            "{}: {} robots, {} ticks ({} s at dt = {} s), {} potential, transport {}",
+            s.name,
+            s.robots,
+            s.ticks(),
+            s.duration,
+            s.dt,
+            serde_json::to_value(s.potential)
+                .map_or_else(|_| "?".into(), |v| v.as_str().unwrap_or("?").to_string()),
+            self.transport.as_str()
+        );
+        let _ = write!(out, "{:<28}", "");
+        for (m, _) in &modes {
+            let _ = write!(out, "{:>16}", m.as_str());
+        }
+        out.push('\n');
+        let opt = |v: Option<f64>| v.map_or("-".to_string(), |x| format!("{x:.4e}"));
+        type Row<'a> = (&'a str, Box<dyn Fn(&ModeSummary) -> String>);
+        let rows: Vec<Row> = vec![
+            ("cost f median", Box::new(move |m| opt(m.cost.median))),
+            ("cost f mean", Box::new(move |m| opt(m.cost.mean))),
+            ("cost f max", Box::new(move |m| opt(m.cost.max))),
+            ("contact samples", Box::new(|m| m.cost.samples.to_string())),
+            (
+                "ticks with a contact",
+                Box::new(|m| m.contact_ticks.to_string()),
+            ),
+            (
+                "max robots in contact",
+                Box::new(|m| m.max_simultaneous_contacts.to_string()),
+            ),
+            ("alpha min", Box::new(|m| format!("{:.4e}", m.alpha.min))),
+            ("alpha max", Box::new(|m| format!("{:.4e}", m.alpha.max))),
+            (
+                "min pair distance",
+                Box::new(|m| format!("{:.4}", m.min_pair_distance)),
+            ),
+            (
+                "min obstacle distance",
+                Box::new(|m| format!("{:.4}", m.min_obstacle_distance)),
+            ),
+            (
+                "barycentre dev max %",
+                Box::new(|m| {
+                    m.barycenter_dev_pct_max
+                        .map_or("-".into(), |x| format!("{x:.4}"))
+                }),
+            ),
+            ("H_s(0)", Box::new(|m| format!("{:.4}", m.energy.h0))),
+            ("H_s(end)", Box::new(|m| format!("{:.4}", m.energy.h_final))),
+            (
+                "supplied",
+                Box::new(|m| format!("{:.4}", m.energy.supplied)),
+            ),
+            (
+                "dissipated",
+                Box::new(|m| format!("{:.4}", m.energy.dissipated)),
+            ),
+            (
+                "injected",
+                Box::new(|m| format!("{:.4}", m.energy.injected)),
+            ),
+            (
+                "ledger residual max",
+                Box::new(|m| format!("{:.3e}", m.energy.ledger_residual_max)),
+            ),
+            (
+                "passivity margin min",
+                Box::new(|m| format!("{:.4}", m.energy.passivity_margin_min)),
+            ),
+            ("wall s", Box::new(|m| format!("{:.3}", m.wall_s))),
+            ("ticks per s", Box::new(|m| format!("{:.0}", m.ticks_per_s))),
+            (
+                "trajectory hash",
+                Box::new(|m| m.trajectory_hash[..16].to_string()),
+            ),
+        ];
+        for (name, cell) in rows {
+            let _ = write!(out, "{name:<28}");
+            for (_, m) in &modes {
+                let _ = write!(out, "{:>16}", cell(m));
+            }
+            out.push('\n');
+        }
+        if let Some(r) = self.comparison.cost_median_ratio {
+            let _ = writeln!(out, "cost median nominal / tunable: {r:.4e}");
+        }
+        if let Some(d) = self.comparison.barycenter_deviation {
+            let _ = writeln!(
+                out,
+                "barycentre deviation peaks at {:.4} % at t = {} s ({} contact)",
+                d.pct_max,
+                d.tick as f64 * s.dt,
+                if d.in_contact {
+                    "during a"
+                } else {
+                    "outside any"
+                }
+            );
+        }
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn deviation_ignores_the_start_and_finds_the_peak() {
+        let nom: Vec<[f64; 3]> = (0..100).map(|k| [k as f64, 0.0, 0.0]).collect();
+        let mut tun = nom.clone();
+        tun[5][0] += 100.0; // before the group travelled δ_d: ignored
+        tun[50][0] -= 1.0; // 1/50 = 2 %
+        tun[80][0] += 0.8; // 1 %
+        let (pct, tick) = barycenter_deviation(&nom, &tun, 15.0).unwrap();
+        assert_eq!(tick, 50);
+        assert!((pct - 2.0).abs() < 1e-12);
+        assert_eq!(barycenter_deviation(&nom[..10], &tun[..10], 15.0), None);
+    }
+}

@@ -1,0 +1,162 @@
+//! `launch run` as a user runs it: a real process writing summary.json and the CSVs.
+
+use serde_json::Value;
+use std::path::Path;
+use std::process::Command;
+
+fn run(out: &Path, extra: &[&str]) -> Value {
+    let status = Command::new(tests::bin("launch"))
+        .args([
+            "run",
+            "--transport",
+            "in-process",
+            "-n",
+            "8",
+            "--duration",
+            "60",
+        ])
+        .args(["--record-every", "50", "--out"])
+        .arg(out)
+        .args(extra)
+        .output()
+        .expect("launch runs");
+    assert!(
+        status.status.success(),
+        "launch failed: {}",
+        String::from_utf8_lossy(&status.stderr)
+    );
+    let table = String::from_utf8_lossy(&status.stdout);
+    assert!(
+        table.contains("cost f median") && table.contains("trajectory hash"),
+        "{table}"
+    );
+    let text = std::fs::read_to_string(out.join("summary.json")).expect("summary.json");
+    serde_json::from_str(&text).expect("summary.json is JSON")
+}
+
+fn csv(path: &Path) -> (String, Vec<Vec<String>>) {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut lines = text.lines();
+    let header = lines.next().expect("header").to_string();
+    let rows = lines
+        .map(|l| l.split(',').map(str::to_string).collect())
+        .collect();
+    (header, rows)
+}
+
+#[test]
+fn run_writes_the_summary_and_csvs() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    let summary = run(&out, &[]);
+
+    assert_eq!(summary["transport"], "in-process");
+    let sc = &summary["scenario"];
+    assert_eq!(sc["robots"], 8);
+    assert_eq!(sc["alpha_0"], 30.0);
+    assert_eq!(
+        sc["obstacle"].as_array().map(Vec::len),
+        Some(3),
+        "resolved obstacle position"
+    );
+    let ticks = 12_000u64;
+    let robots = 8usize;
+    for mode in ["nominal", "tunable"] {
+        let m = &summary["modes"][mode];
+        for key in [
+            "trajectory_hash",
+            "ticks",
+            "min_pair_distance",
+            "min_obstacle_distance",
+            "contact_ticks",
+            "max_simultaneous_contacts",
+            "cost",
+            "alpha",
+            "energy",
+            "barycenter_final",
+            "barycenter_dev_pct_max",
+            "wall_s",
+            "ticks_per_s",
+        ] {
+            assert!(m.get(key).is_some(), "{mode}: {key} missing");
+        }
+        for key in ["median", "mean", "max", "samples"] {
+            assert!(m["cost"].get(key).is_some(), "{mode}: cost.{key} missing");
+        }
+        for key in [
+            "h0",
+            "h_final",
+            "supplied",
+            "dissipated",
+            "injected",
+            "ledger_residual_max",
+            "passivity_margin_min",
+        ] {
+            assert!(m["energy"][key].is_f64(), "{mode}: energy.{key} missing");
+        }
+        assert_eq!(m["ticks"], ticks);
+        assert!(
+            m["cost"]["samples"].as_u64().unwrap() > 0,
+            "{mode}: the group meets the obstacle"
+        );
+
+        let d = out.join(mode);
+        let (h, traj) = csv(&d.join("trajectory.csv"));
+        assert_eq!(h, "tick,t,robot,x,y,z,vx,vy,vz,alpha,in_contact");
+        assert_eq!(traj.len(), robots * (ticks as usize / 50 + 1));
+        assert_eq!(traj[0][0], "0");
+        let last: Vec<&Vec<String>> = traj.iter().filter(|r| r[0] == ticks.to_string()).collect();
+        assert_eq!(last.len(), robots);
+        // Floats read back to the very bits the run computed: the barycentre matches exactly.
+        let mut bx = [0.0f64; 3];
+        for r in &last {
+            for c in 0..3 {
+                bx[c] += r[3 + c].parse::<f64>().unwrap();
+            }
+        }
+        let bary: Vec<f64> = m["barycenter_final"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect();
+        for c in 0..3 {
+            assert_eq!(
+                bx[c] / robots as f64,
+                bary[c],
+                "{mode}: barycentre axis {c}"
+            );
+        }
+
+        let (h, contacts) = csv(&d.join("contacts.csv"));
+        assert_eq!(h, "tick,t,robot,s_norm,alpha,cost");
+        assert_eq!(
+            contacts.len() as u64,
+            m["cost"]["samples"].as_u64().unwrap()
+        );
+
+        let (h, energy) = csv(&d.join("energy.csv"));
+        assert_eq!(h, "tick,t,h_s,supplied,dissipated,injected");
+        assert_eq!(energy.len(), ticks as usize / 50 + 1);
+        let end = energy.last().unwrap();
+        assert_eq!(end[0], ticks.to_string());
+        assert_eq!(
+            end[2].parse::<f64>().unwrap(),
+            m["energy"]["h_final"].as_f64().unwrap()
+        );
+    }
+    let tun = &summary["modes"]["tunable"];
+    assert!(
+        tun["alpha"]["max"].as_f64().unwrap() > 30.0,
+        "tuning raised α somewhere"
+    );
+    assert!(summary["modes"]["nominal"]["barycenter_dev_pct_max"].is_null());
+
+    // Two processes, same seed: the same trajectories, bit for bit.
+    let again = run(&dir.path().join("again"), &["--mode", "tunable"]);
+    assert_eq!(
+        again["modes"]["tunable"]["trajectory_hash"],
+        tun["trajectory_hash"]
+    );
+    assert!(again["modes"].get("nominal").is_none());
+}
