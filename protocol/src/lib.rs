@@ -4,9 +4,11 @@
 pub mod message;
 pub mod model;
 pub mod scenario;
+pub mod shm;
 
 pub use message::{ControlInput, RobotState, Scale, ScaleBroadcast, Sensed};
 pub use model::{Coupling, ObstacleField, Scales, edge_scale};
 pub use scenario::{
-    DEFAULT_PRESET, Mode, PRESETS, Potential, Scenario, ScenarioBuilder, ScenarioError,
+    DEFAULT_PRESET, Mode, PRESETS, Potential, Scenario, ScenarioArgs, ScenarioBuilder,
+    ScenarioError,
 };

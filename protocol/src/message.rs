@@ -1,16 +1,27 @@
 //! Fixed-size `#[repr(C)]` messages: what the world senses, what agents send, what they broadcast.
+//! Each is `ZeroCopySend` with an explicit type name, so that other programs can attach by layout.
+
+use iceoryx2::prelude::ZeroCopySend;
 
 /// Position x_i and velocity v_i of one robot.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("swarm::RobotState")]
 pub struct RobotState {
     pub x: [f64; 3],
     pub v: [f64; 3],
 }
 
+impl AsRef<RobotState> for RobotState {
+    fn as_ref(&self) -> &RobotState {
+        self
+    }
+}
+
 /// What the world's simulated sensors report of one robot at one tick.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("swarm::Sensed")]
 pub struct Sensed {
     /// F^e_i, the environment (obstacle) force.
     pub fe: [f64; 3],
@@ -29,7 +40,8 @@ impl Sensed {
 
 /// Robot i's control input u_i for one tick, with the quantities the world measures it by.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("swarm::ControlInput")]
 pub struct ControlInput {
     pub tick: u64,
     pub robot: u32,
@@ -44,7 +56,8 @@ pub struct ControlInput {
 
 /// A coupling scale (α for the spring, γ for the damping).
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("swarm::Scale")]
 pub struct Scale {
     pub alpha: f64,
     pub gamma: f64,
@@ -52,7 +65,8 @@ pub struct Scale {
 
 /// Robot `sender` publishes its scale, in effect on all its edges from `effective_tick`.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("swarm::ScaleBroadcast")]
 pub struct ScaleBroadcast {
     pub effective_tick: u64,
     pub sender: u32,

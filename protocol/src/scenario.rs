@@ -5,13 +5,22 @@ use std::fmt;
 use std::str::FromStr;
 
 /// The coupling potential shape.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum Potential {
     /// Leonard & Fiorelli (2001) shifted to the safety distance; force jumps to zero at R.
     Leonard,
     /// Force continuous and zero at R.
     Smooth,
+}
+
+impl Potential {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Potential::Leonard => "leonard",
+            Potential::Smooth => "smooth",
+        }
+    }
 }
 
 impl FromStr for Potential {
@@ -28,7 +37,19 @@ impl FromStr for Potential {
 }
 
 /// How the coupling scale is chosen.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Hash,
+    PartialOrd,
+    Ord,
+    Serialize,
+    Deserialize,
+    clap::ValueEnum,
+)]
 #[serde(rename_all = "lowercase")]
 pub enum Mode {
     /// α = α_0 on every edge, always.
@@ -147,6 +168,8 @@ pub enum ScenarioError {
         origin: String,
         reason: String,
     },
+    #[error("reading scenario file {path}: {reason}")]
+    File { path: String, reason: String },
     #[error("{origin}: {reason}")]
     Syntax { origin: String, reason: String },
     #[error("{field} = {value} {reason}")]
@@ -194,6 +217,87 @@ fn preset_table(name: &str) -> Result<toml::Table, ScenarioError> {
 #[derive(Debug, Clone)]
 pub struct ScenarioBuilder {
     table: toml::Table,
+}
+
+/// The scenario options every program takes: preset, then file, then `--set`, then the dedicated options.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct ScenarioArgs {
+    /// Embedded preset the scenario starts from.
+    #[arg(long, default_value = DEFAULT_PRESET)]
+    pub preset: String,
+    /// TOML file with scenario fields, merged over the preset.
+    #[arg(long)]
+    pub scenario: Option<std::path::PathBuf>,
+    /// Override one scenario field (repeatable), e.g. --set k_o=50.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub sets: Vec<String>,
+    /// Number of robots N.
+    #[arg(short = 'n', long)]
+    pub robots: Option<usize>,
+    /// Seed of the initial-position jitter.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Simulated time, seconds.
+    #[arg(long, allow_negative_numbers = true)]
+    pub duration: Option<f64>,
+    /// Integration step, seconds.
+    #[arg(long, allow_negative_numbers = true)]
+    pub dt: Option<f64>,
+    /// Coupling potential.
+    #[arg(long, value_enum)]
+    pub potential: Option<Potential>,
+}
+
+impl ScenarioArgs {
+    /// The validated scenario these options describe.
+    pub fn build(&self) -> Result<Scenario, ScenarioError> {
+        let preset = if self.preset.is_empty() {
+            DEFAULT_PRESET
+        } else {
+            &self.preset
+        };
+        let mut b = ScenarioBuilder::from_preset(preset)?;
+        if let Some(path) = &self.scenario {
+            let text = std::fs::read_to_string(path).map_err(|e| ScenarioError::File {
+                path: path.display().to_string(),
+                reason: e.to_string(),
+            })?;
+            b = b.merge_toml(&text, &path.display().to_string())?;
+        }
+        for s in &self.sets {
+            b = b.set(s)?;
+        }
+        let int = |v: u64| toml::Value::Integer(v.min(i64::MAX as u64) as i64);
+        if let Some(n) = self.robots {
+            b = b.set_value("robots", int(n as u64), " (in --robots)")?;
+        }
+        if let Some(seed) = self.seed {
+            b = b.set_value("seed", int(seed), " (in --seed)")?;
+        }
+        if let Some(d) = self.duration {
+            b = b.set_value("duration", toml::Value::Float(d), " (in --duration)")?;
+        }
+        if let Some(dt) = self.dt {
+            b = b.set_value("dt", toml::Value::Float(dt), " (in --dt)")?;
+        }
+        if let Some(p) = self.potential {
+            b = b.set_value(
+                "potential",
+                toml::Value::String(p.as_str().into()),
+                " (in --potential)",
+            )?;
+        }
+        b.build()
+    }
+
+    /// Options that reproduce exactly this scenario from a file.
+    pub fn from_file(path: &std::path::Path) -> Self {
+        Self {
+            preset: DEFAULT_PRESET.to_string(),
+            scenario: Some(path.to_path_buf()),
+            ..Self::default()
+        }
+    }
 }
 
 impl ScenarioBuilder {
@@ -293,6 +397,13 @@ impl Scenario {
             names.push(optional.to_string());
         }
         names
+    }
+
+    /// A hash of every resolved parameter: processes of one run must agree on it.
+    pub fn hash(&self) -> u64 {
+        let bytes = serde_json::to_vec(self).expect("a scenario serializes");
+        let h = blake3::hash(&bytes);
+        u64::from_le_bytes(h.as_bytes()[..8].try_into().expect("8 bytes"))
     }
 
     /// Number of integration steps, round(duration / dt).

@@ -1,0 +1,417 @@
+//! The shared-memory contract between the world and the agents: the protocol version, the run
+//! namespace and its iceoryx2 config, the messages that only travel over shared memory, and the
+//! services, sized from N on their builders so that both sides open them identically.
+//!
+//! Topology (connections grow linearly in N):
+//! - `<run>/world/state`: the world publishes one snapshot per tick ([`SnapshotHeader`] +
+//!   `[SnapshotEntry; N]`) and notifies the event service of the same name; every agent listens.
+//! - `<run>/swarm/alpha`: the world relays the α broadcasts made at tick k, in effect from k+1
+//!   ([`AlphaHeader`] + `[ScaleBroadcast]`), published just before the snapshot of tick k+1.
+//! - `<run>/agent/input`: every agent publishes its [`Uplink`] (hello, then one input per tick,
+//!   carrying its own broadcast) and notifies the event service of the same name; the world listens.
+
+use crate::message::{ControlInput, RobotState, ScaleBroadcast, Sensed};
+use iceoryx2::config::Config;
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::{event, publish_subscribe};
+use std::path::PathBuf;
+
+/// Bumped whenever a message layout or the meaning of a field changes.
+pub const PROTOCOL_VERSION: u32 = 1;
+
+/// Extra subscriber, publisher, listener and node slots for inspectors beyond the run's own ports.
+pub const SPARE_PORTS: usize = 4;
+
+/// Header of a state snapshot.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("swarm::SnapshotHeader")]
+pub struct SnapshotHeader {
+    pub protocol_version: u32,
+    /// [`SnapshotHeader::DONE`] on the last snapshot, after the last tick.
+    pub flags: u32,
+    pub tick: u64,
+    /// t = tick · dt.
+    pub t: f64,
+    pub scenario_hash: u64,
+    pub robots: u32,
+    /// How many α broadcasts are in effect at this tick (relayed on `swarm/alpha`).
+    pub broadcasts: u32,
+}
+
+impl SnapshotHeader {
+    /// The run is over; agents exit.
+    pub const DONE: u32 = 1;
+
+    pub fn done(&self) -> bool {
+        self.flags & Self::DONE != 0
+    }
+}
+
+/// One robot in a snapshot: its state and what the world's sensors report of it.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("swarm::SnapshotEntry")]
+pub struct SnapshotEntry {
+    pub state: RobotState,
+    pub sensed: Sensed,
+}
+
+impl AsRef<RobotState> for SnapshotEntry {
+    fn as_ref(&self) -> &RobotState {
+        &self.state
+    }
+}
+
+/// Header of an α relay: the broadcasts made at `effective_tick - 1`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("swarm::AlphaHeader")]
+pub struct AlphaHeader {
+    pub effective_tick: u64,
+    pub count: u32,
+    pub reserved: u32,
+}
+
+/// What an agent sends to the world.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("swarm::Uplink")]
+pub struct Uplink {
+    /// [`Uplink::HELLO`] or [`Uplink::INPUT`].
+    pub kind: u32,
+    pub protocol_version: u32,
+    pub scenario_hash: u64,
+    pub robot: u32,
+    pub pid: u32,
+    /// 1 when `broadcast` holds the robot's publication for this tick.
+    pub has_broadcast: u32,
+    pub reserved: u32,
+    pub input: ControlInput,
+    pub broadcast: ScaleBroadcast,
+}
+
+impl Uplink {
+    /// An agent announces itself.
+    pub const HELLO: u32 = 1;
+    /// An agent's input for one tick.
+    pub const INPUT: u32 = 2;
+
+    fn base(kind: u32, robot: u32, scenario_hash: u64) -> Self {
+        Self {
+            kind,
+            protocol_version: PROTOCOL_VERSION,
+            scenario_hash,
+            robot,
+            pid: std::process::id(),
+            has_broadcast: 0,
+            reserved: 0,
+            input: ControlInput::default(),
+            broadcast: ScaleBroadcast {
+                effective_tick: 0,
+                sender: robot,
+                reserved: 0,
+                alpha: 0.0,
+                gamma: 0.0,
+            },
+        }
+    }
+
+    pub fn hello(robot: u32, scenario_hash: u64) -> Self {
+        Self::base(Self::HELLO, robot, scenario_hash)
+    }
+
+    pub fn input(
+        input: ControlInput,
+        broadcast: Option<ScaleBroadcast>,
+        scenario_hash: u64,
+    ) -> Self {
+        let mut u = Self::base(Self::INPUT, input.robot, scenario_hash);
+        u.input = input;
+        if let Some(b) = broadcast {
+            u.has_broadcast = 1;
+            u.broadcast = b;
+        }
+        u
+    }
+
+    pub fn broadcast(&self) -> Option<ScaleBroadcast> {
+        (self.has_broadcast != 0).then_some(self.broadcast)
+    }
+}
+
+/// Why a shared-memory resource could not be set up.
+#[derive(Debug, thiserror::Error)]
+pub enum IpcError {
+    #[error("run id '{0}' is invalid: use 1 to 48 letters, digits or '-'")]
+    RunId(String),
+    #[error("{what}: {detail}")]
+    Iceoryx { what: String, detail: String },
+}
+
+fn iox<E: std::fmt::Debug>(what: impl Into<String>) -> impl FnOnce(E) -> IpcError {
+    move |e| IpcError::Iceoryx {
+        what: what.into(),
+        detail: format!("{e:?}"),
+    }
+}
+
+/// The namespace of one run: its services, its shared-memory prefix and its root directory.
+#[derive(Debug, Clone, PartialEq, Eq, Hash)]
+pub struct RunId(String);
+
+impl RunId {
+    pub fn new(id: &str) -> Result<Self, IpcError> {
+        let ok = !id.is_empty()
+            && id.len() <= 48
+            && id.chars().all(|c| c.is_ascii_alphanumeric() || c == '-');
+        if ok {
+            Ok(Self(id.to_string()))
+        } else {
+            Err(IpcError::RunId(id.to_string()))
+        }
+    }
+
+    /// A fresh id from the clock and the process id.
+    pub fn generate() -> Self {
+        let nanos = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_nanos());
+        Self(format!(
+            "r{:x}-{:x}",
+            nanos & 0xffff_ffff_ffff,
+            std::process::id()
+        ))
+    }
+
+    /// This id with a suffix, e.g. one run id per mode.
+    pub fn child(&self, suffix: &str) -> Result<Self, IpcError> {
+        Self::new(&format!("{}-{suffix}", self.0))
+    }
+
+    pub fn as_str(&self) -> &str {
+        &self.0
+    }
+
+    /// A short fixed-length tag of the id: iceoryx2 puts sockets at `<root>/<prefix><id>.event`,
+    /// which must fit the 108 bytes of a unix socket path.
+    pub fn tag(&self) -> String {
+        blake3::hash(self.0.as_bytes()).to_hex()[..10].to_string()
+    }
+
+    /// Prefix of every file of this run in /dev/shm. Tags have a fixed length, so no prefix is
+    /// a prefix of another run's.
+    pub fn prefix(&self) -> String {
+        format!("swp_{}_", self.tag())
+    }
+
+    /// iceoryx2's root directory for this run.
+    pub fn root(&self) -> PathBuf {
+        PathBuf::from("/tmp/swp").join(self.tag())
+    }
+
+    /// `<run>/<suffix>`.
+    pub fn service_name(&self, suffix: &str) -> Result<ServiceName, IpcError> {
+        let name = format!("{}/{suffix}", self.0);
+        ServiceName::new(&name).map_err(iox(format!("service name {name}")))
+    }
+
+    /// The iceoryx2 config of this run. Only the world removes dead nodes: with N agents
+    /// scanning each other at creation, start-up would grow as N^2.
+    pub fn config(&self, cleanup_dead_nodes: bool) -> Result<Config, IpcError> {
+        let mut cfg = Config::default();
+        cfg.global.prefix =
+            FileName::new(self.prefix().as_bytes()).map_err(iox("iceoryx2 prefix"))?;
+        let root = format!("{}/", self.root().display());
+        cfg.global
+            .set_root_path(&Path::new(root.as_bytes()).map_err(iox("iceoryx2 root path"))?);
+        cfg.global.node.cleanup_dead_nodes_on_creation = cleanup_dead_nodes;
+        cfg.global.node.cleanup_dead_nodes_on_destruction = cleanup_dead_nodes;
+        cfg.global.service.cleanup_dead_nodes_on_open = cleanup_dead_nodes;
+        Ok(cfg)
+    }
+
+    /// Creates a node of this run.
+    pub fn node(
+        &self,
+        name: &str,
+        cleanup_dead_nodes: bool,
+    ) -> Result<Node<ipc::Service>, IpcError> {
+        let cfg = self.config(cleanup_dead_nodes)?;
+        let node_name = NodeName::new(name).map_err(iox(format!("node name {name}")))?;
+        NodeBuilder::new()
+            .name(&node_name)
+            .config(&cfg)
+            .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
+            .create::<ipc::Service>()
+            .map_err(iox(format!("creating node {name}")))
+    }
+
+    /// Files of this run still in /dev/shm, and the root directory if it exists.
+    pub fn leftovers(&self) -> Vec<PathBuf> {
+        let prefix = self.prefix();
+        let mut out: Vec<PathBuf> = std::fs::read_dir("/dev/shm")
+            .into_iter()
+            .flatten()
+            .flatten()
+            .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
+            .map(|e| e.path())
+            .collect();
+        if self.root().exists() {
+            out.push(self.root());
+        }
+        out
+    }
+
+    /// Removes everything this run left in /dev/shm and its root directory; returns how many.
+    /// Call it only when no process of the run is alive.
+    pub fn remove_leftovers(&self) -> usize {
+        let mut n = 0;
+        for p in self.leftovers() {
+            let removed = if p.is_dir() {
+                std::fs::remove_dir_all(&p)
+            } else {
+                std::fs::remove_file(&p)
+            };
+            n += removed.is_ok() as usize;
+        }
+        n
+    }
+}
+
+impl std::fmt::Display for RunId {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+pub type StateService =
+    publish_subscribe::PortFactory<ipc::Service, [SnapshotEntry], SnapshotHeader>;
+pub type AlphaService = publish_subscribe::PortFactory<ipc::Service, [ScaleBroadcast], AlphaHeader>;
+pub type InputService = publish_subscribe::PortFactory<ipc::Service, Uplink, ()>;
+pub type EventService = event::PortFactory<ipc::Service>;
+
+/// The services of one run, opened or created with capacities derived from N.
+pub struct Services {
+    pub state: StateService,
+    pub state_event: EventService,
+    pub alpha: AlphaService,
+    pub input: InputService,
+    pub input_event: EventService,
+}
+
+/// Service names under the run namespace.
+pub const STATE: &str = "world/state";
+pub const ALPHA: &str = "swarm/alpha";
+pub const INPUT: &str = "agent/input";
+
+impl Services {
+    /// Opens the run's services, creating them if this process comes first. Both sides pass
+    /// the same N, so the capacities agree whoever creates them.
+    pub fn open(node: &Node<ipc::Service>, run: &RunId, robots: usize) -> Result<Self, IpcError> {
+        let nodes = robots + 1 + SPARE_PORTS;
+        let state = node
+            .service_builder(&run.service_name(STATE)?)
+            .publish_subscribe::<[SnapshotEntry]>()
+            .user_header::<SnapshotHeader>()
+            .max_publishers(1 + SPARE_PORTS)
+            .max_subscribers(robots + SPARE_PORTS)
+            .max_nodes(nodes)
+            .history_size(0)
+            .subscriber_max_buffer_size(2)
+            .subscriber_max_borrowed_samples(2)
+            .open_or_create()
+            .map_err(iox(format!("service {run}/{STATE}")))?;
+        let alpha = node
+            .service_builder(&run.service_name(ALPHA)?)
+            .publish_subscribe::<[ScaleBroadcast]>()
+            .user_header::<AlphaHeader>()
+            .max_publishers(1 + SPARE_PORTS)
+            .max_subscribers(robots + 1 + SPARE_PORTS)
+            .max_nodes(nodes)
+            .history_size(0)
+            .subscriber_max_buffer_size(4)
+            .subscriber_max_borrowed_samples(2)
+            .open_or_create()
+            .map_err(iox(format!("service {run}/{ALPHA}")))?;
+        let input = node
+            .service_builder(&run.service_name(INPUT)?)
+            .publish_subscribe::<Uplink>()
+            .max_publishers(robots + SPARE_PORTS)
+            .max_subscribers(1 + SPARE_PORTS)
+            .max_nodes(nodes)
+            .history_size(0)
+            .subscriber_max_buffer_size(4)
+            .open_or_create()
+            .map_err(iox(format!("service {run}/{INPUT}")))?;
+        let event = |suffix: &str| -> Result<EventService, IpcError> {
+            node.service_builder(&run.service_name(suffix)?)
+                .event()
+                .max_listeners(robots + 1 + SPARE_PORTS)
+                .max_notifiers(robots + 1 + SPARE_PORTS)
+                .max_nodes(nodes)
+                .open_or_create()
+                .map_err(iox(format!("event service {run}/{suffix}")))
+        };
+        Ok(Self {
+            state,
+            state_event: event(STATE)?,
+            alpha,
+            input,
+            input_event: event(INPUT)?,
+        })
+    }
+}
+
+/// Converts an iceoryx2 port or call error into an [`IpcError`].
+pub fn port_error<E: std::fmt::Debug>(what: impl Into<String>) -> impl FnOnce(E) -> IpcError {
+    iox(what)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn run_ids_are_checked_and_prefixes_never_nest() {
+        assert!(RunId::new("abc-1").is_ok());
+        assert!(RunId::new("").is_err());
+        assert!(RunId::new("a_b").is_err());
+        assert!(RunId::new("a/b").is_err());
+        let a = RunId::new("a").unwrap();
+        let ab = RunId::new("a-b").unwrap();
+        assert!(!ab.prefix().starts_with(&a.prefix()));
+        assert_eq!(a.prefix().len(), ab.prefix().len());
+        let long = RunId::new(&"x".repeat(48)).unwrap();
+        // <root>/<prefix><30-digit id>.event fits a unix socket path.
+        assert!(long.root().to_string_lossy().len() + 1 + long.prefix().len() + 30 + 6 < 108);
+        assert_ne!(RunId::generate(), RunId::new("x").unwrap());
+        assert_eq!(a.child("nominal").unwrap().as_str(), "a-nominal");
+    }
+
+    #[test]
+    fn services_open_and_clean_up() {
+        let run = RunId::new(&format!("unit-{}", std::process::id())).unwrap();
+        {
+            let node = run.node("probe", true).unwrap();
+            let s = Services::open(&node, &run, 3).unwrap();
+            let publisher = s
+                .state
+                .publisher_builder()
+                .initial_max_slice_len(3)
+                .create()
+                .unwrap();
+            let sub = s.state.subscriber_builder().create().unwrap();
+            let mut sample = publisher.loan_slice_uninit(3).unwrap();
+            sample.user_header_mut().tick = 9;
+            let sample = sample.write_from_fn(|_| SnapshotEntry::default());
+            sample.send().unwrap();
+            let got = sub.receive().unwrap().unwrap();
+            assert_eq!(got.user_header().tick, 9);
+            assert_eq!(got.payload().len(), 3);
+            assert!(!run.leftovers().is_empty());
+        }
+        run.remove_leftovers();
+        assert!(run.leftovers().is_empty(), "{:?}", run.leftovers());
+    }
+}
