@@ -1,6 +1,8 @@
 //! One robot's controller: its neighbour set, its control input u_i, the tuned scales α*_i and
 //! γ*_i, and the schedule on which it broadcasts them. Plain functions on plain data: the
-//! in-process loop and the agent process call the same code.
+//! in-process loop and the agent process ([`process`]) call the same code.
+
+pub mod process;
 
 use nalgebra::Vector3;
 use protocol::{
@@ -71,30 +73,30 @@ pub struct ControlOutput {
 }
 
 /// The neighbours j of robot i, N_i = { j != i : r_ij <= R }, with r_ij and x_i - x_j, in index order.
-pub fn neighbours<'a>(
+pub fn neighbours<'a, T: AsRef<RobotState>>(
     i: usize,
-    states: &'a [RobotState],
+    states: &'a [T],
     coupling: &'a Coupling,
 ) -> impl Iterator<Item = (usize, f64, Vector3<f64>)> + 'a {
-    let xi = Vector3::from(states[i].x);
+    let xi = Vector3::from(states[i].as_ref().x);
     states.iter().enumerate().filter_map(move |(j, sj)| {
         if j == i {
             return None;
         }
-        let d = xi - Vector3::from(sj.x);
+        let d = xi - Vector3::from(sj.as_ref().x);
         let r = d.norm();
         coupling.in_range(r).then_some((j, r, d))
     })
 }
 
 /// Robot i's control input at one tick, from the snapshot and the scales in effect (issue 2, u_i).
-pub fn control_input(
+pub fn control_input<T: AsRef<RobotState>>(
     i: usize,
-    states: &[RobotState],
+    states: &[T],
     scales: &Scales,
     p: &ControlParams,
 ) -> ControlOutput {
-    let vi = Vector3::from(states[i].v);
+    let vi = Vector3::from(states[i].as_ref().v);
     let mut coupling = Vector3::zeros();
     let mut damping = Vector3::zeros();
     let mut s = Vector3::zeros();
@@ -103,7 +105,7 @@ pub fn control_input(
     for (j, r, dx) in neighbours(i, states, &p.coupling) {
         let kappa = p.coupling.kappa(r);
         let e = scales.edge(i, j, p.alpha_0);
-        let dv = vi - Vector3::from(states[j].v);
+        let dv = vi - Vector3::from(states[j].as_ref().v);
         s += kappa * dx;
         coupling -= e.alpha * kappa * dx;
         d += p.beta * dv;
@@ -209,10 +211,10 @@ impl Agent {
     }
 
     /// Computes u_i for tick `tick` from the snapshot and the scales in effect, and decides the broadcast.
-    pub fn step(
+    pub fn step<T: AsRef<RobotState>>(
         &mut self,
         tick: u64,
-        states: &[RobotState],
+        states: &[T],
         sensed: &Sensed,
         scales: &Scales,
     ) -> AgentStep {

@@ -1,0 +1,295 @@
+//! One robot as its own OS process: it reads the world's snapshot from shared memory, computes
+//! its input with [`Agent::step`], and publishes it with its α broadcast. It sleeps in a WaitSet
+//! until the world notifies, so a waiting agent uses no CPU.
+
+use crate::Agent;
+use iceoryx2::prelude::*;
+use iceoryx2::waitset::WaitSetRunResult;
+use protocol::shm::{self, IpcError, RunId, Services, SnapshotHeader, Uplink};
+use protocol::{Mode, ScaleBroadcast, Scales, ScenarioArgs, ScenarioError};
+use std::collections::BTreeMap;
+use std::time::{Duration, Instant};
+
+/// `agent`: run robot I of a run.
+#[derive(Debug, Clone, clap::Args)]
+pub struct AgentArgs {
+    /// The run's namespace (letters, digits, '-'); the world of the run uses the same.
+    #[arg(long)]
+    pub run_id: String,
+    /// This robot's index i, 0 <= i < N.
+    #[arg(long)]
+    pub robot: usize,
+    /// How the coupling scale is chosen.
+    #[arg(long, value_enum, default_value = "tunable")]
+    pub mode: Mode,
+    #[command(flatten)]
+    pub scenario: ScenarioArgs,
+    /// Give up when the world has been silent this long, seconds.
+    #[arg(long, default_value_t = 60.0)]
+    pub world_timeout: f64,
+}
+
+/// Why an agent stopped before the run's end.
+#[derive(Debug, thiserror::Error)]
+pub enum AgentError {
+    #[error("invalid scenario: {0}")]
+    Scenario(#[from] ScenarioError),
+    #[error(transparent)]
+    Ipc(#[from] IpcError),
+    #[error("robot {robot} does not exist in a run of {robots} robots")]
+    NoSuchRobot { robot: usize, robots: usize },
+    #[error("the world speaks protocol version {world}, this agent {ours}")]
+    Version { world: u32, ours: u32 },
+    #[error("the world runs another scenario (hash {world:016x}, this agent {ours:016x})")]
+    ScenarioMismatch { world: u64, ours: u64 },
+    #[error("the world's snapshot has {world} robots, this agent's scenario {ours}")]
+    RobotCount { world: u32, ours: usize },
+    #[error("expected the snapshot of tick {expected}, got tick {got}")]
+    TickSkipped { expected: u64, got: u64 },
+    #[error(
+        "tick {tick}: the snapshot announces {expected} α broadcast(s) in effect, the relay holds {got}"
+    )]
+    MissingRelay {
+        tick: u64,
+        expected: u32,
+        got: usize,
+    },
+    #[error("the world has been silent for {0:.1} s")]
+    WorldSilent(f64),
+    #[error("invalid --world-timeout {0}: must be a positive number of seconds")]
+    Timeout(f64),
+}
+
+/// How an agent ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum AgentExit {
+    /// The world announced the end of the run.
+    Finished { ticks: u64 },
+    /// SIGINT or SIGTERM.
+    Stopped,
+}
+
+fn port<E: std::fmt::Debug>(what: &str) -> impl FnOnce(E) -> AgentError + '_ {
+    move |e| AgentError::Ipc(shm::port_error(what)(e))
+}
+
+/// Runs one agent until the world ends the run.
+pub fn run(args: &AgentArgs) -> Result<AgentExit, AgentError> {
+    let scenario = args.scenario.build()?;
+    let n = scenario.robots;
+    let i = args.robot;
+    if i >= n {
+        return Err(AgentError::NoSuchRobot {
+            robot: i,
+            robots: n,
+        });
+    }
+    if !(args.world_timeout.is_finite() && args.world_timeout > 0.0) {
+        return Err(AgentError::Timeout(args.world_timeout));
+    }
+    let hash = scenario.hash();
+    let run = RunId::new(&args.run_id)?;
+    let node = run.node(&format!("agent-{i}"), false)?;
+    let services = Services::open(&node, &run, n)?;
+    let state = services
+        .state
+        .subscriber_builder()
+        .create()
+        .map_err(port("state subscriber"))?;
+    let alpha = services
+        .alpha
+        .subscriber_builder()
+        .create()
+        .map_err(port("alpha subscriber"))?;
+    let listener = services
+        .state_event
+        .listener_builder()
+        .create()
+        .map_err(port("state listener"))?;
+    let input = services
+        .input
+        .publisher_builder()
+        .create()
+        .map_err(port("input publisher"))?;
+    let notifier = services
+        .input_event
+        .notifier_builder()
+        .create()
+        .map_err(port("input notifier"))?;
+    // The world may not be listening yet: the hello is repeated until its first snapshot comes.
+    let hello = || -> Result<(), AgentError> {
+        input
+            .send_copy(Uplink::hello(i as u32, hash))
+            .map_err(port("sending hello"))?;
+        notifier.notify().map_err(port("notifying the world"))?;
+        Ok(())
+    };
+    hello()?;
+    tracing::debug!(robot = i, run = %run, "agent announced");
+
+    let waitset = WaitSetBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
+        .create::<ipc::Service>()
+        .map_err(port("waitset"))?;
+    let guard = waitset
+        .attach_notification(&listener)
+        .map_err(port("attaching listener"))?;
+
+    let mut handle = Handler {
+        agent: Agent::new(i, &scenario, args.mode),
+        robots: n,
+        hash,
+        expected: 0,
+        relay: BTreeMap::new(),
+        state: &state,
+        alpha: &alpha,
+        input: &input,
+        notifier: &notifier,
+    };
+    let mut last_heard = Instant::now();
+    let silence = Duration::from_secs_f64(args.world_timeout);
+
+    loop {
+        let mut woke = false;
+        let started = handle.started();
+        let result = waitset
+            .wait_and_process_once_with_timeout(
+                |id| {
+                    if id.has_event_from(&guard) {
+                        woke = true;
+                        let _ = listener.try_wait(|_| {});
+                    }
+                    CallbackProgression::Continue
+                },
+                if !started {
+                    Duration::from_millis(100)
+                } else {
+                    Duration::from_millis(500)
+                },
+            )
+            .map_err(port("waiting for the world"))?;
+        if matches!(
+            result,
+            WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
+        ) {
+            return Ok(AgentExit::Stopped);
+        }
+        let before = handle.expected;
+        if let Some(ticks) = handle.handle()? {
+            return Ok(AgentExit::Finished { ticks });
+        }
+        if woke || handle.expected != before {
+            last_heard = Instant::now();
+        }
+        if !handle.started() {
+            hello()?;
+        }
+        if last_heard.elapsed() > silence {
+            return Err(AgentError::WorldSilent(last_heard.elapsed().as_secs_f64()));
+        }
+    }
+}
+
+type Sub<P, H> = iceoryx2::port::subscriber::Subscriber<ipc::Service, P, H>;
+
+/// One agent's state across ticks, with the ports it reads and writes.
+struct Handler<'a> {
+    agent: Agent,
+    robots: usize,
+    hash: u64,
+    /// The tick whose snapshot comes next.
+    expected: u64,
+    /// α relays by the tick they take effect.
+    relay: BTreeMap<u64, Vec<ScaleBroadcast>>,
+    state: &'a Sub<[shm::SnapshotEntry], SnapshotHeader>,
+    alpha: &'a Sub<[ScaleBroadcast], shm::AlphaHeader>,
+    input: &'a iceoryx2::port::publisher::Publisher<ipc::Service, Uplink, ()>,
+    notifier: &'a iceoryx2::port::notifier::Notifier<ipc::Service>,
+}
+
+impl Handler<'_> {
+    /// Whether the world has sent its first snapshot.
+    fn started(&self) -> bool {
+        self.expected > 0
+    }
+
+    /// Keeps every α relay that takes effect at a tick still to come.
+    fn receive_relays(&mut self) -> Result<(), AgentError> {
+        while let Some(batch) = self.alpha.receive().map_err(port("receiving α relay"))? {
+            let h = *batch.user_header();
+            if h.effective_tick >= self.expected {
+                self.relay
+                    .insert(h.effective_tick, batch.payload().to_vec());
+            }
+        }
+        Ok(())
+    }
+
+    /// Handles every relay and snapshot visible now; Some(ticks) once the world ends the run.
+    fn handle(&mut self) -> Result<Option<u64>, AgentError> {
+        self.receive_relays()?;
+        while let Some(sample) = self.state.receive().map_err(port("receiving snapshot"))? {
+            let h: SnapshotHeader = *sample.user_header();
+            if h.protocol_version != shm::PROTOCOL_VERSION {
+                return Err(AgentError::Version {
+                    world: h.protocol_version,
+                    ours: shm::PROTOCOL_VERSION,
+                });
+            }
+            if h.scenario_hash != self.hash {
+                return Err(AgentError::ScenarioMismatch {
+                    world: h.scenario_hash,
+                    ours: self.hash,
+                });
+            }
+            if h.robots as usize != self.robots || sample.payload().len() != self.robots {
+                return Err(AgentError::RobotCount {
+                    world: h.robots,
+                    ours: self.robots,
+                });
+            }
+            if h.done() {
+                return Ok(Some(h.tick));
+            }
+            if h.tick < self.expected {
+                continue;
+            }
+            if h.tick > self.expected {
+                return Err(AgentError::TickSkipped {
+                    expected: self.expected,
+                    got: h.tick,
+                });
+            }
+            let scales = if h.broadcasts == 0 {
+                Scales::none(self.robots)
+            } else {
+                if !self.relay.contains_key(&h.tick) {
+                    // The world sends the relay before the snapshot: it is visible now.
+                    self.receive_relays()?;
+                }
+                let batch = self.relay.get(&h.tick).map_or(&[][..], Vec::as_slice);
+                if batch.len() != h.broadcasts as usize {
+                    return Err(AgentError::MissingRelay {
+                        tick: h.tick,
+                        expected: h.broadcasts,
+                        got: batch.len(),
+                    });
+                }
+                Scales::from_broadcasts(self.robots, h.tick, batch)
+            };
+            let entries = sample.payload();
+            let step = self
+                .agent
+                .step(h.tick, entries, &entries[self.agent.id].sensed, &scales);
+            self.input
+                .send_copy(Uplink::input(step.input, step.broadcast, self.hash))
+                .map_err(port("sending input"))?;
+            self.notifier
+                .notify()
+                .map_err(port("notifying the world"))?;
+            self.expected = h.tick + 1;
+            self.relay.retain(|&t, _| t > h.tick);
+        }
+        Ok(None)
+    }
+}
