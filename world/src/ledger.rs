@@ -4,10 +4,10 @@
 use crate::Edge;
 use nalgebra::Vector3;
 use protocol::{Coupling, RobotState, Scales, Scenario, Sensed};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// The ledger's figures for summary.json.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct EnergySummary {
     pub h0: f64,
     pub h_final: f64,

@@ -3,6 +3,7 @@
 //! a tick and the broadcasts made at it, and advances one step.
 
 mod ledger;
+pub mod process;
 mod record;
 
 pub use ledger::{EnergySummary, Ledger};
@@ -14,7 +15,7 @@ use protocol::{
     ScenarioError, Sensed,
 };
 use rand::{Rng, SeedableRng};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::time::Instant;
 
 /// Why the world cannot go on.
@@ -188,7 +189,7 @@ pub fn edges(states: &[RobotState], coupling: &Coupling) -> (Vec<Edge>, (f64, us
 }
 
 /// Cost statistics over every contact sample f_i(k).
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CostSummary {
     pub median: Option<f64>,
     pub mean: Option<f64>,
@@ -218,14 +219,14 @@ impl CostSummary {
 }
 
 /// Range of the edge scales α_ij in effect over the run.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct AlphaRange {
     pub min: f64,
     pub max: f64,
 }
 
 /// One mode's results, as written to summary.json.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ModeSummary {
     pub trajectory_hash: String,
     pub ticks: u64,
@@ -244,7 +245,7 @@ pub struct ModeSummary {
 }
 
 /// A finished run of one mode: its summary and the per-tick series comparisons need.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ModeOutcome {
     pub mode: Mode,
     pub summary: ModeSummary,
@@ -252,6 +253,23 @@ pub struct ModeOutcome {
     pub barycenter: Vec<[f64; 3]>,
     /// Robots in contact at tick k, for k = 0..ticks.
     pub contacts: Vec<u32>,
+}
+
+impl ModeOutcome {
+    /// Writes the outcome with the exact bits of every figure (bincode).
+    pub fn write(&self, path: &std::path::Path) -> std::io::Result<()> {
+        let bytes = bincode::serde::encode_to_vec(self, bincode::config::standard())
+            .map_err(std::io::Error::other)?;
+        std::fs::write(path, bytes)
+    }
+
+    /// Reads an outcome written by [`ModeOutcome::write`].
+    pub fn read(path: &std::path::Path) -> std::io::Result<Self> {
+        let bytes = std::fs::read(path)?;
+        bincode::serde::decode_from_slice(&bytes, bincode::config::standard())
+            .map(|(o, _)| o)
+            .map_err(std::io::Error::other)
+    }
 }
 
 /// The simulated world of one mode's run.
