@@ -2,6 +2,7 @@
 
 pub mod command;
 pub mod inprocess;
+pub mod multiprocess;
 pub mod report;
 
 pub use report::{RunSummary, Transport};

@@ -10,6 +10,8 @@ use world::{ModeOutcome, ModeSummary};
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Transport {
+    /// One world process and one process per robot, over iceoryx2 shared memory.
+    Iceoryx2,
     /// World and agents in one process.
     InProcess,
 }
@@ -17,6 +19,7 @@ pub enum Transport {
 impl Transport {
     pub fn as_str(self) -> &'static str {
         match self {
+            Transport::Iceoryx2 => "iceoryx2",
             Transport::InProcess => "in-process",
         }
     }
@@ -125,7 +128,7 @@ impl RunSummary {
         );
         let _ = write!(out, "{:<28}", "");
         for (m, _) in &modes {
-            let _ = write!(out, "{:>16}", m.as_str());
+            let _ = write!(out, "{:>18}", m.as_str());
         }
         out.push('\n');
         let opt = |v: Option<f64>| v.map_or("-".to_string(), |x| format!("{x:.4e}"));
@@ -192,7 +195,7 @@ impl RunSummary {
         for (name, cell) in rows {
             let _ = write!(out, "{name:<28}");
             for (_, m) in &modes {
-                let _ = write!(out, "{:>16}", cell(m));
+                let _ = write!(out, "{:>18}", cell(m));
             }
             out.push('\n');
         }

@@ -1,8 +1,12 @@
 //! The command line: one module per verb, each an [`Executable`].
 
+mod agent;
 mod run;
+mod world;
 
+pub use agent::Agent;
 pub use run::Run;
+pub use world::World;
 
 use clap::{Parser, Subcommand};
 
@@ -15,20 +19,42 @@ pub trait Executable {
 #[derive(Debug, Parser)]
 #[command(name = "launch", version, about)]
 pub struct Cli {
+    /// What to do; `run` with its defaults (the paper's experiment) when absent.
     #[command(subcommand)]
-    pub command: Command,
+    pub command: Option<Command>,
+}
+
+impl Cli {
+    /// The verb to execute.
+    pub fn command(self) -> Command {
+        self.command.unwrap_or_else(|| {
+            Command::Run(
+                <Run as clap::FromArgMatches>::from_arg_matches(
+                    &<Run as clap::Args>::augment_args(clap::Command::new("run"))
+                        .get_matches_from(["run"]),
+                )
+                .expect("run's defaults parse"),
+            )
+        })
+    }
 }
 
 #[derive(Debug, Subcommand)]
 pub enum Command {
     /// Run a scenario (the paper's 64-robot experiment by default) and write its results.
     Run(Run),
+    /// Act as the world process of a run (what `launch run` starts; also by hand).
+    World(World),
+    /// Act as one robot's agent process of a run (what `launch run` starts; also by hand).
+    Agent(Agent),
 }
 
 impl Executable for Command {
     fn execute(self) -> anyhow::Result<()> {
         match self {
             Command::Run(c) => c.execute(),
+            Command::World(c) => c.execute(),
+            Command::Agent(c) => c.execute(),
         }
     }
 }

@@ -2,10 +2,12 @@
 
 use super::Executable;
 use crate::inprocess;
+use crate::multiprocess::{self, ProcessOptions};
 use crate::report::{RunSummary, Transport};
 use anyhow::Context;
 use clap::{Args, ValueEnum};
-use protocol::{Mode, Potential, Scenario, ScenarioBuilder};
+use protocol::shm::RunId;
+use protocol::{Mode, Scenario, ScenarioArgs};
 use std::path::PathBuf;
 
 /// Which modes to run.
@@ -26,89 +28,37 @@ impl ModeChoice {
     }
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum PotentialChoice {
-    Leonard,
-    Smooth,
-}
-
 #[derive(Debug, Clone, Args)]
 pub struct Run {
     /// How the world and the agents talk.
-    #[arg(long, value_enum, default_value = "in-process")]
+    #[arg(long, value_enum, default_value = "iceoryx2")]
     pub transport: Transport,
     /// Which modes to run.
     #[arg(long, value_enum, default_value = "both")]
     pub mode: ModeChoice,
-    /// Embedded preset the scenario starts from.
-    #[arg(long, default_value = protocol::DEFAULT_PRESET)]
-    pub preset: String,
-    /// TOML file with scenario fields, merged over the preset.
-    #[arg(long)]
-    pub scenario: Option<PathBuf>,
-    /// Override one scenario field (repeatable), e.g. --set k_o=50.
-    #[arg(long = "set", value_name = "KEY=VALUE")]
-    pub sets: Vec<String>,
-    /// Number of robots N.
-    #[arg(short = 'n', long)]
-    pub robots: Option<usize>,
-    /// Seed of the initial-position jitter.
-    #[arg(long)]
-    pub seed: Option<u64>,
-    /// Simulated time, seconds.
-    #[arg(long, allow_negative_numbers = true)]
-    pub duration: Option<f64>,
-    /// Integration step, seconds.
-    #[arg(long, allow_negative_numbers = true)]
-    pub dt: Option<f64>,
-    /// Coupling potential.
-    #[arg(long, value_enum)]
-    pub potential: Option<PotentialChoice>,
+    #[command(flatten)]
+    pub scenario: ScenarioArgs,
     /// Write trajectory and energy rows every K ticks.
     #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u64).range(1..))]
     pub record_every: u64,
     /// Output directory (default runs/<preset>-<UTC timestamp>).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Namespace of the run's shared memory (iceoryx2); generated when absent.
+    #[arg(long)]
+    pub run_id: Option<String>,
+    /// iceoryx2: seconds the world holds before tick 0 once every agent has connected.
+    #[arg(long, default_value_t = 0.0)]
+    pub hold_start: f64,
+    /// iceoryx2: seconds the world waits for every agent to connect.
+    #[arg(long, default_value_t = 30.0)]
+    pub startup_timeout: f64,
 }
 
 impl Run {
-    /// The scenario these options describe: preset, then file, then --set, then dedicated options.
-    pub fn scenario(&self) -> anyhow::Result<Scenario> {
-        let mut b = ScenarioBuilder::from_preset(&self.preset)?;
-        if let Some(path) = &self.scenario {
-            let text = std::fs::read_to_string(path)
-                .with_context(|| format!("reading scenario file {}", path.display()))?;
-            b = b.merge_toml(&text, &path.display().to_string())?;
-        }
-        for s in &self.sets {
-            b = b.set(s)?;
-        }
-        let int = |v: u64| toml::Value::Integer(v as i64);
-        if let Some(n) = self.robots {
-            b = b.set_value("robots", int(n as u64), " (in --robots)")?;
-        }
-        if let Some(seed) = self.seed {
-            b = b.set_value("seed", int(seed), " (in --seed)")?;
-        }
-        if let Some(d) = self.duration {
-            b = b.set_value("duration", toml::Value::Float(d), " (in --duration)")?;
-        }
-        if let Some(dt) = self.dt {
-            b = b.set_value("dt", toml::Value::Float(dt), " (in --dt)")?;
-        }
-        if let Some(p) = self.potential {
-            let p = match p {
-                PotentialChoice::Leonard => Potential::Leonard,
-                PotentialChoice::Smooth => Potential::Smooth,
-            };
-            let name = serde_json::to_value(p)?
-                .as_str()
-                .unwrap_or_default()
-                .to_string();
-            b = b.set_value("potential", toml::Value::String(name), " (in --potential)")?;
-        }
-        let mut s = b.build()?;
+    /// The resolved scenario: obstacle position and lattice spacing filled in.
+    pub fn resolved_scenario(&self) -> anyhow::Result<Scenario> {
+        let mut s = self.scenario.build()?;
         let (_, obstacle) = world::initial_conditions(&s)?;
         s.obstacle = Some(obstacle);
         s.spacing = Some(s.lattice_spacing());
@@ -137,7 +87,11 @@ impl Run {
 
 impl Executable for Run {
     fn execute(self) -> anyhow::Result<()> {
-        let scenario = self.scenario()?;
+        let scenario = self.resolved_scenario()?;
+        let run_id = match &self.run_id {
+            Some(id) => RunId::new(id)?,
+            None => RunId::generate(),
+        };
         let out = self.out_dir(&scenario)?;
         std::fs::create_dir_all(&out)
             .with_context(|| format!("creating output directory {}", out.display()))?;
@@ -153,6 +107,17 @@ impl Executable for Run {
         let outcomes = match self.transport {
             Transport::InProcess => {
                 inprocess::run_modes(&scenario, &modes, Some(&out), self.record_every)?
+            }
+            Transport::Iceoryx2 => {
+                multiprocess::install_signal_forwarding();
+                let opts = ProcessOptions {
+                    exe: std::env::current_exe().context("locating the launch executable")?,
+                    run_id,
+                    record_every: self.record_every,
+                    hold_start: self.hold_start,
+                    startup_timeout: self.startup_timeout,
+                };
+                multiprocess::run_modes(&scenario, &modes, &out, &opts)?
             }
         };
         let summary = RunSummary::new(scenario, self.transport, &outcomes);

@@ -1,0 +1,266 @@
+//! The iceoryx2 transport: one `world` process and N `agent` processes per mode, over shared memory.
+//! `launch` runs itself as those processes (`launch world`, `launch agent`), so what it spawns is
+//! always the build that runs.
+
+use protocol::shm::{IpcError, RunId};
+use protocol::{Mode, Scenario};
+use std::fs::File;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::time::{Duration, Instant};
+use world::ModeOutcome;
+
+/// Why a multi-process run failed.
+#[derive(Debug, thiserror::Error)]
+pub enum LaunchError {
+    #[error(transparent)]
+    Ipc(#[from] IpcError),
+    #[error("{what}: {source}")]
+    Io {
+        what: String,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{what} failed ({status}){}", tail.as_ref().map(|t| format!(": {t}")).unwrap_or_default())]
+    Process {
+        what: String,
+        status: ExitStatus,
+        tail: Option<String>,
+    },
+    #[error("{what} did not exit within {secs} s after the run ended")]
+    Hung { what: String, secs: u64 },
+    #[error("interrupted")]
+    Interrupted,
+}
+
+fn io(what: impl Into<String>) -> impl FnOnce(std::io::Error) -> LaunchError {
+    move |source| LaunchError::Io {
+        what: what.into(),
+        source,
+    }
+}
+
+/// How the processes of a run are started.
+#[derive(Debug, Clone)]
+pub struct ProcessOptions {
+    /// The program that acts as world and agent (`<exe> world`, `<exe> agent`).
+    pub exe: PathBuf,
+    /// The run's namespace; each mode runs under `<run-id>-<mode>`.
+    pub run_id: RunId,
+    pub record_every: u64,
+    /// Seconds the world holds before tick 0 once every agent has connected.
+    pub hold_start: f64,
+    /// Seconds the world waits for every agent to connect.
+    pub startup_timeout: f64,
+}
+
+static CHILDREN: Mutex<Vec<u32>> = Mutex::new(Vec::new());
+static INTERRUPTED: AtomicBool = AtomicBool::new(false);
+static SIGNALS: AtomicUsize = AtomicUsize::new(0);
+
+/// Forwards SIGINT/SIGTERM to every process this launcher started (a second one kills them).
+pub fn install_signal_forwarding() {
+    let _ = ctrlc::set_handler(|| {
+        INTERRUPTED.store(true, Ordering::SeqCst);
+        let sig = if SIGNALS.fetch_add(1, Ordering::SeqCst) == 0 {
+            nix::sys::signal::Signal::SIGTERM
+        } else {
+            nix::sys::signal::Signal::SIGKILL
+        };
+        if let Ok(children) = CHILDREN.lock() {
+            for &pid in children.iter() {
+                let _ = nix::sys::signal::kill(nix::unistd::Pid::from_raw(pid as i32), sig);
+            }
+        }
+    });
+}
+
+fn register(child: &Child) {
+    if let Ok(mut c) = CHILDREN.lock() {
+        c.push(child.id());
+    }
+}
+
+fn unregister(pids: &[u32]) {
+    if let Ok(mut c) = CHILDREN.lock() {
+        c.retain(|p| !pids.contains(p));
+    }
+}
+
+/// The processes of one mode; dropping it kills what still runs and removes the run's shared memory.
+struct ModeProcesses {
+    run: RunId,
+    world: Child,
+    agents: Vec<Child>,
+}
+
+impl ModeProcesses {
+    fn pids(&self) -> Vec<u32> {
+        std::iter::once(&self.world)
+            .chain(&self.agents)
+            .map(Child::id)
+            .collect()
+    }
+}
+
+impl Drop for ModeProcesses {
+    fn drop(&mut self) {
+        for c in std::iter::once(&mut self.world).chain(&mut self.agents) {
+            if matches!(c.try_wait(), Ok(None)) {
+                let _ = c.kill();
+            }
+            let _ = c.wait();
+        }
+        unregister(&self.pids());
+        let removed = self.run.remove_leftovers();
+        tracing::debug!(run = %self.run, removed, "removed the run's shared memory");
+    }
+}
+
+fn tail(path: &Path) -> Option<String> {
+    let text = std::fs::read_to_string(path).ok()?;
+    let lines: Vec<&str> = text.lines().filter(|l| !l.trim().is_empty()).collect();
+    let last = lines.iter().rev().find(|l| l.contains("error"))?;
+    Some(format!("{last} (see {})", path.display()))
+}
+
+/// Waits for a child until `deadline`, sleeping between checks.
+fn wait_until(child: &mut Child, deadline: Instant) -> std::io::Result<Option<ExitStatus>> {
+    let mut nap = Duration::from_millis(1);
+    loop {
+        if let Some(s) = child.try_wait()? {
+            return Ok(Some(s));
+        }
+        if Instant::now() >= deadline {
+            return Ok(None);
+        }
+        std::thread::sleep(nap);
+        nap = (nap * 2).min(Duration::from_millis(50));
+    }
+}
+
+/// Runs one mode as 1 + N processes; returns the world's outcome.
+pub fn run_mode(
+    scenario_file: &Path,
+    robots: usize,
+    mode: Mode,
+    out: &Path,
+    opts: &ProcessOptions,
+) -> Result<ModeOutcome, LaunchError> {
+    let run = opts.run_id.child(mode.as_str())?;
+    run.remove_leftovers();
+    let dir = out.join(mode.as_str());
+    std::fs::create_dir_all(&dir).map_err(io(format!("creating {}", dir.display())))?;
+    let world_log = dir.join("world.log");
+    let agents_log = dir.join("agents.log");
+    let log = |p: &Path| File::create(p).map_err(io(format!("creating {}", p.display())));
+    let agents_file = log(&agents_log)?;
+    let scenario = scenario_file.as_os_str();
+    let run_id = run.as_str();
+    let mode_name = mode.as_str();
+
+    let mut world_cmd = Command::new(&opts.exe);
+    world_cmd
+        .arg("world")
+        .args(["--run-id", run_id, "--mode", mode_name])
+        .arg("--scenario")
+        .arg(scenario)
+        .arg("--out")
+        .arg(&dir)
+        .args(["--record-every", &opts.record_every.to_string()])
+        .args(["--hold-start", &opts.hold_start.to_string()])
+        .args(["--startup-timeout", &opts.startup_timeout.to_string()])
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(log(&world_log)?);
+    let world = world_cmd
+        .spawn()
+        .map_err(io(format!("starting {}", opts.exe.display())))?;
+    register(&world);
+    let mut procs = ModeProcesses {
+        run: run.clone(),
+        world,
+        agents: Vec::with_capacity(robots),
+    };
+    for i in 0..robots {
+        let child = Command::new(&opts.exe)
+            .arg("agent")
+            .args(["--run-id", run_id, "--mode", mode_name])
+            .args(["--robot", &i.to_string()])
+            .arg("--scenario")
+            .arg(scenario)
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(agents_file.try_clone().map_err(io("sharing agents.log"))?)
+            .spawn()
+            .map_err(io(format!("starting agent {i}")))?;
+        register(&child);
+        procs.agents.push(child);
+    }
+    tracing::info!(run = %run, robots, "started world and agents");
+
+    let status = procs.world.wait().map_err(io("waiting for the world"))?;
+    if INTERRUPTED.load(Ordering::SeqCst) {
+        return Err(LaunchError::Interrupted);
+    }
+    if !status.success() {
+        return Err(LaunchError::Process {
+            what: format!("the world of {mode_name}"),
+            status,
+            tail: tail(&world_log),
+        });
+    }
+    let grace = Duration::from_secs(10);
+    let deadline = Instant::now() + grace;
+    for (i, a) in procs.agents.iter_mut().enumerate() {
+        match wait_until(a, deadline).map_err(io(format!("waiting for agent {i}")))? {
+            Some(s) if s.success() => {}
+            Some(s) => {
+                return Err(LaunchError::Process {
+                    what: format!("agent {i} of {mode_name}"),
+                    status: s,
+                    tail: tail(&agents_log),
+                });
+            }
+            None => {
+                return Err(LaunchError::Hung {
+                    what: format!("agent {i} of {mode_name}"),
+                    secs: grace.as_secs(),
+                });
+            }
+        }
+    }
+    drop(procs);
+    let path = dir.join("outcome.bin");
+    ModeOutcome::read(&path).map_err(io(format!("reading {}", path.display())))
+}
+
+/// Runs several modes, each as its own set of processes, at the same time.
+pub fn run_modes(
+    scenario: &Scenario,
+    modes: &[Mode],
+    out: &Path,
+    opts: &ProcessOptions,
+) -> Result<Vec<ModeOutcome>, LaunchError> {
+    let file = out.join("scenario.toml");
+    let text = toml::to_string(scenario).map_err(|e| LaunchError::Io {
+        what: "writing scenario.toml".into(),
+        source: std::io::Error::other(e),
+    })?;
+    std::fs::write(&file, text).map_err(io(format!("writing {}", file.display())))?;
+    std::thread::scope(|scope| {
+        let handles: Vec<_> = modes
+            .iter()
+            .map(|&m| {
+                let file = &file;
+                scope.spawn(move || run_mode(file, scenario.robots, m, out, opts))
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| h.join().expect("a mode's thread panicked"))
+            .collect()
+    })
+}
