@@ -45,3 +45,53 @@ pub fn run_observed(
     }
     world.finish().expect("run finishes")
 }
+
+/// A run id unique to this test process and name.
+pub fn run_id(name: &str) -> String {
+    format!("t{}-{name}", std::process::id())
+}
+
+/// Processes whose command line contains every one of `needles`, with their pids.
+pub fn processes_with(needles: &[&str]) -> Vec<u32> {
+    let Ok(dir) = std::fs::read_dir("/proc") else {
+        return Vec::new();
+    };
+    dir.flatten()
+        .filter_map(|e| e.file_name().to_str()?.parse::<u32>().ok())
+        .filter(|pid| {
+            std::fs::read(format!("/proc/{pid}/cmdline")).is_ok_and(|raw| {
+                let cmd = String::from_utf8_lossy(&raw).replace('\0', " ");
+                needles.iter().all(|n| cmd.contains(n))
+            })
+        })
+        .collect()
+}
+
+/// User + system CPU time of a process so far, seconds (0 once it is gone).
+pub fn cpu_seconds(pid: u32) -> f64 {
+    let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else {
+        return 0.0;
+    };
+    // Fields after the parenthesised command name: state is field 3, utime 14, stime 15.
+    let Some(rest) = stat.rsplit_once(')').map(|(_, r)| r) else {
+        return 0.0;
+    };
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks: f64 = f.get(11).and_then(|v| v.parse().ok()).unwrap_or(0.0)
+        + f.get(12).and_then(|v| v.parse().ok()).unwrap_or(0.0);
+    let hz = nix::unistd::sysconf(nix::unistd::SysconfVar::CLK_TCK)
+        .ok()
+        .flatten()
+        .unwrap_or(100) as f64;
+    ticks / hz
+}
+
+/// The figures of a mode's summary that must not depend on the transport (all but timings).
+pub fn physics(mode: &serde_json::Value) -> serde_json::Value {
+    let mut m = mode.clone();
+    if let Some(o) = m.as_object_mut() {
+        o.remove("wall_s");
+        o.remove("ticks_per_s");
+    }
+    m
+}

@@ -1,0 +1,249 @@
+//! The decentralized runtime: one world and N agent processes over iceoryx2, bit-identical to
+//! the in-process run, isolated per run, idle when waiting, and leaving no shared memory behind.
+
+use protocol::shm::RunId;
+use serde_json::Value;
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// A short scenario in which the group meets the obstacle within a few seconds.
+const SHORT: &[&str] = &["--duration", "10", "--set", "obstacle_offset=16"];
+
+fn launch(out: &Path, run_id: Option<&str>, args: &[&str]) -> Command {
+    let mut c = Command::new(tests::bin("launch"));
+    c.arg("run").arg("--out").arg(out).args(args);
+    if let Some(id) = run_id {
+        c.args(["--run-id", id]);
+    }
+    c.stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped());
+    c
+}
+
+fn summary(out: &Path) -> Value {
+    let text = std::fs::read_to_string(out.join("summary.json")).expect("summary.json");
+    serde_json::from_str(&text).expect("JSON")
+}
+
+fn run_ok(out: &Path, run_id: Option<&str>, args: &[&str]) -> Value {
+    let o = launch(out, run_id, args).output().expect("launch runs");
+    assert!(
+        o.status.success(),
+        "launch {args:?} failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    summary(out)
+}
+
+fn assert_no_leftovers(run_id: &str) {
+    for mode in ["nominal", "tunable"] {
+        let run = RunId::new(run_id).unwrap().child(mode).unwrap();
+        assert!(
+            run.leftovers().is_empty(),
+            "{run} left {:?}",
+            run.leftovers()
+        );
+    }
+}
+
+/// Multi-process and in-process give the same figures, bit for bit, in both modes.
+fn same_as_in_process(robots: usize) {
+    let dir = tempfile::tempdir().unwrap();
+    let id = tests::run_id(&format!("same{robots}"));
+    let n = robots.to_string();
+    let mut args = vec!["-n", n.as_str()];
+    args.extend_from_slice(SHORT);
+    let multi = run_ok(
+        &dir.path().join("multi"),
+        Some(&id),
+        &[&args[..], &["--transport", "iceoryx2"]].concat(),
+    );
+    let single = run_ok(
+        &dir.path().join("single"),
+        None,
+        &[&args[..], &["--transport", "in-process"]].concat(),
+    );
+    assert_eq!(multi["transport"], "iceoryx2");
+    assert_eq!(single["transport"], "in-process");
+    for mode in ["nominal", "tunable"] {
+        assert_eq!(
+            tests::physics(&multi["modes"][mode]),
+            tests::physics(&single["modes"][mode]),
+            "N = {robots}, {mode}"
+        );
+    }
+    assert!(
+        multi["modes"]["tunable"]["cost"]["samples"]
+            .as_u64()
+            .unwrap()
+            > 0,
+        "N = {robots}: no contact"
+    );
+    assert!(
+        multi["modes"]["tunable"]["energy"]["injected"]
+            .as_f64()
+            .unwrap()
+            != 0.0,
+        "N = {robots}: no tuning"
+    );
+    assert_eq!(multi["comparison"], single["comparison"]);
+    for f in ["trajectory.csv", "contacts.csv", "energy.csv"] {
+        let a = std::fs::read(dir.path().join("multi/tunable").join(f)).unwrap();
+        let b = std::fs::read(dir.path().join("single/tunable").join(f)).unwrap();
+        assert!(a == b, "{f} differs between transports");
+    }
+    assert_no_leftovers(&id);
+}
+
+#[test]
+fn two_robots_match_the_in_process_run() {
+    same_as_in_process(2);
+}
+
+#[test]
+fn eight_robots_match_the_in_process_run() {
+    same_as_in_process(8);
+}
+
+#[test]
+fn sixty_four_robots_match_the_in_process_run() {
+    same_as_in_process(64);
+}
+
+#[test]
+fn agents_are_separate_processes_and_a_waiting_run_is_idle() {
+    let dir = tempfile::tempdir().unwrap();
+    let id = tests::run_id("idle");
+    let robots = 8;
+    let mut child = launch(
+        dir.path(),
+        Some(&id),
+        &[
+            "-n",
+            "8",
+            "--mode",
+            "tunable",
+            "--hold-start",
+            "4",
+            "--duration",
+            "5",
+        ],
+    )
+    .spawn()
+    .unwrap();
+    let tag = format!("{id}-tunable");
+    let started = Instant::now();
+    let mut agents = Vec::new();
+    while agents.len() < robots && started.elapsed() < Duration::from_secs(20) {
+        std::thread::sleep(Duration::from_millis(20));
+        agents = tests::processes_with(&[" agent ", &tag]);
+    }
+    assert_eq!(agents.len(), robots, "agent processes alive for {tag}");
+    let world = tests::processes_with(&[" world ", &tag]);
+    assert_eq!(world.len(), 1, "one world process");
+    // Let start-up finish, then measure one second of the hold before tick 0.
+    std::thread::sleep(Duration::from_millis(1000));
+    let pids: Vec<u32> = agents.iter().chain(&world).copied().collect();
+    let cpu = |pids: &[u32]| pids.iter().map(|&p| tests::cpu_seconds(p)).sum::<f64>();
+    let (c0, t0) = (cpu(&pids), Instant::now());
+    std::thread::sleep(Duration::from_millis(1000));
+    let (c1, t1) = (cpu(&pids), t0.elapsed().as_secs_f64());
+    assert!(
+        tests::processes_with(&[" agent ", &tag]).len() == robots,
+        "the run was still holding while measured"
+    );
+    let share = (c1 - c0) / t1;
+    assert!(
+        share < 0.05,
+        "{} waiting processes used {:.1} % of a core",
+        pids.len(),
+        100.0 * share
+    );
+    let status = child.wait().unwrap();
+    assert!(status.success());
+    assert_eq!(summary(dir.path())["modes"]["tunable"]["ticks"], 1000);
+    assert!(
+        tests::processes_with(&[&tag]).is_empty(),
+        "processes of {tag} outlived the run"
+    );
+    assert_no_leftovers(&id);
+}
+
+#[test]
+fn two_runs_at_once_do_not_interfere() {
+    let dir = tempfile::tempdir().unwrap();
+    let args = [&["-n", "8"][..], SHORT].concat();
+    let reference = run_ok(
+        &dir.path().join("ref"),
+        None,
+        &[&args[..], &["--transport", "in-process"]].concat(),
+    );
+    let ids = [tests::run_id("twin-a"), tests::run_id("twin-b")];
+    let children: Vec<_> = ids
+        .iter()
+        .map(|id| {
+            launch(&dir.path().join(id), Some(id), &args)
+                .spawn()
+                .unwrap()
+        })
+        .collect();
+    for (id, c) in ids.iter().zip(children) {
+        let o = c.wait_with_output().unwrap();
+        assert!(
+            o.status.success(),
+            "{id}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        let s = summary(&dir.path().join(id));
+        for mode in ["nominal", "tunable"] {
+            assert_eq!(
+                s["modes"][mode]["trajectory_hash"], reference["modes"][mode]["trajectory_hash"],
+                "{id} {mode}"
+            );
+        }
+        assert_no_leftovers(id);
+    }
+}
+
+#[test]
+fn interrupting_launch_stops_every_process_and_cleans_up() {
+    let dir = tempfile::tempdir().unwrap();
+    let id = tests::run_id("sigint");
+    let mut child = launch(dir.path(), Some(&id), &["-n", "8", "--duration", "100000"])
+        .spawn()
+        .unwrap();
+    let started = Instant::now();
+    while tests::processes_with(&[" agent ", &id]).len() < 16
+        && started.elapsed() < Duration::from_secs(20)
+    {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(child.id() as i32),
+        nix::sys::signal::Signal::SIGINT,
+    )
+    .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(20);
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "launch did not stop after SIGINT"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    assert!(!status.success(), "an interrupted run reports failure");
+    let mut err = String::new();
+    std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
+    assert!(err.contains("interrupted"), "{err}");
+    assert!(
+        tests::processes_with(&[&id]).is_empty(),
+        "processes of {id} outlived launch"
+    );
+    assert_no_leftovers(&id);
+}
