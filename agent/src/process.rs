@@ -127,10 +127,7 @@ pub fn run(args: &AgentArgs) -> Result<AgentExit, AgentError> {
     hello()?;
     tracing::debug!(robot = i, run = %run, "agent announced");
 
-    let waitset = WaitSetBuilder::new()
-        .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
-        .create::<ipc::Service>()
-        .map_err(port("waitset"))?;
+    let waitset = shm::waitset()?;
     let guard = waitset
         .attach_notification(&listener)
         .map_err(port("attaching listener"))?;

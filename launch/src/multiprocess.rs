@@ -31,6 +31,8 @@ pub enum LaunchError {
     },
     #[error("{what} did not exit within {secs} s after the run ended")]
     Hung { what: String, secs: u64 },
+    #[error("run id {run} is in use by {live} live process(es); choose another --run-id")]
+    RunIdInUse { run: String, live: usize },
     #[error("interrupted")]
     Interrupted,
 }
@@ -150,6 +152,13 @@ pub fn run_mode(
     opts: &ProcessOptions,
 ) -> Result<ModeOutcome, LaunchError> {
     let run = opts.run_id.child(mode.as_str())?;
+    let live = run.live_nodes();
+    if live > 0 {
+        return Err(LaunchError::RunIdInUse {
+            run: run.to_string(),
+            live,
+        });
+    }
     run.remove_leftovers();
     let dir = out.join(mode.as_str());
     std::fs::create_dir_all(&dir).map_err(io(format!("creating {}", dir.display())))?;

@@ -247,6 +247,24 @@ impl RunId {
             .map_err(iox(format!("creating node {name}")))
     }
 
+    /// How many processes of this run are alive (nodes whose process still runs).
+    pub fn live_nodes(&self) -> usize {
+        if !self.root().exists() {
+            return 0;
+        }
+        let Ok(cfg) = self.config(false) else {
+            return 0;
+        };
+        let mut alive = 0;
+        let _ = Node::<ipc::Service>::list(&cfg, |state| {
+            if matches!(state, NodeState::Alive(_)) {
+                alive += 1;
+            }
+            CallbackProgression::Continue
+        });
+        alive
+    }
+
     /// Files of this run still in /dev/shm, and the root directory if it exists.
     pub fn leftovers(&self) -> Vec<PathBuf> {
         let prefix = self.prefix();
@@ -363,6 +381,14 @@ impl Services {
     }
 }
 
+/// A WaitSet that returns on SIGINT/SIGTERM, so that a waiting process can clean up.
+pub fn waitset() -> Result<WaitSet<ipc::Service>, IpcError> {
+    WaitSetBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
+        .create::<ipc::Service>()
+        .map_err(iox("creating a waitset"))
+}
+
 /// Converts an iceoryx2 port or call error into an [`IpcError`].
 pub fn port_error<E: std::fmt::Debug>(what: impl Into<String>) -> impl FnOnce(E) -> IpcError {
     iox(what)
@@ -410,7 +436,9 @@ mod tests {
             assert_eq!(got.user_header().tick, 9);
             assert_eq!(got.payload().len(), 3);
             assert!(!run.leftovers().is_empty());
+            assert_eq!(run.live_nodes(), 1);
         }
+        assert_eq!(run.live_nodes(), 0);
         run.remove_leftovers();
         assert!(run.leftovers().is_empty(), "{:?}", run.leftovers());
     }

@@ -155,6 +155,11 @@ fn agents_are_separate_processes_and_a_waiting_run_is_idle() {
         "the run was still holding while measured"
     );
     let share = (c1 - c0) / t1;
+    eprintln!(
+        "idle: {} processes used {:.2} % of a core while holding",
+        pids.len(),
+        100.0 * share
+    );
     assert!(
         share < 0.05,
         "{} waiting processes used {:.1} % of a core",
@@ -244,6 +249,49 @@ fn interrupting_launch_stops_every_process_and_cleans_up() {
     assert!(
         tests::processes_with(&[&id]).is_empty(),
         "processes of {id} outlived launch"
+    );
+    assert_no_leftovers(&id);
+}
+
+#[test]
+fn a_run_id_in_use_is_refused_without_touching_the_live_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let id = tests::run_id("busy");
+    let args = [
+        "-n",
+        "4",
+        "--mode",
+        "tunable",
+        "--hold-start",
+        "2",
+        "--duration",
+        "5",
+    ];
+    let first = launch(&dir.path().join("first"), Some(&id), &args)
+        .spawn()
+        .unwrap();
+    let started = Instant::now();
+    while tests::processes_with(&[" agent ", &id]).len() < 4
+        && started.elapsed() < Duration::from_secs(20)
+    {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    let second = launch(&dir.path().join("second"), Some(&id), &args)
+        .output()
+        .unwrap();
+    assert!(!second.status.success());
+    let err = String::from_utf8_lossy(&second.stderr);
+    assert!(err.contains("is in use by") && err.contains(&id), "{err}");
+    let first = first.wait_with_output().unwrap();
+    assert!(
+        first.status.success(),
+        "{}",
+        String::from_utf8_lossy(&first.stderr)
+    );
+    assert_eq!(
+        summary(&dir.path().join("first"))["modes"]["tunable"]["ticks"],
+        1000
     );
     assert_no_leftovers(&id);
 }

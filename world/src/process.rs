@@ -183,10 +183,7 @@ fn run_until_done(args: &WorldArgs, run: &RunId) -> Result<(WorldExit, bool), Pr
         .listener_builder()
         .create()
         .map_err(port("input listener"))?;
-    let waitset = WaitSetBuilder::new()
-        .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
-        .create::<ipc::Service>()
-        .map_err(port("waitset"))?;
+    let waitset = shm::waitset()?;
     let guard = waitset
         .attach_notification(&listener)
         .map_err(port("attaching listener"))?;
