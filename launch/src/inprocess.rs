@@ -14,7 +14,12 @@ pub fn run_mode(
 ) -> Result<ModeOutcome, WorldError> {
     let mut world = World::new(scenario, mode)?;
     if let Some(dir) = out {
-        world = world.with_recorder(Recorder::create(&dir.join(mode.as_str()), record_every)?);
+        world = world.with_recorder(Recorder::create(
+            &dir.join(mode.as_str()),
+            record_every,
+            scenario,
+            mode,
+        )?);
     }
     let n = scenario.robots;
     let mut agents: Vec<Agent> = (0..n).map(|i| Agent::new(i, scenario, mode)).collect();
@@ -33,7 +38,11 @@ pub fn run_mode(
         world.advance(&inputs, &broadcasts)?;
         scales = Scales::from_broadcasts(n, tick + 1, &broadcasts);
     }
-    world.finish()
+    let outcome = world.finish()?;
+    if let Some(dir) = out {
+        outcome.write(&dir.join(mode.as_str()).join("outcome.bin"))?;
+    }
+    Ok(outcome)
 }
 
 /// Runs several modes of one scenario, each on its own thread.

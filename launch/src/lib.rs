@@ -1,6 +1,8 @@
 //! The user's entry point: resolves a scenario, runs it on a transport, writes and reports results.
 
 pub mod command;
+pub mod export;
+pub mod figures;
 pub mod inprocess;
 pub mod multiprocess;
 pub mod report;

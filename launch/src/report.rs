@@ -1,19 +1,21 @@
 //! summary.json, the comparison of modes, and the printed table.
 
 use protocol::{Mode, Scenario};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use world::{ModeOutcome, ModeSummary};
 
 /// How the world and the agents talk.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Transport {
     /// One world process and one process per robot, over iceoryx2 shared memory.
     Iceoryx2,
     /// World and agents in one process.
     InProcess,
+    /// Re-derived from a recording.
+    Replay,
 }
 
 impl Transport {
@@ -21,12 +23,13 @@ impl Transport {
         match self {
             Transport::Iceoryx2 => "iceoryx2",
             Transport::InProcess => "in-process",
+            Transport::Replay => "replay",
         }
     }
 }
 
 /// The barycentre of the tunable run against the nominal one along x.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct BarycenterDeviation {
     /// max_k |100 (x̄_tun - x̄_nom)/(x̄_nom(k) - x̄_nom(0))| over ticks where the nominal group travelled >= δ_d.
     pub pct_max: f64,
@@ -36,19 +39,34 @@ pub struct BarycenterDeviation {
     pub in_contact: bool,
 }
 
-/// Percentage deviation of the tunable barycentre from the nominal one along x.
-pub fn barycenter_deviation(
+/// 100 (x̄_tun - x̄_nom)/(x̄_nom(k) - x̄_nom(0)) along x at every tick k where the nominal group
+/// has travelled at least `min_travel`.
+pub fn barycenter_deviation_series(
     nominal: &[[f64; 3]],
     tunable: &[[f64; 3]],
     min_travel: f64,
-) -> Option<(f64, u64)> {
-    let x0 = nominal.first()?[0];
+) -> Vec<(u64, f64)> {
+    let Some(x0) = nominal.first().map(|b| b[0]) else {
+        return Vec::new();
+    };
     nominal
         .iter()
         .zip(tunable)
         .enumerate()
         .filter(|(_, (n, _))| n[0] - x0 >= min_travel)
-        .map(|(k, (n, t))| ((100.0 * (t[0] - n[0]) / (n[0] - x0)).abs(), k as u64))
+        .map(|(k, (n, t))| (k as u64, 100.0 * (t[0] - n[0]) / (n[0] - x0)))
+        .collect()
+}
+
+/// The largest magnitude of [`barycenter_deviation_series`] and its tick.
+pub fn barycenter_deviation(
+    nominal: &[[f64; 3]],
+    tunable: &[[f64; 3]],
+    min_travel: f64,
+) -> Option<(f64, u64)> {
+    barycenter_deviation_series(nominal, tunable, min_travel)
+        .into_iter()
+        .map(|(k, pct)| (pct.abs(), k))
         .fold(None, |best: Option<(f64, u64)>, c| match best {
             Some(b) if b.0 >= c.0 => Some(b),
             _ => Some(c),
@@ -56,7 +74,7 @@ pub fn barycenter_deviation(
 }
 
 /// Comparison of the modes of one run.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Comparison {
     /// Median cost nominal / tunable.
     pub cost_median_ratio: Option<f64>,
@@ -64,7 +82,7 @@ pub struct Comparison {
 }
 
 /// Everything summary.json holds.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct RunSummary {
     pub scenario: Scenario,
     pub transport: Transport,
@@ -73,6 +91,12 @@ pub struct RunSummary {
 }
 
 impl RunSummary {
+    /// Reads `DIR/summary.json`.
+    pub fn read(dir: &std::path::Path) -> std::io::Result<Self> {
+        let text = std::fs::read_to_string(dir.join("summary.json"))?;
+        serde_json::from_str(&text).map_err(std::io::Error::other)
+    }
+
     /// Summarises the outcomes; `scenario` is resolved (obstacle and spacing filled in).
     pub fn new(scenario: Scenario, transport: Transport, outcomes: &[ModeOutcome]) -> Self {
         let find = |m: Mode| outcomes.iter().find(|o| o.mode == m);

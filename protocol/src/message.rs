@@ -2,10 +2,11 @@
 //! Each is `ZeroCopySend` with an explicit type name, so that other programs can attach by layout.
 
 use iceoryx2::prelude::ZeroCopySend;
+use serde::{Deserialize, Serialize};
 
 /// Position x_i and velocity v_i of one robot.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
 #[type_name("swarm::RobotState")]
 pub struct RobotState {
     pub x: [f64; 3],
@@ -20,7 +21,7 @@ impl AsRef<RobotState> for RobotState {
 
 /// What the world's simulated sensors report of one robot at one tick.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
 #[type_name("swarm::Sensed")]
 pub struct Sensed {
     /// F^e_i, the environment (obstacle) force.
@@ -40,7 +41,7 @@ impl Sensed {
 
 /// Robot i's control input u_i for one tick, with the quantities the world measures it by.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
 #[type_name("swarm::ControlInput")]
 pub struct ControlInput {
     pub tick: u64,
@@ -56,7 +57,7 @@ pub struct ControlInput {
 
 /// A coupling scale (α for the spring, γ for the damping).
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize, Deserialize)]
 #[type_name("swarm::Scale")]
 pub struct Scale {
     pub alpha: f64,
@@ -65,7 +66,7 @@ pub struct Scale {
 
 /// Robot `sender` publishes its scale, in effect on all its edges from `effective_tick`.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize, Deserialize)]
 #[type_name("swarm::ScaleBroadcast")]
 pub struct ScaleBroadcast {
     pub effective_tick: u64,

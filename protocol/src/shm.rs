@@ -14,6 +14,7 @@ use crate::message::{ControlInput, RobotState, ScaleBroadcast, Sensed};
 use iceoryx2::config::Config;
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::{event, publish_subscribe};
+use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 
 /// Bumped whenever a message layout or the meaning of a field changes.
@@ -24,7 +25,7 @@ pub const SPARE_PORTS: usize = 4;
 
 /// Header of a state snapshot.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
 #[type_name("swarm::SnapshotHeader")]
 pub struct SnapshotHeader {
     pub protocol_version: u32,
@@ -50,7 +51,7 @@ impl SnapshotHeader {
 
 /// One robot in a snapshot: its state and what the world's sensors report of it.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
 #[type_name("swarm::SnapshotEntry")]
 pub struct SnapshotEntry {
     pub state: RobotState,
@@ -65,7 +66,7 @@ impl AsRef<RobotState> for SnapshotEntry {
 
 /// Header of an α relay: the broadcasts made at `effective_tick - 1`.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
 #[type_name("swarm::AlphaHeader")]
 pub struct AlphaHeader {
     pub effective_tick: u64,
@@ -75,7 +76,7 @@ pub struct AlphaHeader {
 
 /// What an agent sends to the world.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize, Deserialize)]
 #[type_name("swarm::Uplink")]
 pub struct Uplink {
     /// [`Uplink::HELLO`] or [`Uplink::INPUT`].

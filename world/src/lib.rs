@@ -5,6 +5,7 @@
 mod ledger;
 pub mod process;
 mod record;
+pub mod runlog;
 
 pub use ledger::{EnergySummary, Ledger};
 pub use record::Recorder;
@@ -451,6 +452,9 @@ impl World {
             });
         }
         self.record_tick()?;
+        if let Some(rec) = &mut self.recorder {
+            rec.frame(k, &self.states, inputs, broadcasts)?;
+        }
         self.measure_contacts(inputs)?;
         for e in &self.edges {
             let a = self

@@ -151,7 +151,12 @@ fn run_until_done(args: &WorldArgs, run: &RunId) -> Result<(WorldExit, bool), Pr
     let hash = scenario.hash();
     let mut world = World::new(&scenario, args.mode)?;
     if let Some(dir) = &args.out {
-        world = world.with_recorder(Recorder::create(dir, args.record_every)?);
+        world = world.with_recorder(Recorder::create(
+            dir,
+            args.record_every,
+            &scenario,
+            args.mode,
+        )?);
     }
 
     let node = run.node("world", true)?;

@@ -1,14 +1,16 @@
-//! CSV outputs written while a run goes: trajectory, contact samples and energy.
+//! Outputs written while a run goes: trajectory, contact samples and energy CSVs, and run.log.
 
 use crate::Ledger;
-use protocol::{RobotState, Scales, Sensed};
+use crate::runlog::{self, RunLogWriter};
+use protocol::{ControlInput, Mode, RobotState, ScaleBroadcast, Scales, Scenario, Sensed};
 use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::Path;
 
-/// Writes `<dir>/trajectory.csv`, `contacts.csv` and `energy.csv`.
+/// Writes `<dir>/trajectory.csv`, `contacts.csv`, `energy.csv` and `run.log`.
 pub struct Recorder {
     every: u64,
+    log: RunLogWriter,
     trajectory: BufWriter<File>,
     contacts: BufWriter<File>,
     energy: BufWriter<File>,
@@ -20,9 +22,23 @@ fn f(x: f64) -> String {
 }
 
 impl Recorder {
-    /// Creates the directory and the three files with their headers; samples every `every` ticks.
-    pub fn create(dir: &Path, every: u64) -> std::io::Result<Self> {
+    /// Creates the directory and the files with their headers; CSVs sample every `every` ticks.
+    pub fn create(
+        dir: &Path,
+        every: u64,
+        scenario: &Scenario,
+        mode: Mode,
+    ) -> std::io::Result<Self> {
         std::fs::create_dir_all(dir)?;
+        let log = RunLogWriter::create(
+            &dir.join("run.log"),
+            runlog::Header {
+                format_version: runlog::FORMAT_VERSION,
+                protocol_version: protocol::shm::PROTOCOL_VERSION,
+                mode,
+                scenario: scenario.clone(),
+            },
+        )?;
         let open = |name: &str, header: &str| -> std::io::Result<BufWriter<File>> {
             let mut w = BufWriter::new(File::create(dir.join(name))?);
             writeln!(w, "{header}")?;
@@ -30,6 +46,7 @@ impl Recorder {
         };
         Ok(Self {
             every: every.max(1),
+            log,
             trajectory: open(
                 "trajectory.csv",
                 "tick,t,robot,x,y,z,vx,vy,vz,alpha,in_contact",
@@ -103,7 +120,19 @@ impl Recorder {
         )
     }
 
+    /// One run.log frame: the state at `tick`, every input for it, the broadcasts made at it.
+    pub fn frame(
+        &mut self,
+        tick: u64,
+        states: &[RobotState],
+        inputs: &[ControlInput],
+        broadcasts: &[ScaleBroadcast],
+    ) -> std::io::Result<()> {
+        self.log.tick(tick, states, inputs, broadcasts)
+    }
+
     pub fn finish(mut self) -> std::io::Result<()> {
+        self.log.finish()?;
         self.trajectory.flush()?;
         self.contacts.flush()?;
         self.energy.flush()

@@ -1,10 +1,16 @@
 //! The command line: one module per verb, each an [`Executable`].
 
 mod agent;
+mod export;
+mod replay;
+mod report;
 mod run;
 mod world;
 
 pub use agent::Agent;
+pub use export::Export;
+pub use replay::Replay;
+pub use report::Report;
 pub use run::Run;
 pub use world::World;
 
@@ -43,6 +49,12 @@ impl Cli {
 pub enum Command {
     /// Run a scenario (the paper's 64-robot experiment by default) and write its results.
     Run(Run),
+    /// Write the figures and report.md of a run directory.
+    Report(Report),
+    /// Export a run's recordings as an MCAP file for Foxglove.
+    Export(Export),
+    /// Re-derive a run's summary from its recordings (<mode>/run.log) alone.
+    Replay(Replay),
     /// Act as the world process of a run (what `launch run` starts; also by hand).
     World(World),
     /// Act as one robot's agent process of a run (what `launch run` starts; also by hand).
@@ -53,6 +65,9 @@ impl Executable for Command {
     fn execute(self) -> anyhow::Result<()> {
         match self {
             Command::Run(c) => c.execute(),
+            Command::Replay(c) => c.execute(),
+            Command::Export(c) => c.execute(),
+            Command::Report(c) => c.execute(),
             Command::World(c) => c.execute(),
             Command::Agent(c) => c.execute(),
         }

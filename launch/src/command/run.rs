@@ -108,6 +108,7 @@ impl Executable for Run {
             Transport::InProcess => {
                 inprocess::run_modes(&scenario, &modes, Some(&out), self.record_every)?
             }
+            Transport::Replay => anyhow::bail!("--transport replay: use `launch replay DIR`"),
             Transport::Iceoryx2 => {
                 multiprocess::install_signal_forwarding();
                 let opts = ProcessOptions {
@@ -126,6 +127,11 @@ impl Executable for Run {
         std::fs::write(&path, json + "\n")
             .with_context(|| format!("writing {}", path.display()))?;
         print!("{}", summary.table());
+        let figures = crate::figures::write_report(&out, &summary)?;
+        for f in &figures {
+            println!("figure  {}", f.display());
+        }
+        println!("report  {}", out.join("report.md").display());
         println!("results in {}", out.display());
         Ok(())
     }

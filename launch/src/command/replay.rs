@@ -1,0 +1,63 @@
+//! `launch replay DIR`: re-derive summary.json from the run's recordings alone.
+
+use super::Executable;
+use crate::report::{RunSummary, Transport};
+use anyhow::Context;
+use protocol::Mode;
+use std::path::{Path, PathBuf};
+use world::ModeOutcome;
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct Replay {
+    /// A run directory, holding <mode>/run.log.
+    pub dir: PathBuf,
+    /// Where to write the re-derived summary.json (default DIR/replay).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+/// The recordings of a run directory, by mode.
+pub fn recordings(dir: &Path) -> anyhow::Result<Vec<(Mode, PathBuf)>> {
+    let found: Vec<(Mode, PathBuf)> = Mode::ALL
+        .iter()
+        .map(|&m| (m, dir.join(m.as_str()).join("run.log")))
+        .filter(|(_, p)| p.exists())
+        .collect();
+    if found.is_empty() {
+        anyhow::bail!("{}: no recording (<mode>/run.log) found", dir.display());
+    }
+    Ok(found)
+}
+
+/// Replays every recording of a run directory.
+pub fn replay_dir(dir: &Path) -> anyhow::Result<RunSummary> {
+    let mut outcomes: Vec<ModeOutcome> = Vec::new();
+    let mut scenario = None;
+    for (mode, path) in recordings(dir)? {
+        let header = world::runlog::RunLogReader::open(&path)?.header;
+        tracing::info!(%mode, path = %path.display(), "replaying");
+        outcomes.push(world::runlog::replay(&path)?);
+        if scenario.get_or_insert(header.scenario.clone()) != &header.scenario {
+            anyhow::bail!(
+                "{}: the modes' recordings are of different scenarios",
+                dir.display()
+            );
+        }
+    }
+    let scenario = scenario.context("no recording")?;
+    Ok(RunSummary::new(scenario, Transport::Replay, &outcomes))
+}
+
+impl Executable for Replay {
+    fn execute(self) -> anyhow::Result<()> {
+        let summary = replay_dir(&self.dir)?;
+        let out = self.out.unwrap_or_else(|| self.dir.join("replay"));
+        std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+        let path = out.join("summary.json");
+        std::fs::write(&path, serde_json::to_string_pretty(&summary)? + "\n")
+            .with_context(|| format!("writing {}", path.display()))?;
+        print!("{}", summary.table());
+        println!("replayed summary in {}", path.display());
+        Ok(())
+    }
+}
