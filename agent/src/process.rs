@@ -24,9 +24,13 @@ pub struct AgentArgs {
     pub mode: Mode,
     #[command(flatten)]
     pub scenario: ScenarioArgs,
-    /// Give up when the world has been silent this long, seconds.
-    #[arg(long, default_value_t = 60.0)]
+    /// After this long without a word from the world, check that its process lives; exit if
+    /// it does not, seconds.
+    #[arg(long, default_value_t = 2.0)]
     pub world_timeout: f64,
+    /// Exit when no world has appeared after this long, seconds.
+    #[arg(long, default_value_t = 60.0)]
+    pub startup_timeout: f64,
 }
 
 /// Why an agent stopped before the run's end.
@@ -54,8 +58,10 @@ pub enum AgentError {
         expected: u32,
         got: usize,
     },
-    #[error("the world has been silent for {0:.1} s")]
+    #[error("no world appeared within {0:.1} s")]
     WorldSilent(f64),
+    #[error("the world's process is gone (silent for {0:.1} s)")]
+    WorldDead(f64),
     #[error("invalid --world-timeout {0}: must be a positive number of seconds")]
     Timeout(f64),
 }
@@ -145,6 +151,8 @@ pub fn run(args: &AgentArgs) -> Result<AgentExit, AgentError> {
     };
     let mut last_heard = Instant::now();
     let silence = Duration::from_secs_f64(args.world_timeout);
+    let since_start = Instant::now();
+    let appear = Duration::from_secs_f64(args.startup_timeout.max(0.0));
 
     loop {
         let mut woke = false;
@@ -182,7 +190,14 @@ pub fn run(args: &AgentArgs) -> Result<AgentExit, AgentError> {
             hello()?;
         }
         if last_heard.elapsed() > silence {
-            return Err(AgentError::WorldSilent(last_heard.elapsed().as_secs_f64()));
+            match run.node_alive("world") {
+                Some(true) => last_heard = Instant::now(),
+                Some(false) => {
+                    return Err(AgentError::WorldDead(last_heard.elapsed().as_secs_f64()));
+                }
+                None if since_start.elapsed() < appear => last_heard = Instant::now(),
+                None => return Err(AgentError::WorldSilent(since_start.elapsed().as_secs_f64())),
+            }
         }
     }
 }

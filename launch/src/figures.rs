@@ -23,6 +23,8 @@ pub enum FigureError {
 }
 
 type Res = Result<(), String>;
+/// A polyline in data coordinates.
+type Curve = Vec<(f64, f64)>;
 
 fn draw_err<E: std::fmt::Debug>(e: E) -> String {
     format!("{e:?}")
@@ -381,7 +383,7 @@ fn energy<DB: DrawingBackend>(
         RGBColor(200, 30, 30),
         BLACK,
     ];
-    let curves = |d: &ModeData| -> Vec<Vec<(f64, f64)>> {
+    let curves = |d: &ModeData| -> Vec<Curve> {
         let h0 = summary.modes.get(&d.mode).map_or(0.0, |m| m.energy.h0);
         (0..5)
             .map(|q| {
@@ -392,7 +394,7 @@ fn energy<DB: DrawingBackend>(
             })
             .collect()
     };
-    let all: Vec<(Mode, Vec<Vec<(f64, f64)>>)> = data.iter().map(|d| (d.mode, curves(d))).collect();
+    let all: Vec<(Mode, Vec<Curve>)> = data.iter().map(|d| (d.mode, curves(d))).collect();
     let (lo, hi) = all
         .iter()
         .flat_map(|(_, c)| c.iter().flatten())

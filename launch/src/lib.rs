@@ -4,6 +4,7 @@ pub mod command;
 pub mod export;
 pub mod figures;
 pub mod inprocess;
+pub mod inspect;
 pub mod multiprocess;
 pub mod report;
 

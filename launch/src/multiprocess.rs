@@ -56,6 +56,10 @@ pub struct ProcessOptions {
     pub hold_start: f64,
     /// Seconds the world waits for every agent to connect.
     pub startup_timeout: f64,
+    /// Extra arguments for the world (pacing, pause).
+    pub world_args: Vec<String>,
+    /// The worlds wait before tick 0 until resumed (Enter here, or `launch resume`).
+    pub pause_at_start: bool,
 }
 
 static CHILDREN: Mutex<Vec<u32>> = Mutex::new(Vec::new());
@@ -124,7 +128,10 @@ impl Drop for ModeProcesses {
 fn tail(path: &Path) -> Option<String> {
     let text = std::fs::read_to_string(path).ok()?;
     let lines: Vec<&str> = text.lines().filter(|l| !l.trim().is_empty()).collect();
-    let last = lines.iter().rev().find(|l| l.contains("error"))?;
+    let last = lines
+        .iter()
+        .rev()
+        .find(|l| l.contains("error") || l.contains("panicked"))?;
     Some(format!("{last} (see {})", path.display()))
 }
 
@@ -181,6 +188,7 @@ pub fn run_mode(
         .args(["--record-every", &opts.record_every.to_string()])
         .args(["--hold-start", &opts.hold_start.to_string()])
         .args(["--startup-timeout", &opts.startup_timeout.to_string()])
+        .args(&opts.world_args)
         .stdin(Stdio::null())
         .stdout(Stdio::null())
         .stderr(log(&world_log)?);
@@ -259,6 +267,19 @@ pub fn run_modes(
         source: std::io::Error::other(e),
     })?;
     std::fs::write(&file, text).map_err(io(format!("writing {}", file.display())))?;
+    if opts.pause_at_start {
+        let base = opts.run_id.to_string();
+        eprintln!(
+            "paused before tick 0: attach now (e.g. `launch topics list`), then press Enter here \
+             or run `launch resume --run {base}`"
+        );
+        std::thread::spawn(move || {
+            let mut line = String::new();
+            if std::io::stdin().read_line(&mut line).is_ok_and(|n| n > 0) {
+                resume_when_ready(&base);
+            }
+        });
+    }
     std::thread::scope(|scope| {
         let handles: Vec<_> = modes
             .iter()
@@ -272,4 +293,24 @@ pub fn run_modes(
             .map(|h| h.join().expect("a mode's thread panicked"))
             .collect()
     })
+}
+
+/// Resumes every run of `base` once its world is registered.
+fn resume_when_ready(base: &str) {
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while Instant::now() < deadline {
+        let live: Vec<_> = protocol::shm::RunEntry::live()
+            .into_iter()
+            .filter(|e| e.run_id.starts_with(base))
+            .collect();
+        if !live.is_empty() {
+            for e in live {
+                if let Err(err) = crate::inspect::resume(&e) {
+                    eprintln!("resuming {}: {err}", e.run_id);
+                }
+            }
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
 }

@@ -12,6 +12,7 @@
 
 use crate::message::{ControlInput, RobotState, ScaleBroadcast, Sensed};
 use iceoryx2::config::Config;
+use iceoryx2::node::NodeView;
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::{event, publish_subscribe};
 use serde::{Deserialize, Serialize};
@@ -266,6 +267,24 @@ impl RunId {
         alive
     }
 
+    /// Whether the node named `name` is alive: None when no such node is registered.
+    pub fn node_alive(&self, name: &str) -> Option<bool> {
+        let cfg = self.config(false).ok()?;
+        let mut found = None;
+        let _ = Node::<ipc::Service>::list(&cfg, |state| {
+            let (alive, details) = match &state {
+                NodeState::Alive(v) => (true, v.details().clone()),
+                NodeState::Dead(v) => (false, v.details().clone()),
+                _ => return CallbackProgression::Continue,
+            };
+            if details.is_some_and(|d| d.name().as_str() == name) {
+                found = Some(found.unwrap_or(false) || alive);
+            }
+            CallbackProgression::Continue
+        });
+        found
+    }
+
     /// Files of this run still in /dev/shm, and the root directory if it exists.
     pub fn leftovers(&self) -> Vec<PathBuf> {
         let prefix = self.prefix();
@@ -298,6 +317,86 @@ impl RunId {
     }
 }
 
+/// A live run as recorded in the per-user registry, so that inspectors and other programs
+/// (iceoryx2's own tools and bindings among them) can find and attach to it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunEntry {
+    pub run_id: String,
+    pub mode: String,
+    pub robots: usize,
+    pub world_pid: u32,
+    /// The run directory the world writes to, if any.
+    pub out: Option<PathBuf>,
+    /// iceoryx2 `global.prefix`.
+    pub prefix: String,
+    /// iceoryx2 `global.root-path`.
+    pub root_path: PathBuf,
+    pub protocol_version: u32,
+    pub scenario_hash: u64,
+    pub started_unix_s: u64,
+}
+
+impl RunEntry {
+    pub fn run(&self) -> Result<RunId, IpcError> {
+        RunId::new(&self.run_id)
+    }
+
+    /// Whether the run's world process is still alive.
+    pub fn is_alive(&self) -> bool {
+        PathBuf::from(format!("/proc/{}", self.world_pid)).exists()
+            && self.run().is_ok_and(|r| r.live_nodes() > 0)
+    }
+}
+
+/// The per-user directory of live runs: `$XDG_RUNTIME_DIR/swarm-passivity/runs`, else
+/// `~/.local/state/swarm-passivity/runs`, else `/tmp/swp/runs`.
+pub fn registry_dir() -> PathBuf {
+    if let Some(d) = std::env::var_os("XDG_RUNTIME_DIR").filter(|d| !d.is_empty()) {
+        return PathBuf::from(d).join("swarm-passivity/runs");
+    }
+    if let Some(h) = std::env::var_os("HOME").filter(|h| !h.is_empty()) {
+        return PathBuf::from(h).join(".local/state/swarm-passivity/runs");
+    }
+    PathBuf::from("/tmp/swp/runs")
+}
+
+impl RunEntry {
+    fn path(run_id: &str) -> PathBuf {
+        registry_dir().join(format!("{run_id}.toml"))
+    }
+
+    /// Adds this run to the registry.
+    pub fn register(&self) -> std::io::Result<PathBuf> {
+        let path = Self::path(&self.run_id);
+        std::fs::create_dir_all(registry_dir())?;
+        let text = toml::to_string(self).map_err(std::io::Error::other)?;
+        std::fs::write(&path, text)?;
+        Ok(path)
+    }
+
+    /// Removes a run from the registry.
+    pub fn unregister(run_id: &str) {
+        let _ = std::fs::remove_file(Self::path(run_id));
+    }
+
+    /// Every registered run (alive or not), oldest first.
+    pub fn all() -> Vec<RunEntry> {
+        let mut out: Vec<RunEntry> = std::fs::read_dir(registry_dir())
+            .into_iter()
+            .flatten()
+            .flatten()
+            .filter_map(|e| toml::from_str(&std::fs::read_to_string(e.path()).ok()?).ok())
+            .collect();
+        out.sort_by(|a, b| (a.started_unix_s, &a.run_id).cmp(&(b.started_unix_s, &b.run_id)));
+        out
+    }
+
+    /// The registered runs that are alive.
+    pub fn live() -> Vec<RunEntry> {
+        Self::all().into_iter().filter(RunEntry::is_alive).collect()
+    }
+}
+
 impl std::fmt::Display for RunId {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(&self.0)
@@ -317,17 +416,47 @@ pub struct Services {
     pub alpha: AlphaService,
     pub input: InputService,
     pub input_event: EventService,
+    /// `<run>/world/control`: a notification starts a world paused before tick 0.
+    pub control: EventService,
 }
 
 /// Service names under the run namespace.
 pub const STATE: &str = "world/state";
 pub const ALPHA: &str = "swarm/alpha";
 pub const INPUT: &str = "agent/input";
+pub const CONTROL: &str = "world/control";
+
+/// The run's publish-subscribe services: name, iceoryx2 type name of the payload and header.
+pub const PUBSUB: &[(&str, &str, &str)] = &[
+    (STATE, "[swarm::SnapshotEntry]", "swarm::SnapshotHeader"),
+    (ALPHA, "[swarm::ScaleBroadcast]", "swarm::AlphaHeader"),
+    (INPUT, "swarm::Uplink", "()"),
+];
+/// The run's event services.
+pub const EVENTS: &[&str] = &[STATE, INPUT, CONTROL];
 
 impl Services {
     /// Opens the run's services, creating them if this process comes first. Both sides pass
     /// the same N, so the capacities agree whoever creates them.
     pub fn open(node: &Node<ipc::Service>, run: &RunId, robots: usize) -> Result<Self, IpcError> {
+        Self::build(node, run, robots, true)
+    }
+
+    /// Opens the services of a live run without ever creating them (for inspectors).
+    pub fn open_existing(
+        node: &Node<ipc::Service>,
+        run: &RunId,
+        robots: usize,
+    ) -> Result<Self, IpcError> {
+        Self::build(node, run, robots, false)
+    }
+
+    fn build(
+        node: &Node<ipc::Service>,
+        run: &RunId,
+        robots: usize,
+        create: bool,
+    ) -> Result<Self, IpcError> {
         let nodes = robots + 1 + SPARE_PORTS;
         let state = node
             .service_builder(&run.service_name(STATE)?)
@@ -338,9 +467,16 @@ impl Services {
             .max_nodes(nodes)
             .history_size(0)
             .subscriber_max_buffer_size(2)
-            .subscriber_max_borrowed_samples(2)
-            .open_or_create()
-            .map_err(iox(format!("service {run}/{STATE}")))?;
+            .subscriber_max_borrowed_samples(2);
+        let state = if create {
+            state
+                .open_or_create()
+                .map_err(iox(format!("service {run}/{STATE}")))?
+        } else {
+            state
+                .open()
+                .map_err(iox(format!("service {run}/{STATE}")))?
+        };
         let alpha = node
             .service_builder(&run.service_name(ALPHA)?)
             .publish_subscribe::<[ScaleBroadcast]>()
@@ -350,9 +486,16 @@ impl Services {
             .max_nodes(nodes)
             .history_size(0)
             .subscriber_max_buffer_size(4)
-            .subscriber_max_borrowed_samples(2)
-            .open_or_create()
-            .map_err(iox(format!("service {run}/{ALPHA}")))?;
+            .subscriber_max_borrowed_samples(2);
+        let alpha = if create {
+            alpha
+                .open_or_create()
+                .map_err(iox(format!("service {run}/{ALPHA}")))?
+        } else {
+            alpha
+                .open()
+                .map_err(iox(format!("service {run}/{ALPHA}")))?
+        };
         let input = node
             .service_builder(&run.service_name(INPUT)?)
             .publish_subscribe::<Uplink>()
@@ -360,17 +503,29 @@ impl Services {
             .max_subscribers(1 + SPARE_PORTS)
             .max_nodes(nodes)
             .history_size(0)
-            .subscriber_max_buffer_size(4)
-            .open_or_create()
-            .map_err(iox(format!("service {run}/{INPUT}")))?;
+            .subscriber_max_buffer_size(4);
+        let input = if create {
+            input
+                .open_or_create()
+                .map_err(iox(format!("service {run}/{INPUT}")))?
+        } else {
+            input
+                .open()
+                .map_err(iox(format!("service {run}/{INPUT}")))?
+        };
         let event = |suffix: &str| -> Result<EventService, IpcError> {
-            node.service_builder(&run.service_name(suffix)?)
+            let b = node
+                .service_builder(&run.service_name(suffix)?)
                 .event()
                 .max_listeners(robots + 1 + SPARE_PORTS)
                 .max_notifiers(robots + 1 + SPARE_PORTS)
-                .max_nodes(nodes)
-                .open_or_create()
-                .map_err(iox(format!("event service {run}/{suffix}")))
+                .max_nodes(nodes);
+            let what = format!("event service {run}/{suffix}");
+            if create {
+                b.open_or_create().map_err(iox(what))
+            } else {
+                b.open().map_err(iox(what))
+            }
         };
         Ok(Self {
             state,
@@ -378,6 +533,7 @@ impl Services {
             alpha,
             input,
             input_event: event(INPUT)?,
+            control: event(CONTROL)?,
         })
     }
 }

@@ -7,7 +7,7 @@ use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::PortFactory;
 use iceoryx2::waitset::WaitSetRunResult;
 use protocol::shm::{
-    self, AlphaHeader, IpcError, RunId, Services, SnapshotEntry, SnapshotHeader, Uplink,
+    self, AlphaHeader, IpcError, RunEntry, RunId, Services, SnapshotEntry, SnapshotHeader, Uplink,
 };
 use protocol::{ControlInput, Mode, ScaleBroadcast, ScenarioArgs};
 use std::path::PathBuf;
@@ -39,6 +39,24 @@ pub struct WorldArgs {
     /// Hold this long before tick 0 once every agent has connected, seconds.
     #[arg(long, default_value_t = 0.0)]
     pub hold_start: f64,
+    /// Wait before tick 0 until notified on `<run>/world/control` (`launch run --pause-at-start`).
+    #[arg(long)]
+    pub pause_at_start: bool,
+    /// lockstep: as fast as the agents answer; realtime: also pace ticks on the wall clock.
+    #[arg(long, value_enum, default_value = "lockstep")]
+    pub sync: Sync,
+    /// Ticks per wall-clock second with --sync realtime (default 1/dt: simulated time runs at real speed).
+    #[arg(long)]
+    pub rate: Option<f64>,
+}
+
+/// How ticks are paced.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Sync {
+    /// Each tick as soon as every agent's input for the previous one is in.
+    Lockstep,
+    /// Lock-step, and tick k no earlier than k / rate seconds after tick 0.
+    Realtime,
 }
 
 /// Why the world process stopped before the run's end.
@@ -48,7 +66,7 @@ pub enum ProcessError {
     World(#[from] WorldError),
     #[error(transparent)]
     Ipc(#[from] IpcError),
-    #[error("invalid --{field} {value}: must be a non-negative number of seconds")]
+    #[error("invalid --{field} {value}: must be a non-negative number")]
     Duration { field: &'static str, value: f64 },
     #[error("after {waited:.1} s, {} of {robots} agents have not connected: robots {}", missing.len(), list(missing))]
     MissingAgents {
@@ -133,7 +151,9 @@ fn seconds(field: &'static str, value: f64) -> Result<Duration, ProcessError> {
 /// run's shared memory.
 pub fn run(args: &WorldArgs) -> Result<WorldExit, ProcessError> {
     let run = RunId::new(&args.run_id)?;
-    let (exit, released) = run_until_done(args, &run)?;
+    let result = run_until_done(args, &run);
+    RunEntry::unregister(run.as_str());
+    let (exit, released) = result?;
     if released {
         let removed = run.remove_leftovers();
         tracing::debug!(run = %run, removed, "removed the run's shared memory");
@@ -188,18 +208,56 @@ fn run_until_done(args: &WorldArgs, run: &RunId) -> Result<(WorldExit, bool), Pr
         .listener_builder()
         .create()
         .map_err(port("input listener"))?;
+    let control = services
+        .control
+        .listener_builder()
+        .create()
+        .map_err(port("control listener"))?;
     let waitset = shm::waitset()?;
     let guard = waitset
         .attach_notification(&listener)
         .map_err(port("attaching listener"))?;
+    let control_guard = waitset
+        .attach_notification(&control)
+        .map_err(port("attaching control listener"))?;
+    let resumed = std::cell::Cell::new(false);
 
-    // Sleeps until an agent notifies or `timeout` passes; false on SIGINT/SIGTERM.
+    let registry = RunEntry {
+        run_id: run.as_str().to_string(),
+        mode: args.mode.as_str().to_string(),
+        robots: n,
+        world_pid: std::process::id(),
+        out: args.out.clone(),
+        prefix: run.prefix(),
+        root_path: run.root(),
+        protocol_version: shm::PROTOCOL_VERSION,
+        scenario_hash: hash,
+        started_unix_s: std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_secs()),
+    };
+    registry.register()?;
+    if let Some(dir) = &args.out {
+        let cfg = run.config(false)?;
+        let text = toml::to_string(&cfg).map_err(std::io::Error::other)?;
+        std::fs::write(dir.join("iceoryx2.toml"), text)?;
+        std::fs::write(
+            dir.join("run.toml"),
+            toml::to_string(&registry).map_err(std::io::Error::other)?,
+        )?;
+    }
+
+    // Sleeps until an agent (or the control event) notifies or `timeout` passes; false on SIGINT/SIGTERM.
     let wait = |timeout: Duration| -> Result<bool, ProcessError> {
         let r = waitset
             .wait_and_process_once_with_timeout(
                 |id| {
                     if id.has_event_from(&guard) {
                         let _ = listener.try_wait(|_| {});
+                    }
+                    if id.has_event_from(&control_guard) {
+                        let _ = control.try_wait(|_| {});
+                        resumed.set(true);
                     }
                     CallbackProgression::Continue
                 },
@@ -267,12 +325,28 @@ fn run_until_done(args: &WorldArgs, run: &RunId) -> Result<(WorldExit, bool), Pr
     }
     tracing::info!(robots = n, run = %run, secs = started.elapsed().as_secs_f64(), "all agents connected");
     let held = Instant::now();
-    while held.elapsed() < hold {
-        if !wait(hold - held.elapsed())? {
+    while held.elapsed() < hold || (args.pause_at_start && !resumed.get()) {
+        let nap = match hold.saturating_sub(held.elapsed()) {
+            left if !left.is_zero() => left,
+            _ => Duration::from_secs(3600),
+        };
+        if !wait(nap)? {
             return Ok((WorldExit::Stopped, false));
         }
         while inputs.receive().map_err(port("draining"))?.is_some() {}
     }
+    let rate = match (args.sync, args.rate) {
+        (Sync::Lockstep, _) => None,
+        (Sync::Realtime, None) => Some(1.0 / scenario.dt),
+        (Sync::Realtime, Some(r)) if r.is_finite() && r > 0.0 => Some(r),
+        (Sync::Realtime, Some(r)) => {
+            return Err(ProcessError::Duration {
+                field: "rate",
+                value: r,
+            });
+        }
+    };
+    let clock = Instant::now();
 
     let mut slots: Vec<Option<ControlInput>> = vec![None; n];
     let mut received: Vec<ControlInput> = Vec::with_capacity(n);
@@ -281,6 +355,14 @@ fn run_until_done(args: &WorldArgs, run: &RunId) -> Result<(WorldExit, bool), Pr
     loop {
         let k = world.tick();
         let done = world.is_done();
+        if let Some(rate) = rate {
+            let due = Duration::from_secs_f64(k as f64 / rate);
+            while clock.elapsed() < due {
+                if !wait(due.saturating_sub(clock.elapsed()))? {
+                    return Ok((WorldExit::Stopped, false));
+                }
+            }
+        }
         if !relay.is_empty() {
             let mut batch = alpha
                 .loan_slice_uninit(relay.len())
@@ -356,7 +438,9 @@ fn run_until_done(args: &WorldArgs, run: &RunId) -> Result<(WorldExit, bool), Pr
                     missing: (0..n).filter(|&i| slots[i].is_none()).collect(),
                 });
             }
-            if !wait(left)? {
+            // Notifications travel over unix datagram sockets and can be dropped when a buffer
+            // is full (iceoryx2 #925): wake at least every 20 ms to look for inputs anyway.
+            if !wait(left.min(Duration::from_millis(20)))? {
                 return Ok((WorldExit::Stopped, false));
             }
         }

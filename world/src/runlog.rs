@@ -37,7 +37,7 @@ pub struct TickFrame {
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 enum Frame {
-    Header(Header),
+    Header(Box<Header>),
     Tick(TickFrame),
 }
 
@@ -89,7 +89,7 @@ pub enum RunLogError {
         path: String,
         frame: u64,
         #[source]
-        source: WorldError,
+        source: Box<WorldError>,
     },
 }
 
@@ -111,7 +111,7 @@ impl RunLogWriter {
             out,
             buf: Vec::new(),
         };
-        w.frame(&Frame::Header(header))?;
+        w.frame(&Frame::Header(Box::new(header)))?;
         Ok(w)
     }
 
@@ -186,7 +186,7 @@ impl RunLogReader {
                         found: h.format_version,
                     });
                 }
-                r.header = h;
+                r.header = *h;
                 Ok(r)
             }
             _ => Err(RunLogError::Corrupted {
@@ -298,7 +298,7 @@ pub fn replay_observed(
         move |source| RunLogError::World {
             path: name,
             frame,
-            source,
+            source: Box::new(source),
         }
     };
     let mut world = World::new(&h.scenario, h.mode).map_err(world_err(0))?;

@@ -2,16 +2,22 @@
 
 mod agent;
 mod export;
+mod nodes;
 mod replay;
 mod report;
+mod resume;
 mod run;
+mod topics;
 mod world;
 
 pub use agent::Agent;
 pub use export::Export;
+pub use nodes::Nodes;
 pub use replay::Replay;
 pub use report::Report;
+pub use resume::Resume;
 pub use run::Run;
+pub use topics::Topics;
 pub use world::World;
 
 use clap::{Parser, Subcommand};
@@ -49,6 +55,12 @@ impl Cli {
 pub enum Command {
     /// Run a scenario (the paper's 64-robot experiment by default) and write its results.
     Run(Run),
+    /// Inspect the services of live runs: list, echo, hz.
+    Topics(Topics),
+    /// List the nodes (world, agents) of live runs.
+    Nodes(Nodes),
+    /// Start a run paused before tick 0.
+    Resume(Resume),
     /// Write the figures and report.md of a run directory.
     Report(Report),
     /// Export a run's recordings as an MCAP file for Foxglove.
@@ -68,6 +80,9 @@ impl Executable for Command {
             Command::Replay(c) => c.execute(),
             Command::Export(c) => c.execute(),
             Command::Report(c) => c.execute(),
+            Command::Topics(c) => c.execute(),
+            Command::Nodes(c) => c.execute(),
+            Command::Resume(c) => c.execute(),
             Command::World(c) => c.execute(),
             Command::Agent(c) => c.execute(),
         }

@@ -53,6 +53,15 @@ pub struct Run {
     /// iceoryx2: seconds the world waits for every agent to connect.
     #[arg(long, default_value_t = 30.0)]
     pub startup_timeout: f64,
+    /// iceoryx2: wait before tick 0 until resumed (Enter, or `launch resume`), to attach inspectors.
+    #[arg(long)]
+    pub pause_at_start: bool,
+    /// iceoryx2: lockstep (as fast as possible) or realtime (paced on the wall clock).
+    #[arg(long, value_enum, default_value = "lockstep")]
+    pub sync: world::process::Sync,
+    /// iceoryx2: ticks per wall-clock second with --sync realtime (default 1/dt).
+    #[arg(long)]
+    pub rate: Option<f64>,
 }
 
 impl Run {
@@ -117,6 +126,20 @@ impl Executable for Run {
                     record_every: self.record_every,
                     hold_start: self.hold_start,
                     startup_timeout: self.startup_timeout,
+                    world_args: {
+                        let mut a = Vec::new();
+                        if self.sync == world::process::Sync::Realtime {
+                            a.extend(["--sync".to_string(), "realtime".to_string()]);
+                        }
+                        if let Some(r) = self.rate {
+                            a.extend(["--rate".to_string(), r.to_string()]);
+                        }
+                        if self.pause_at_start {
+                            a.push("--pause-at-start".to_string());
+                        }
+                        a
+                    },
+                    pause_at_start: self.pause_at_start,
                 };
                 multiprocess::run_modes(&scenario, &modes, &out, &opts)?
             }

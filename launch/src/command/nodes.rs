@@ -1,0 +1,34 @@
+//! `launch nodes list`: the world and the agents of each live run, alive or dead.
+
+use super::Executable;
+use crate::inspect;
+use clap::Subcommand;
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct Nodes {
+    #[command(subcommand)]
+    pub verb: NodesVerb,
+}
+
+#[derive(Debug, Clone, Subcommand)]
+pub enum NodesVerb {
+    /// The nodes of every live run (or of --run).
+    List {
+        #[arg(long)]
+        run: Option<String>,
+    },
+}
+
+impl Executable for Nodes {
+    fn execute(self) -> anyhow::Result<()> {
+        let NodesVerb::List { run } = self.verb;
+        println!("{:<40} {:<14} {:>8}  STATE", "RUN", "NODE", "PID");
+        for e in inspect::select_many(run.as_deref())? {
+            for n in inspect::list_nodes(&e)? {
+                let pid = n.pid.map_or("-".into(), |p| p.to_string());
+                println!("{:<40} {:<14} {:>8}  {}", n.run, n.name, pid, n.state);
+            }
+        }
+        Ok(())
+    }
+}

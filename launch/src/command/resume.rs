@@ -1,0 +1,33 @@
+//! `launch resume`: start a run paused before tick 0 (`launch run --pause-at-start`).
+
+use super::Executable;
+use crate::inspect;
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct Resume {
+    /// A live run's id or a prefix of it; every run it matches is resumed.
+    #[arg(long)]
+    pub run: Option<String>,
+}
+
+impl Executable for Resume {
+    fn execute(self) -> anyhow::Result<()> {
+        let entries: Vec<_> = match &self.run {
+            Some(id) => protocol::shm::RunEntry::live()
+                .into_iter()
+                .filter(|e| e.run_id.starts_with(id.as_str()))
+                .collect(),
+            None => inspect::select_many(None)?,
+        };
+        anyhow::ensure!(
+            !entries.is_empty(),
+            "no live run matches '{}'",
+            self.run.unwrap_or_default()
+        );
+        for e in entries {
+            inspect::resume(&e)?;
+            println!("resumed {}", e.run_id);
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,516 @@
+//! Looking inside live runs from another terminal, the way `ros2 topic` does: which runs and
+//! services exist, their decoded messages and their rates, and the nodes of a run. Inspectors
+//! only read: they open the run's services without creating them, and use the spare slots the
+//! services keep for them, so a run's result never changes with an inspector attached.
+
+use iceoryx2::node::NodeView;
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::PortFactory;
+use iceoryx2::waitset::WaitSetRunResult;
+use protocol::shm::{self, IpcError, RunEntry, RunId, Services};
+use serde_json::{Value, json};
+use std::time::{Duration, Instant};
+
+/// Why an inspection failed.
+#[derive(Debug, thiserror::Error)]
+pub enum InspectError {
+    #[error("no live run on this machine (registry {0})")]
+    NoRun(String),
+    #[error("no live run matches '{0}'; live runs: {1}")]
+    NoMatch(String, String),
+    #[error("several live runs{}: {runs}; choose one with --run ID", if pattern.is_empty() { String::new() } else { format!(" match '{pattern}'") })]
+    Ambiguous { pattern: String, runs: String },
+    #[error("unknown service '{0}': the services are world/state, swarm/alpha, agent/input")]
+    UnknownService(String),
+    #[error(transparent)]
+    Ipc(#[from] IpcError),
+}
+
+fn port<E: std::fmt::Debug>(what: &str) -> impl FnOnce(E) -> InspectError + '_ {
+    move |e| InspectError::Ipc(shm::port_error(what)(e))
+}
+
+/// The live run `id` names (exactly, or as a unique prefix); the only live run when absent.
+pub fn select(id: Option<&str>) -> Result<RunEntry, InspectError> {
+    let live = RunEntry::live();
+    let names = |v: &[&RunEntry]| {
+        v.iter()
+            .map(|e| e.run_id.as_str())
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    if live.is_empty() {
+        return Err(InspectError::NoRun(
+            shm::registry_dir().display().to_string(),
+        ));
+    }
+    let all: Vec<&RunEntry> = live.iter().collect();
+    let matching: Vec<&RunEntry> = match id {
+        Some(id) => match live.iter().find(|e| e.run_id == id) {
+            Some(e) => vec![e],
+            None => live.iter().filter(|e| e.run_id.starts_with(id)).collect(),
+        },
+        None => all.clone(),
+    };
+    match matching.as_slice() {
+        [one] => Ok((*one).clone()),
+        [] => Err(InspectError::NoMatch(
+            id.unwrap_or_default().into(),
+            names(&all),
+        )),
+        many => Err(InspectError::Ambiguous {
+            pattern: id.unwrap_or_default().into(),
+            runs: names(many),
+        }),
+    }
+}
+
+/// The live runs `id` selects: all of them when absent.
+pub fn select_many(id: Option<&str>) -> Result<Vec<RunEntry>, InspectError> {
+    match id {
+        Some(_) => select(id).map(|e| vec![e]),
+        None => {
+            let live = RunEntry::live();
+            if live.is_empty() {
+                return Err(InspectError::NoRun(
+                    shm::registry_dir().display().to_string(),
+                ));
+            }
+            Ok(live)
+        }
+    }
+}
+
+/// An inspector attached to one live run.
+pub struct Inspector {
+    pub entry: RunEntry,
+    pub run: RunId,
+    pub node: Node<ipc::Service>,
+    pub services: Services,
+}
+
+impl Inspector {
+    pub fn attach(entry: RunEntry) -> Result<Self, InspectError> {
+        let run = entry.run()?;
+        let node = run.node(&format!("inspector-{}", std::process::id()), false)?;
+        let services = Services::open_existing(&node, &run, entry.robots)?;
+        Ok(Self {
+            entry,
+            run,
+            node,
+            services,
+        })
+    }
+}
+
+/// Which of the run's publish-subscribe services a name means (with or without the run prefix).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Topic {
+    State,
+    Alpha,
+    Input,
+}
+
+impl Topic {
+    pub fn parse(name: &str) -> Result<(Option<&str>, Topic), InspectError> {
+        let (run, short) = match name.rsplit_once('/') {
+            Some((head, tail)) => match head.rsplit_once('/') {
+                Some((run, kind)) => (Some(run), format!("{kind}/{tail}")),
+                None => (None, name.to_string()),
+            },
+            None => (None, name.to_string()),
+        };
+        let topic = match short.as_str() {
+            shm::STATE => Topic::State,
+            shm::ALPHA => Topic::Alpha,
+            shm::INPUT => Topic::Input,
+            _ => return Err(InspectError::UnknownService(name.to_string())),
+        };
+        Ok((run, topic))
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Topic::State => shm::STATE,
+            Topic::Alpha => shm::ALPHA,
+            Topic::Input => shm::INPUT,
+        }
+    }
+}
+
+/// Subscribes to one topic and wakes on its paired event; yields decoded messages as JSON.
+pub struct Tap<'a> {
+    topic: Topic,
+    robot: Option<usize>,
+    insp: &'a Inspector,
+    state: Option<
+        iceoryx2::port::subscriber::Subscriber<
+            ipc::Service,
+            [shm::SnapshotEntry],
+            shm::SnapshotHeader,
+        >,
+    >,
+    alpha: Option<
+        iceoryx2::port::subscriber::Subscriber<
+            ipc::Service,
+            [protocol::ScaleBroadcast],
+            shm::AlphaHeader,
+        >,
+    >,
+    input: Option<iceoryx2::port::subscriber::Subscriber<ipc::Service, shm::Uplink, ()>>,
+    listener: iceoryx2::port::listener::Listener<ipc::Service>,
+}
+
+/// What waiting on a tap gave.
+pub enum Next {
+    Messages(Vec<Value>),
+    /// Nothing within the timeout; the run may have ended.
+    Idle,
+    /// SIGINT or SIGTERM.
+    Stopped,
+}
+
+impl<'a> Tap<'a> {
+    pub fn new(
+        insp: &'a Inspector,
+        topic: Topic,
+        robot: Option<usize>,
+    ) -> Result<Self, InspectError> {
+        let s = &insp.services;
+        let (mut state, mut alpha, mut input) = (None, None, None);
+        let event = match topic {
+            Topic::State => {
+                state = Some(
+                    s.state
+                        .subscriber_builder()
+                        .create()
+                        .map_err(port("state subscriber"))?,
+                );
+                &s.state_event
+            }
+            Topic::Alpha => {
+                alpha = Some(
+                    s.alpha
+                        .subscriber_builder()
+                        .create()
+                        .map_err(port("alpha subscriber"))?,
+                );
+                &s.state_event
+            }
+            Topic::Input => {
+                input = Some(
+                    s.input
+                        .subscriber_builder()
+                        .create()
+                        .map_err(port("input subscriber"))?,
+                );
+                &s.input_event
+            }
+        };
+        let listener = event
+            .listener_builder()
+            .create()
+            .map_err(port("listener"))?;
+        Ok(Self {
+            topic,
+            robot,
+            insp,
+            state,
+            alpha,
+            input,
+            listener,
+        })
+    }
+
+    fn base(&self) -> serde_json::Map<String, Value> {
+        let mut m = serde_json::Map::new();
+        m.insert("run".into(), json!(self.insp.entry.run_id));
+        m.insert("service".into(), json!(self.topic.name()));
+        m
+    }
+
+    /// Every message visible now, decoded.
+    pub fn drain(&self) -> Result<Vec<Value>, InspectError> {
+        let mut out = Vec::new();
+        if let Some(sub) = &self.state {
+            while let Some(s) = sub.receive().map_err(port("receiving"))? {
+                let robots: Vec<Value> = s
+                    .payload()
+                    .iter()
+                    .enumerate()
+                    .filter(|(i, _)| self.robot.is_none_or(|r| r == *i))
+                    .map(|(i, e)| json!({"robot": i, "state": e.state, "sensed": e.sensed}))
+                    .collect();
+                let mut m = self.base();
+                m.insert("header".into(), json!(*s.user_header()));
+                m.insert("robots".into(), json!(robots));
+                out.push(Value::Object(m));
+            }
+        }
+        if let Some(sub) = &self.alpha {
+            while let Some(s) = sub.receive().map_err(port("receiving"))? {
+                let b: Vec<&protocol::ScaleBroadcast> = s
+                    .payload()
+                    .iter()
+                    .filter(|b| self.robot.is_none_or(|r| r == b.sender as usize))
+                    .collect();
+                if b.is_empty() {
+                    continue;
+                }
+                let mut m = self.base();
+                m.insert("header".into(), json!(*s.user_header()));
+                m.insert("broadcasts".into(), json!(b));
+                out.push(Value::Object(m));
+            }
+        }
+        if let Some(sub) = &self.input {
+            while let Some(s) = sub.receive().map_err(port("receiving"))? {
+                let u = *s.payload();
+                if self.robot.is_some_and(|r| r != u.robot as usize) {
+                    continue;
+                }
+                let mut m = self.base();
+                m.insert("uplink".into(), json!(u));
+                out.push(Value::Object(m));
+            }
+        }
+        Ok(out)
+    }
+
+    /// Waits up to `timeout` for messages.
+    pub fn next(
+        &self,
+        waitset: &WaitSet<ipc::Service>,
+        timeout: Duration,
+    ) -> Result<Next, InspectError> {
+        let now = self.drain()?;
+        if !now.is_empty() {
+            return Ok(Next::Messages(now));
+        }
+        let guard = waitset
+            .attach_notification(&self.listener)
+            .map_err(port("attach"))?;
+        let r = waitset
+            .wait_and_process_once_with_timeout(
+                |id| {
+                    if id.has_event_from(&guard) {
+                        let _ = self.listener.try_wait(|_| {});
+                    }
+                    CallbackProgression::Continue
+                },
+                timeout,
+            )
+            .map_err(port("waiting"))?;
+        drop(guard);
+        if matches!(
+            r,
+            WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
+        ) {
+            return Ok(Next::Stopped);
+        }
+        let msgs = self.drain()?;
+        Ok(if msgs.is_empty() {
+            Next::Idle
+        } else {
+            Next::Messages(msgs)
+        })
+    }
+}
+
+/// A message as `key: value` lines.
+pub fn text(v: &Value) -> String {
+    fn walk(prefix: &str, v: &Value, out: &mut String) {
+        match v {
+            Value::Object(m) => {
+                for (k, x) in m {
+                    let p = if prefix.is_empty() {
+                        k.clone()
+                    } else {
+                        format!("{prefix}.{k}")
+                    };
+                    walk(&p, x, out);
+                }
+            }
+            Value::Array(a) if a.iter().all(|x| !x.is_object() && !x.is_array()) => {
+                let items: Vec<String> = a.iter().map(Value::to_string).collect();
+                out.push_str(&format!("{prefix}: [{}]\n", items.join(", ")));
+            }
+            Value::Array(a) => {
+                for (i, x) in a.iter().enumerate() {
+                    walk(&format!("{prefix}[{i}]"), x, out);
+                }
+            }
+            other => out.push_str(&format!("{prefix}: {other}\n")),
+        }
+    }
+    let mut out = String::new();
+    walk("", v, &mut out);
+    out
+}
+
+/// One row of `topics list`.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct ServiceRow {
+    pub run: String,
+    pub service: String,
+    pub pattern: &'static str,
+    pub message_type: String,
+    pub publishers: usize,
+    pub subscribers: usize,
+    pub rate_hz: Option<f64>,
+}
+
+/// Every service of a live run, with its rate measured over `window`.
+pub fn list_services(insp: &Inspector, window: Duration) -> Result<Vec<ServiceRow>, InspectError> {
+    let s = &insp.services;
+    let waitset = shm::waitset()?;
+    let taps: Vec<Tap> = [Topic::State, Topic::Alpha, Topic::Input]
+        .into_iter()
+        .map(|t| Tap::new(insp, t, None))
+        .collect::<Result<_, _>>()?;
+    let mut counts = [0usize; 3];
+    let started = Instant::now();
+    while started.elapsed() < window {
+        let guards: Vec<_> = taps
+            .iter()
+            .map(|t| waitset.attach_notification(&t.listener))
+            .collect::<Result<_, _>>()
+            .map_err(port("attach"))?;
+        let r = waitset
+            .wait_and_process_once_with_timeout(
+                |_| CallbackProgression::Continue,
+                window.saturating_sub(started.elapsed()),
+            )
+            .map_err(port("waiting"))?;
+        drop(guards);
+        for (c, t) in counts.iter_mut().zip(&taps) {
+            let _ = t.listener.try_wait(|_| {});
+            *c += t.drain()?.len();
+        }
+        if matches!(
+            r,
+            WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
+        ) {
+            break;
+        }
+    }
+    let secs = started.elapsed().as_secs_f64();
+    // Our own subscribers and listeners are not the run's.
+    let ours = 1;
+    let mut rows = Vec::new();
+    let pubsub = |svc: &str, ty: &str, p: usize, sub: usize, n: usize| ServiceRow {
+        run: insp.entry.run_id.clone(),
+        service: format!("{}/{svc}", insp.entry.run_id),
+        pattern: "publish-subscribe",
+        message_type: ty.to_string(),
+        publishers: p,
+        subscribers: sub.saturating_sub(ours),
+        rate_hz: Some(n as f64 / secs),
+    };
+    let dc = (
+        s.state.dynamic_config(),
+        s.alpha.dynamic_config(),
+        s.input.dynamic_config(),
+    );
+    rows.push(pubsub(
+        shm::STATE,
+        "swarm::SnapshotHeader + [swarm::SnapshotEntry]",
+        dc.0.number_of_publishers(),
+        dc.0.number_of_subscribers(),
+        counts[0],
+    ));
+    rows.push(pubsub(
+        shm::ALPHA,
+        "swarm::AlphaHeader + [swarm::ScaleBroadcast]",
+        dc.1.number_of_publishers(),
+        dc.1.number_of_subscribers(),
+        counts[1],
+    ));
+    rows.push(pubsub(
+        shm::INPUT,
+        "swarm::Uplink",
+        dc.2.number_of_publishers(),
+        dc.2.number_of_subscribers(),
+        counts[2],
+    ));
+    for (name, ev) in [
+        (shm::STATE, &s.state_event),
+        (shm::INPUT, &s.input_event),
+        (shm::CONTROL, &s.control),
+    ] {
+        let d = ev.dynamic_config();
+        // This inspector listens twice on world/state (state and α taps), once on agent/input.
+        let ours = match name {
+            shm::STATE => 2,
+            shm::INPUT => 1,
+            _ => 0,
+        };
+        rows.push(ServiceRow {
+            run: insp.entry.run_id.clone(),
+            service: format!("{}/{name}", insp.entry.run_id),
+            pattern: "event",
+            message_type: "-".into(),
+            publishers: d.number_of_notifiers(),
+            subscribers: d.number_of_listeners().saturating_sub(ours),
+            rate_hz: None,
+        });
+    }
+    Ok(rows)
+}
+
+/// One node of a run.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct NodeRow {
+    pub run: String,
+    pub name: String,
+    pub pid: Option<u32>,
+    pub state: &'static str,
+}
+
+/// The nodes of a run, alive or dead (inspectors excluded).
+pub fn list_nodes(entry: &RunEntry) -> Result<Vec<NodeRow>, InspectError> {
+    let run = entry.run()?;
+    let cfg = run.config(false)?;
+    let mut rows = Vec::new();
+    let _ = Node::<ipc::Service>::list(&cfg, |state| {
+        let (st, details) = match &state {
+            NodeState::Alive(v) => ("alive", v.details().clone()),
+            NodeState::Dead(v) => ("dead", v.details().clone()),
+            NodeState::Inaccessible(_) => ("inaccessible", None),
+            NodeState::Undefined(_) => ("undefined", None),
+        };
+        let name = details
+            .as_ref()
+            .map_or(String::from("?"), |d| d.name().as_str().to_string());
+        if !name.starts_with("inspector-") {
+            rows.push(NodeRow {
+                run: entry.run_id.clone(),
+                name,
+                pid: details.as_ref().map(|d| d.process_id().value() as u32),
+                state: st,
+            });
+        }
+        CallbackProgression::Continue
+    });
+    rows.sort_by_key(|r| {
+        let idx = r
+            .name
+            .strip_prefix("agent-")
+            .and_then(|i| i.parse::<usize>().ok());
+        (idx.is_some(), idx, r.name.clone())
+    });
+    Ok(rows)
+}
+
+/// Starts a world paused before tick 0.
+pub fn resume(entry: &RunEntry) -> Result<(), InspectError> {
+    let insp = Inspector::attach(entry.clone())?;
+    let notifier = insp
+        .services
+        .control
+        .notifier_builder()
+        .create()
+        .map_err(port("control notifier"))?;
+    notifier.notify().map_err(port("notifying the world"))?;
+    Ok(())
+}
