@@ -12,6 +12,17 @@ pub fn run_mode(
     out: Option<&Path>,
     record_every: u64,
 ) -> Result<ModeOutcome, WorldError> {
+    run_mode_with_progress(scenario, mode, out, record_every, |_| {})
+}
+
+/// [`run_mode`], calling `progress` with the tick every 100 ticks.
+pub fn run_mode_with_progress(
+    scenario: &Scenario,
+    mode: Mode,
+    out: Option<&Path>,
+    record_every: u64,
+    progress: impl Fn(u64),
+) -> Result<ModeOutcome, WorldError> {
     let mut world = World::new(scenario, mode)?;
     if let Some(dir) = out {
         world = world.with_recorder(Recorder::create(
@@ -37,6 +48,9 @@ pub fn run_mode(
         }
         world.advance(&inputs, &broadcasts)?;
         scales = Scales::from_broadcasts(n, tick + 1, &broadcasts);
+        if tick % 100 == 0 {
+            progress(tick);
+        }
     }
     let outcome = world.finish()?;
     if let Some(dir) = out {
@@ -52,10 +66,29 @@ pub fn run_modes(
     out: Option<&Path>,
     record_every: u64,
 ) -> Result<Vec<ModeOutcome>, WorldError> {
+    run_modes_with_progress(scenario, modes, out, record_every, None)
+}
+
+/// [`run_modes`] with progress bars.
+pub fn run_modes_with_progress(
+    scenario: &Scenario,
+    modes: &[Mode],
+    out: Option<&Path>,
+    record_every: u64,
+    progress: Option<&crate::progress::Progress>,
+) -> Result<Vec<ModeOutcome>, WorldError> {
     std::thread::scope(|scope| {
         let handles: Vec<_> = modes
             .iter()
-            .map(|&m| scope.spawn(move || run_mode(scenario, m, out, record_every)))
+            .map(|&m| {
+                scope.spawn(move || {
+                    run_mode_with_progress(scenario, m, out, record_every, |t| {
+                        if let Some(p) = progress {
+                            p.set(m, t);
+                        }
+                    })
+                })
+            })
             .collect();
         handles
             .into_iter()

@@ -85,8 +85,9 @@ pub fn select_many(id: Option<&str>) -> Result<Vec<RunEntry>, InspectError> {
 pub struct Inspector {
     pub entry: RunEntry,
     pub run: RunId,
-    pub node: Node<ipc::Service>,
     pub services: Services,
+    latest: std::cell::OnceCell<StateSubscriber>,
+    pub node: Node<ipc::Service>,
 }
 
 impl Inspector {
@@ -97,9 +98,29 @@ impl Inspector {
         Ok(Self {
             entry,
             run,
-            node,
             services,
+            latest: std::cell::OnceCell::new(),
+            node,
         })
+    }
+}
+
+type StateSubscriber =
+    iceoryx2::port::subscriber::Subscriber<ipc::Service, [shm::SnapshotEntry], shm::SnapshotHeader>;
+
+impl Inspector {
+    /// The tick of the newest snapshot, without waiting (for progress display).
+    pub fn latest_tick(&self) -> Option<u64> {
+        if self.latest.get().is_none() {
+            let sub = self.services.state.subscriber_builder().create().ok()?;
+            let _ = self.latest.set(sub);
+        }
+        let sub = self.latest.get()?;
+        let mut tick = None;
+        while let Ok(Some(s)) = sub.receive() {
+            tick = Some(s.user_header().tick);
+        }
+        tick
     }
 }
 

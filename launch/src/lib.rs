@@ -6,6 +6,8 @@ pub mod figures;
 pub mod inprocess;
 pub mod inspect;
 pub mod multiprocess;
+pub mod progress;
 pub mod report;
+pub mod republish;
 
 pub use report::{RunSummary, Transport};

@@ -443,3 +443,55 @@ fn the_python_example_attaches_to_a_live_run() {
         );
     }
 }
+
+#[test]
+fn a_replay_can_be_republished_and_echoed() {
+    let dir = tempfile::tempdir().unwrap();
+    let run_dir = dir.path().join("run");
+    short_run(&run_dir);
+    let id = tests::run_id("republish");
+    let mut child = Command::new(tests::bin("launch"))
+        .args([
+            "replay",
+            run_dir.to_str().unwrap(),
+            "--publish",
+            "--rate",
+            "500",
+            "--run-id",
+            &id,
+        ])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let run = format!("{id}-tunable");
+    wait_live(&run);
+    let msg: Value = serde_json::from_str(&ok(launch(&[
+        "topics",
+        "echo",
+        "world/state",
+        "--run",
+        &run,
+        "--robot",
+        "5",
+        "--once",
+        "--format",
+        "json",
+    ])))
+    .unwrap();
+    let rec = frame(
+        &run_dir.join("tunable/run.log"),
+        msg["header"]["tick"].as_u64().unwrap(),
+    );
+    assert_eq!(
+        floats(&msg["robots"][0]["state"]["x"]),
+        rec.states[5].x.to_vec()
+    );
+    let status = child.wait().unwrap();
+    assert!(status.success());
+    let mut out = String::new();
+    std::io::Read::read_to_string(&mut child.stdout.take().unwrap(), &mut out).unwrap();
+    assert!(out.contains("re-published 2000 ticks"), "{out}");
+    let r = protocol::shm::RunId::new(&run).unwrap();
+    assert!(r.leftovers().is_empty(), "{:?}", r.leftovers());
+}

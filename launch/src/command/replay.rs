@@ -14,6 +14,18 @@ pub struct Replay {
     /// Where to write the re-derived summary.json (default DIR/replay).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Instead: re-publish the recording on the topics of a new run, for `launch topics`.
+    #[arg(long)]
+    pub publish: bool,
+    /// With --publish: ticks per second (default 1/dt, the recorded rate).
+    #[arg(long)]
+    pub rate: Option<f64>,
+    /// With --publish: the mode to re-publish.
+    #[arg(long, value_enum, default_value = "tunable")]
+    pub mode: Mode,
+    /// With --publish: the run id to publish under (default replay-<generated>).
+    #[arg(long)]
+    pub run_id: Option<String>,
 }
 
 /// The recordings of a run directory, by mode.
@@ -50,6 +62,20 @@ pub fn replay_dir(dir: &Path) -> anyhow::Result<RunSummary> {
 
 impl Executable for Replay {
     fn execute(self) -> anyhow::Result<()> {
+        if self.publish {
+            let log = self.dir.join(self.mode.as_str()).join("run.log");
+            let base = match &self.run_id {
+                Some(id) => protocol::shm::RunId::new(id)?,
+                None => protocol::shm::RunId::new(&format!(
+                    "replay-{}",
+                    protocol::shm::RunId::generate()
+                ))?,
+            };
+            let run = base.child(self.mode.as_str())?;
+            let ticks = crate::republish::republish(&log, &run, self.rate)?;
+            println!("re-published {ticks} ticks of {} as {run}", log.display());
+            return Ok(());
+        }
         let summary = replay_dir(&self.dir)?;
         let out = self.out.unwrap_or_else(|| self.dir.join("replay"));
         std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;

@@ -62,6 +62,9 @@ pub struct Run {
     /// iceoryx2: ticks per wall-clock second with --sync realtime (default 1/dt).
     #[arg(long)]
     pub rate: Option<f64>,
+    /// No progress bars.
+    #[arg(long, short = 'q')]
+    pub quiet: bool,
 }
 
 impl Run {
@@ -113,10 +116,15 @@ impl Executable for Run {
             "running {}",
             scenario.name
         );
+        let progress = crate::progress::Progress::new(&scenario, &modes, self.quiet);
         let outcomes = match self.transport {
-            Transport::InProcess => {
-                inprocess::run_modes(&scenario, &modes, Some(&out), self.record_every)?
-            }
+            Transport::InProcess => inprocess::run_modes_with_progress(
+                &scenario,
+                &modes,
+                Some(&out),
+                self.record_every,
+                Some(&progress),
+            )?,
             Transport::Replay => anyhow::bail!("--transport replay: use `launch replay DIR`"),
             Transport::Iceoryx2 => {
                 multiprocess::install_signal_forwarding();
@@ -141,9 +149,16 @@ impl Executable for Run {
                     },
                     pause_at_start: self.pause_at_start,
                 };
-                multiprocess::run_modes(&scenario, &modes, &out, &opts)?
+                let follower = progress.follow(opts.run_id.to_string());
+                let result = multiprocess::run_modes(&scenario, &modes, &out, &opts);
+                progress.finish();
+                if let Some(f) = follower {
+                    let _ = f.join();
+                }
+                result?
             }
         };
+        progress.finish();
         let summary = RunSummary::new(scenario, self.transport, &outcomes);
         let path = out.join("summary.json");
         let json = serde_json::to_string_pretty(&summary)?;

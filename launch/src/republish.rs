@@ -1,0 +1,180 @@
+//! `launch replay DIR --publish`: a recording re-published on the topics of a new run, at the
+//! recorded rate, so that inspectors (`launch topics`, the Python example) work on a replay.
+
+use iceoryx2::prelude::*;
+use iceoryx2::waitset::WaitSetRunResult;
+use protocol::shm::{
+    self, AlphaHeader, IpcError, RunEntry, RunId, Services, SnapshotEntry, SnapshotHeader, Uplink,
+};
+use std::time::Duration;
+
+/// Why a re-publication stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum RepublishError {
+    #[error(transparent)]
+    RunLog(#[from] world::runlog::RunLogError),
+    #[error(transparent)]
+    Ipc(#[from] IpcError),
+    #[error("invalid --rate {0}: must be a positive number of ticks per second")]
+    Rate(f64),
+    #[error("run id {0} is in use by a live run")]
+    InUse(String),
+    #[error("registering the run: {0}")]
+    Io(#[from] std::io::Error),
+}
+
+fn port<E: std::fmt::Debug>(what: &str) -> impl FnOnce(E) -> RepublishError + '_ {
+    move |e| RepublishError::Ipc(shm::port_error(what)(e))
+}
+
+/// Re-publishes every tick of `log` as run `run`; returns the number of ticks published.
+pub fn republish(
+    log: &std::path::Path,
+    run: &RunId,
+    rate: Option<f64>,
+) -> Result<u64, RepublishError> {
+    let header = world::runlog::RunLogReader::open(log)?.header;
+    let s = &header.scenario;
+    let rate = rate.unwrap_or(1.0 / s.dt);
+    if !(rate.is_finite() && rate > 0.0) {
+        return Err(RepublishError::Rate(rate));
+    }
+    if run.live_nodes() > 0 {
+        return Err(RepublishError::InUse(run.to_string()));
+    }
+    run.remove_leftovers();
+    let n = s.robots;
+    let hash = s.hash();
+    let published = {
+        let node = run.node("world", true)?;
+        let services = Services::open(&node, run, n)?;
+        let state = services
+            .state
+            .publisher_builder()
+            .initial_max_slice_len(n)
+            .create()
+            .map_err(port("state publisher"))?;
+        let alpha = services
+            .alpha
+            .publisher_builder()
+            .initial_max_slice_len(n)
+            .create()
+            .map_err(port("alpha publisher"))?;
+        let input = services
+            .input
+            .publisher_builder()
+            .max_loaned_samples(4)
+            .create()
+            .map_err(port("input publisher"))?;
+        let state_note = services
+            .state_event
+            .notifier_builder()
+            .create()
+            .map_err(port("state notifier"))?;
+        let input_note = services
+            .input_event
+            .notifier_builder()
+            .create()
+            .map_err(port("input notifier"))?;
+        RunEntry {
+            run_id: run.as_str().to_string(),
+            mode: header.mode.as_str().to_string(),
+            robots: n,
+            world_pid: std::process::id(),
+            out: None,
+            prefix: run.prefix(),
+            root_path: run.root(),
+            protocol_version: shm::PROTOCOL_VERSION,
+            scenario_hash: hash,
+            started_unix_s: std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0, |d| d.as_secs()),
+        }
+        .register()?;
+        let waitset = shm::waitset()?;
+        let _timer = waitset
+            .attach_interval(Duration::from_secs_f64(1.0 / rate))
+            .map_err(port("timer"))?;
+        let mut count = 0u64;
+        let mut relay: Vec<protocol::ScaleBroadcast> = Vec::new();
+        let mut stop: Option<RepublishError> = None;
+        let result = world::runlog::replay_observed(log, |w, frame| {
+            let r = waitset
+                .wait_and_process_once(|_| CallbackProgression::Continue)
+                .map_err(|e| std::io::Error::other(format!("{e:?}")))?;
+            if matches!(
+                r,
+                WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
+            ) {
+                return Err(std::io::Error::other("stopped by a signal"));
+            }
+            let send = || -> Result<(), RepublishError> {
+                if !relay.is_empty() {
+                    let mut b = alpha.loan_slice_uninit(relay.len()).map_err(port("loan"))?;
+                    *b.user_header_mut() = AlphaHeader {
+                        effective_tick: frame.tick,
+                        count: relay.len() as u32,
+                        reserved: 0,
+                    };
+                    b.write_from_slice(&relay).send().map_err(port("send"))?;
+                }
+                let mut snap = state.loan_slice_uninit(n).map_err(port("loan"))?;
+                *snap.user_header_mut() = SnapshotHeader {
+                    protocol_version: shm::PROTOCOL_VERSION,
+                    flags: 0,
+                    tick: frame.tick,
+                    t: w.time(),
+                    scenario_hash: hash,
+                    robots: n as u32,
+                    broadcasts: relay.len() as u32,
+                };
+                let (st, se) = (w.states(), w.sensed());
+                snap.write_from_fn(|j| SnapshotEntry {
+                    state: st[j],
+                    sensed: se[j],
+                })
+                .send()
+                .map_err(port("send"))?;
+                state_note.notify().map_err(port("notify"))?;
+                for inp in &frame.inputs {
+                    let b = frame
+                        .broadcasts
+                        .iter()
+                        .find(|b| b.sender == inp.robot)
+                        .copied();
+                    input
+                        .send_copy(Uplink::input(*inp, b, hash))
+                        .map_err(port("send"))?;
+                }
+                input_note.notify().map_err(port("notify"))?;
+                Ok(())
+            };
+            if let Err(e) = send() {
+                stop = Some(e);
+                return Err(std::io::Error::other("publishing failed"));
+            }
+            relay = frame.broadcasts.clone();
+            count += 1;
+            Ok(())
+        });
+        if let Some(e) = stop {
+            RunEntry::unregister(run.as_str());
+            return Err(e);
+        }
+        match result {
+            Ok(_) => count,
+            Err(world::runlog::RunLogError::Io { source, .. })
+                if source.to_string() == "stopped by a signal" =>
+            {
+                count
+            }
+            Err(e) => {
+                RunEntry::unregister(run.as_str());
+                return Err(e.into());
+            }
+        }
+    };
+    RunEntry::unregister(run.as_str());
+    run.remove_leftovers();
+    Ok(published)
+}
