@@ -150,6 +150,35 @@ fn topics_and_nodes_of_a_live_run_show_what_was_recorded() {
 
     let o = child.wait_with_output().unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // Inspectors never change the result: the same trajectory as the in-process run.
+    let reference = dir.path().join("reference");
+    ok(launch(&[
+        "run",
+        "--transport",
+        "in-process",
+        "-n",
+        "4",
+        "--mode",
+        "tunable",
+        "--duration",
+        "15",
+        "--set",
+        "obstacle_offset=16",
+        "-q",
+        "--out",
+        reference.to_str().unwrap(),
+    ]));
+    let hash = |d: &Path| -> Value {
+        let s: Value =
+            serde_json::from_str(&std::fs::read_to_string(d.join("summary.json")).unwrap())
+                .unwrap();
+        s["modes"]["tunable"]["trajectory_hash"].clone()
+    };
+    assert_eq!(
+        hash(dir.path()),
+        hash(&reference),
+        "an inspected run diverged"
+    );
     let log = dir.path().join("tunable/run.log");
     let tick = state["header"]["tick"].as_u64().unwrap();
     let robot = &state["robots"][0];
