@@ -152,6 +152,8 @@ pub fn run(args: &AgentArgs) -> Result<AgentExit, AgentError> {
     let mut last_heard = Instant::now();
     let silence = Duration::from_secs_f64(args.world_timeout);
     let since_start = Instant::now();
+    let mut last_hello = Instant::now();
+    let mut hello_every = Duration::from_millis(100);
     let appear = Duration::from_secs_f64(args.startup_timeout.max(0.0));
 
     loop {
@@ -167,7 +169,7 @@ pub fn run(args: &AgentArgs) -> Result<AgentExit, AgentError> {
                     CallbackProgression::Continue
                 },
                 if !started {
-                    Duration::from_millis(100)
+                    hello_every.min(Duration::from_millis(500))
                 } else {
                     Duration::from_millis(500)
                 },
@@ -186,8 +188,12 @@ pub fn run(args: &AgentArgs) -> Result<AgentExit, AgentError> {
         if woke || handle.expected != before {
             last_heard = Instant::now();
         }
-        if !handle.started() {
+        // Until the first snapshot, repeat the hello with an exponential backoff (100 ms to 2 s):
+        // a world that starts late hears it soon, and a holding world is not kept awake.
+        if !handle.started() && last_hello.elapsed() >= hello_every {
             hello()?;
+            last_hello = Instant::now();
+            hello_every = (hello_every * 2).min(Duration::from_secs(2));
         }
         if last_heard.elapsed() > silence {
             match run.node_alive("world") {

@@ -143,8 +143,27 @@ fn agents_are_separate_processes_and_a_waiting_run_is_idle() {
     assert_eq!(agents.len(), robots, "agent processes alive for {tag}");
     let world = tests::processes_with(&[" world ", &tag]);
     assert_eq!(world.len(), 1, "one world process");
-    // Let start-up finish, then measure one second of the hold before tick 0.
-    std::thread::sleep(Duration::from_millis(1000));
+    // Let start-up finish (every agent's input port is up), then measure one second of the hold.
+    let run_name = tag.clone();
+    loop {
+        let ready = protocol::shm::RunEntry::live()
+            .into_iter()
+            .find(|e| e.run_id == run_name)
+            .and_then(|e| launch::inspect::Inspector::attach(e).ok())
+            .is_some_and(|i| {
+                use iceoryx2::service::port_factory::PortFactory;
+                i.services.input.dynamic_config().number_of_publishers() == robots
+            });
+        if ready {
+            break;
+        }
+        assert!(
+            started.elapsed() < Duration::from_secs(30),
+            "agents never connected"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    std::thread::sleep(Duration::from_millis(1500));
     let pids: Vec<u32> = agents.iter().chain(&world).copied().collect();
     let cpu = |pids: &[u32]| pids.iter().map(|&p| tests::cpu_seconds(p)).sum::<f64>();
     let (c0, t0) = (cpu(&pids), Instant::now());
