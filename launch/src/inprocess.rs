@@ -1,6 +1,6 @@
 //! The in-process transport: the world and every agent in one process, stepped in lock-step.
 
-use agent::Agent;
+use agent::{Agent, AgentStep};
 use protocol::{ControlInput, Mode, ScaleBroadcast, Scales, Scenario};
 use std::path::Path;
 use world::{ModeOutcome, Recorder, World, WorldError};
@@ -23,6 +23,22 @@ pub fn run_mode_with_progress(
     record_every: u64,
     progress: impl Fn(u64),
 ) -> Result<ModeOutcome, WorldError> {
+    run_mode_observed(scenario, mode, out, record_every, |world, _| {
+        if world.tick() % 100 == 0 {
+            progress(world.tick());
+        }
+    })
+}
+
+/// [`run_mode`], calling `observe` with the world at tick k and every agent's step for tick k,
+/// before the world advances.
+pub fn run_mode_observed(
+    scenario: &Scenario,
+    mode: Mode,
+    out: Option<&Path>,
+    record_every: u64,
+    mut observe: impl FnMut(&World, &[AgentStep]),
+) -> Result<ModeOutcome, WorldError> {
     let mut world = World::new(scenario, mode)?;
     if let Some(dir) = out {
         world = world.with_recorder(Recorder::create(
@@ -35,22 +51,22 @@ pub fn run_mode_with_progress(
     let n = scenario.robots;
     let mut agents: Vec<Agent> = (0..n).map(|i| Agent::new(i, scenario, mode)).collect();
     let mut scales = Scales::none(n);
+    let mut steps: Vec<AgentStep> = Vec::with_capacity(n);
     let mut inputs: Vec<ControlInput> = Vec::with_capacity(n);
     let mut broadcasts: Vec<ScaleBroadcast> = Vec::new();
     while !world.is_done() {
         let tick = world.tick();
-        inputs.clear();
-        broadcasts.clear();
+        steps.clear();
         for a in &mut agents {
-            let step = a.step(tick, world.states(), &world.sensed()[a.id], &scales);
-            inputs.push(step.input);
-            broadcasts.extend(step.broadcast);
+            steps.push(a.step(tick, world.states(), &world.sensed()[a.id], &scales));
         }
+        observe(&world, &steps);
+        inputs.clear();
+        inputs.extend(steps.iter().map(|s| s.input));
+        broadcasts.clear();
+        broadcasts.extend(steps.iter().filter_map(|s| s.broadcast));
         world.advance(&inputs, &broadcasts)?;
         scales = Scales::from_broadcasts(n, tick + 1, &broadcasts);
-        if tick % 100 == 0 {
-            progress(tick);
-        }
     }
     let outcome = world.finish()?;
     if let Some(dir) = out {

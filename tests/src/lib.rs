@@ -1,7 +1,7 @@
 //! Helpers for the integration tests: the workspace's binaries, and in-process runs shared by tests.
 
-use agent::{Agent, AgentStep};
-use protocol::{Mode, Scales, Scenario};
+use agent::AgentStep;
+use protocol::{Mode, Scenario};
 use std::path::PathBuf;
 use world::World;
 
@@ -25,25 +25,9 @@ pub fn bin(name: &str) -> PathBuf {
 pub fn run_observed(
     scenario: &Scenario,
     mode: Mode,
-    mut observe: impl FnMut(&World, &[AgentStep]),
+    observe: impl FnMut(&World, &[AgentStep]),
 ) -> world::ModeOutcome {
-    let n = scenario.robots;
-    let mut world = World::new(scenario, mode).expect("valid scenario");
-    let mut agents: Vec<Agent> = (0..n).map(|i| Agent::new(i, scenario, mode)).collect();
-    let mut scales = Scales::none(n);
-    while !world.is_done() {
-        let tick = world.tick();
-        let steps: Vec<AgentStep> = agents
-            .iter_mut()
-            .map(|a| a.step(tick, world.states(), &world.sensed()[a.id], &scales))
-            .collect();
-        observe(&world, &steps);
-        let inputs: Vec<_> = steps.iter().map(|s| s.input).collect();
-        let broadcasts: Vec<_> = steps.iter().filter_map(|s| s.broadcast).collect();
-        world.advance(&inputs, &broadcasts).expect("tick advances");
-        scales = Scales::from_broadcasts(n, tick + 1, &broadcasts);
-    }
-    world.finish().expect("run finishes")
+    launch::inprocess::run_mode_observed(scenario, mode, None, 20, observe).expect("run finishes")
 }
 
 /// A run id unique to this test process and name.
