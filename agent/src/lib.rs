@@ -6,7 +6,8 @@ pub mod process;
 
 use nalgebra::Vector3;
 use protocol::{
-    ControlInput, Coupling, Mode, RobotState, Scale, ScaleBroadcast, Scales, Scenario, Sensed,
+    AlphaSchedule, ControlInput, Coupling, Mode, RobotState, Scale, ScaleBroadcast, Scales,
+    Scenario, Sensed,
 };
 
 /// The parameters of the control law, resolved from a scenario.
@@ -28,6 +29,7 @@ pub struct ControlParams {
     pub gamma_max: f64,
     /// K̄ = round(T̄/dt).
     pub k_bar: u64,
+    pub alpha_schedule: AlphaSchedule,
 }
 
 impl ControlParams {
@@ -48,6 +50,7 @@ impl ControlParams {
             gamma_min: s.gamma_min,
             gamma_max: s.gamma_max,
             k_bar: s.k_bar(),
+            alpha_schedule: s.alpha_schedule,
         }
     }
 
@@ -70,6 +73,8 @@ pub struct ControlOutput {
     pub d: Vector3<f64>,
     /// |N_i|.
     pub neighbours: usize,
+    /// V̇_i = Σ_j κ_ij (x_i - x_j)·(v_i - v_j), the rate of change of robot i's coupling energy.
+    pub vdot: f64,
 }
 
 /// The neighbours j of robot i, N_i = { j != i : r_ij <= R }, with r_ij and x_i - x_j, in index order.
@@ -102,6 +107,7 @@ pub fn control_input<T: AsRef<RobotState>>(
     let mut s = Vector3::zeros();
     let mut d = Vector3::zeros();
     let mut count = 0;
+    let mut vdot = 0.0;
     for (j, r, dx) in neighbours(i, states, &p.coupling) {
         let kappa = p.coupling.kappa(r);
         let e = scales.edge(i, j, p.alpha_0);
@@ -110,6 +116,7 @@ pub fn control_input<T: AsRef<RobotState>>(
         coupling -= e.alpha * kappa * dx;
         d += p.beta * dv;
         damping -= e.gamma * p.beta * dv;
+        vdot += kappa * dx.dot(&dv);
         count += 1;
     }
     let u = coupling + damping + p.f_c_vec() - p.b * vi;
@@ -119,6 +126,7 @@ pub fn control_input<T: AsRef<RobotState>>(
         s,
         d,
         neighbours: count,
+        vdot,
     }
 }
 
@@ -160,14 +168,23 @@ impl ScaleSchedule {
         k: u64,
         mode: Mode,
         in_contact: bool,
-        s_norm: f64,
-        d_norm: f64,
+        out: &ControlOutput,
         p: &ControlParams,
     ) -> Option<Scale> {
         if mode == Mode::Nominal || !in_contact {
             *self = Self::default();
             return None;
         }
+        if p.alpha_schedule == AlphaSchedule::Adversarial {
+            let alpha = if out.vdot < 0.0 {
+                p.alpha_max
+            } else {
+                p.alpha_min
+            };
+            self.current = Some(Scale { alpha, gamma: 1.0 });
+            return self.current;
+        }
+        let (s_norm, d_norm) = (out.s.norm(), out.d.norm());
         let start = *self.contact_start.get_or_insert(k);
         if (k - start) % p.k_bar == 0 || self.current.is_none() {
             self.current = Some(Scale {
@@ -220,14 +237,9 @@ impl Agent {
     ) -> AgentStep {
         let out = control_input(self.id, states, scales, &self.params);
         let (s_norm, d_norm) = (out.s.norm(), out.d.norm());
-        let published = self.schedule.publish(
-            tick,
-            self.mode,
-            sensed.contact(),
-            s_norm,
-            d_norm,
-            &self.params,
-        );
+        let published =
+            self.schedule
+                .publish(tick, self.mode, sensed.contact(), &out, &self.params);
         AgentStep {
             input: ControlInput {
                 tick,
@@ -295,45 +307,84 @@ mod tests {
         assert_eq!(gamma_star(0.25, &p), 2.0);
     }
 
+    fn out(s_norm: f64) -> ControlOutput {
+        ControlOutput {
+            u: Vector3::zeros(),
+            coupling: Vector3::zeros(),
+            s: Vector3::new(s_norm, 0.0, 0.0),
+            d: Vector3::zeros(),
+            neighbours: 1,
+            vdot: 0.0,
+        }
+    }
+
+    #[test]
+    fn adversarial_schedule_raises_alpha_while_the_springs_relax() {
+        let mut p = params();
+        p.alpha_schedule = AlphaSchedule::Adversarial;
+        let mut s = ScaleSchedule::default();
+        let relaxing = ControlOutput {
+            vdot: -0.1,
+            ..out(0.5)
+        };
+        let loading = ControlOutput {
+            vdot: 0.1,
+            ..out(0.5)
+        };
+        assert_eq!(
+            s.publish(0, Mode::Tunable, true, &relaxing, &p)
+                .unwrap()
+                .alpha,
+            p.alpha_max
+        );
+        assert_eq!(
+            s.publish(1, Mode::Tunable, true, &loading, &p)
+                .unwrap()
+                .alpha,
+            p.alpha_min
+        );
+        assert_eq!(s.publish(2, Mode::Nominal, true, &relaxing, &p), None);
+    }
+
     #[test]
     fn schedule_recomputes_every_k_bar_while_in_contact() {
         let p = params();
         let mut s = ScaleSchedule::default();
-        assert_eq!(s.publish(0, Mode::Tunable, false, 0.5, 0.0, &p), None);
+        assert_eq!(s.publish(0, Mode::Tunable, false, &out(0.5), &p), None);
         assert_eq!(
-            s.publish(5, Mode::Tunable, true, 0.5, 0.0, &p)
+            s.publish(5, Mode::Tunable, true, &out(0.5), &p)
                 .unwrap()
                 .alpha,
             2.0
         );
         // Kept between recomputations, recomputed at start + K̄.
         assert_eq!(
-            s.publish(6, Mode::Tunable, true, 0.25, 0.0, &p)
+            s.publish(6, Mode::Tunable, true, &out(0.25), &p)
                 .unwrap()
                 .alpha,
             2.0
         );
         assert_eq!(
-            s.publish(24, Mode::Tunable, true, 0.25, 0.0, &p)
+            s.publish(24, Mode::Tunable, true, &out(0.25), &p)
                 .unwrap()
                 .alpha,
             2.0
         );
         assert_eq!(
-            s.publish(25, Mode::Tunable, true, 0.25, 0.0, &p)
+            s.publish(25, Mode::Tunable, true, &out(0.25), &p)
                 .unwrap()
                 .alpha,
             4.0
         );
-        assert_eq!(s.publish(26, Mode::Tunable, false, 0.25, 0.0, &p), None);
+        assert_eq!(s.publish(26, Mode::Tunable, false, &out(0.25), &p), None);
         // A new contact starts a new schedule.
         assert_eq!(
-            s.publish(30, Mode::Tunable, true, 0.5, 0.0, &p)
+            s.publish(30, Mode::Tunable, true, &out(0.5), &p)
                 .unwrap()
                 .alpha,
             2.0
         );
-        assert_eq!(s.publish(31, Mode::Nominal, true, 0.5, 0.0, &p), None);
+        assert_eq!(s.publish(31, Mode::Nominal, true, &out(0.5), &p), None);
     }
 
     #[test]

@@ -24,6 +24,6 @@ pub mod shm;
 pub use message::{ControlInput, RobotState, Scale, ScaleBroadcast, Sensed};
 pub use model::{Coupling, ObstacleField, Scales, edge_scale};
 pub use scenario::{
-    DEFAULT_PRESET, Mode, PRESETS, Potential, Scenario, ScenarioArgs, ScenarioBuilder,
-    ScenarioError,
+    AlphaSchedule, DEFAULT_PRESET, Environment, Mode, PRESETS, Potential, Scenario, ScenarioArgs,
+    ScenarioBuilder, ScenarioError,
 };

@@ -36,6 +36,31 @@ impl FromStr for Potential {
     }
 }
 
+/// What the group meets: the environment whose force is F^e.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Environment {
+    /// A point obstacle with the barrier potential V_o (the paper's experiment).
+    #[default]
+    Point,
+    /// Robot 0 is held by a passive damper, F^e_0 = -c_e v_0, and is always in contact.
+    Damper,
+    /// Robot 0 is held by a spring to its initial position, F^e_0 = -k_e (x_0 - x_0(0)).
+    Spring,
+}
+
+/// How a robot in contact picks its coupling scale (tunable mode).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum AlphaSchedule {
+    /// α* = clip(κ_d Δ / |S_i|, α_m, α_M), recomputed every T̄.
+    #[default]
+    Optimal,
+    /// α_M while the robot's coupling energy decreases (V̇_i < 0), α_m otherwise, every tick:
+    /// the schedule that breaks the paper's Proposition 2.
+    Adversarial,
+}
+
 /// How the coupling scale is chosen.
 #[derive(
     Debug,
@@ -152,6 +177,26 @@ pub struct Scenario {
     /// Obstacle position x_o; (max_i x_i + obstacle_offset, y_0, z_0) when absent.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub obstacle: Option<[f64; 3]>,
+    /// The environment whose force is F^e.
+    #[serde(default)]
+    pub environment: Environment,
+    /// c_e, the damper coefficient of `environment = "damper"`.
+    #[serde(default = "default_c_e")]
+    pub c_e: f64,
+    /// k_e, the spring constant of `environment = "spring"`.
+    #[serde(default = "default_k_e")]
+    pub k_e: f64,
+    /// How a robot in contact picks α in tunable mode.
+    #[serde(default)]
+    pub alpha_schedule: AlphaSchedule,
+}
+
+fn default_c_e() -> f64 {
+    0.5
+}
+
+fn default_k_e() -> f64 {
+    1.0
 }
 
 /// A scenario that cannot be run, with the field and value at fault.
@@ -190,7 +235,10 @@ pub enum ScenarioError {
 }
 
 /// The embedded presets: (name, TOML text).
-pub const PRESETS: &[(&str, &str)] = &[("paper-64", include_str!("paper-64.toml"))];
+pub const PRESETS: &[(&str, &str)] = &[
+    ("paper-64", include_str!("paper-64.toml")),
+    ("pump", include_str!("pump.toml")),
+];
 
 /// The name of the preset a run with no arguments uses.
 pub const DEFAULT_PRESET: &str = "paper-64";
@@ -393,7 +441,14 @@ impl Scenario {
     pub fn field_names() -> Vec<String> {
         let base: toml::Table = toml::from_str(PRESETS[0].1).expect("embedded preset parses");
         let mut names: Vec<String> = base.keys().cloned().collect();
-        for optional in ["spacing", "obstacle"] {
+        for optional in [
+            "spacing",
+            "obstacle",
+            "environment",
+            "c_e",
+            "k_e",
+            "alpha_schedule",
+        ] {
             names.push(optional.to_string());
         }
         names
@@ -458,6 +513,8 @@ impl Scenario {
             ("gamma_max", self.gamma_max),
             ("jitter", self.jitter),
             ("obstacle_offset", self.obstacle_offset),
+            ("c_e", self.c_e),
+            ("k_e", self.k_e),
         ];
         for (field, value) in finite {
             if !value.is_finite() {
@@ -516,6 +573,8 @@ impl Scenario {
             ("alpha_min", self.alpha_min),
             ("gamma_min", self.gamma_min),
             ("jitter", self.jitter),
+            ("c_e", self.c_e),
+            ("k_e", self.k_e),
         ];
         for (field, value) in non_negative {
             if value < 0.0 {

@@ -12,8 +12,8 @@ pub use record::Recorder;
 
 use nalgebra::Vector3;
 use protocol::{
-    ControlInput, Coupling, Mode, ObstacleField, RobotState, ScaleBroadcast, Scales, Scenario,
-    ScenarioError, Sensed,
+    ControlInput, Coupling, Environment, Mode, ObstacleField, RobotState, ScaleBroadcast, Scales,
+    Scenario, ScenarioError, Sensed,
 };
 use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
@@ -134,6 +134,21 @@ pub fn sense(x: &[f64; 3], obstacle: &[f64; 3], field: &ObstacleField) -> Sensed
         fe: fe.into(),
         obstacle_distance: d,
         in_contact: field.in_contact(d) as u32,
+        reserved: 0,
+    }
+}
+
+/// The sensor of robot 0 held by a damper (F^e = -c_e v) or a spring (F^e = -k_e (x - x(0))).
+pub fn held(env: Environment, s: &RobotState, anchor: &[f64; 3], sc: &Scenario) -> Sensed {
+    let fe = match env {
+        Environment::Damper => -sc.c_e * Vector3::from(s.v),
+        Environment::Spring => -sc.k_e * (Vector3::from(s.x) - Vector3::from(*anchor)),
+        Environment::Point => Vector3::zeros(),
+    };
+    Sensed {
+        fe: fe.into(),
+        obstacle_distance: f64::INFINITY,
+        in_contact: 1,
         reserved: 0,
     }
 }
@@ -280,6 +295,8 @@ pub struct World {
     coupling: Coupling,
     field: ObstacleField,
     obstacle: [f64; 3],
+    /// Robot 0's initial position, the anchor of a spring environment.
+    anchor: [f64; 3],
     tick: u64,
     ticks: u64,
     states: Vec<RobotState>,
@@ -314,6 +331,7 @@ impl World {
             coupling,
             field,
             obstacle,
+            anchor: states[0].x,
             tick: 0,
             ticks: scenario.ticks(),
             sensed: Vec::new(),
@@ -381,11 +399,26 @@ impl World {
 
     /// Senses, hashes and measures the current state (tick `self.tick`).
     fn observe_state(&mut self) {
-        self.sensed = self
-            .states
-            .iter()
-            .map(|s| sense(&s.x, &self.obstacle, &self.field))
-            .collect();
+        self.sensed = match self.scenario.environment {
+            Environment::Point => self
+                .states
+                .iter()
+                .map(|s| sense(&s.x, &self.obstacle, &self.field))
+                .collect(),
+            env => {
+                let mut sensed = vec![
+                    Sensed {
+                        fe: [0.0; 3],
+                        obstacle_distance: f64::INFINITY,
+                        in_contact: 0,
+                        reserved: 0,
+                    };
+                    self.states.len()
+                ];
+                sensed[0] = held(env, &self.states[0], &self.anchor, &self.scenario);
+                sensed
+            }
+        };
         for s in &self.states {
             for c in s.x.iter().chain(&s.v) {
                 self.hasher.update(&c.to_bits().to_le_bytes());
