@@ -76,21 +76,7 @@ pub fn republish(
             .notifier_builder()
             .create()
             .map_err(port("input notifier"))?;
-        RunEntry {
-            run_id: run.as_str().to_string(),
-            mode: header.mode.as_str().to_string(),
-            robots: n,
-            world_pid: std::process::id(),
-            out: None,
-            prefix: run.prefix(),
-            root_path: run.root(),
-            protocol_version: shm::PROTOCOL_VERSION,
-            scenario_hash: hash,
-            started_unix_s: std::time::SystemTime::now()
-                .duration_since(std::time::UNIX_EPOCH)
-                .map_or(0, |d| d.as_secs()),
-        }
-        .register()?;
+        RunEntry::for_this_world(run, header.mode.as_str(), n, None, hash).register()?;
         let waitset = shm::waitset()?;
         let _timer = waitset
             .attach_interval(Duration::from_secs_f64(1.0 / rate))

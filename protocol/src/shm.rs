@@ -337,6 +337,30 @@ pub struct RunEntry {
 }
 
 impl RunEntry {
+    /// The entry of a run whose world is this process.
+    pub fn for_this_world(
+        run: &RunId,
+        mode: &str,
+        robots: usize,
+        out: Option<PathBuf>,
+        scenario_hash: u64,
+    ) -> Self {
+        Self {
+            run_id: run.as_str().to_string(),
+            mode: mode.to_string(),
+            robots,
+            world_pid: std::process::id(),
+            out,
+            prefix: run.prefix(),
+            root_path: run.root(),
+            protocol_version: PROTOCOL_VERSION,
+            scenario_hash,
+            started_unix_s: std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0, |d| d.as_secs()),
+        }
+    }
+
     pub fn run(&self) -> Result<RunId, IpcError> {
         RunId::new(&self.run_id)
     }

@@ -222,20 +222,7 @@ fn run_until_done(args: &WorldArgs, run: &RunId) -> Result<(WorldExit, bool), Pr
         .map_err(port("attaching control listener"))?;
     let resumed = std::cell::Cell::new(false);
 
-    let registry = RunEntry {
-        run_id: run.as_str().to_string(),
-        mode: args.mode.as_str().to_string(),
-        robots: n,
-        world_pid: std::process::id(),
-        out: args.out.clone(),
-        prefix: run.prefix(),
-        root_path: run.root(),
-        protocol_version: shm::PROTOCOL_VERSION,
-        scenario_hash: hash,
-        started_unix_s: std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map_or(0, |d| d.as_secs()),
-    };
+    let registry = RunEntry::for_this_world(run, args.mode.as_str(), n, args.out.clone(), hash);
     registry.register()?;
     if let Some(dir) = &args.out {
         let cfg = run.config(false)?;
