@@ -3,6 +3,9 @@
 //! in-process loop and the agent process ([`process`]) call the same code.
 
 pub mod process;
+pub mod tank;
+
+use tank::{Tank, TankParams};
 
 use nalgebra::Vector3;
 use protocol::{
@@ -30,6 +33,7 @@ pub struct ControlParams {
     /// K̄ = round(T̄/dt).
     pub k_bar: u64,
     pub alpha_schedule: AlphaSchedule,
+    pub seed: u64,
 }
 
 impl ControlParams {
@@ -51,6 +55,7 @@ impl ControlParams {
             gamma_max: s.gamma_max,
             k_bar: s.k_bar(),
             alpha_schedule: s.alpha_schedule,
+            seed: s.seed,
         }
     }
 
@@ -73,6 +78,8 @@ pub struct ControlOutput {
     pub d: Vector3<f64>,
     /// |N_i|.
     pub neighbours: usize,
+    /// i.
+    pub robot: usize,
     /// V̇_i = Σ_j κ_ij (x_i - x_j)·(v_i - v_j), the rate of change of robot i's coupling energy.
     pub vdot: f64,
 }
@@ -126,6 +133,7 @@ pub fn control_input<T: AsRef<RobotState>>(
         s,
         d,
         neighbours: count,
+        robot: i,
         vdot,
     }
 }
@@ -153,6 +161,16 @@ pub fn cost(alpha: f64, s_norm: f64, p: &ControlParams) -> f64 {
     e * e
 }
 
+/// A number uniform in [0, 1), a pure function of (seed, robot, tick).
+pub fn uniform(seed: u64, robot: usize, tick: u64) -> f64 {
+    let mut h = blake3::Hasher::new();
+    h.update(&seed.to_le_bytes());
+    h.update(&(robot as u64).to_le_bytes());
+    h.update(&tick.to_le_bytes());
+    let bits = u64::from_le_bytes(h.finalize().as_bytes()[..8].try_into().expect("8 bytes"));
+    (bits >> 11) as f64 / (1u64 << 53) as f64
+}
+
 /// When a robot in contact recomputes and what it publishes (issue 2, schedule).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct ScaleSchedule {
@@ -175,14 +193,23 @@ impl ScaleSchedule {
             *self = Self::default();
             return None;
         }
-        if p.alpha_schedule == AlphaSchedule::Adversarial {
-            let alpha = if out.vdot < 0.0 {
-                p.alpha_max
-            } else {
-                p.alpha_min
-            };
-            self.current = Some(Scale { alpha, gamma: 1.0 });
-            return self.current;
+        match p.alpha_schedule {
+            AlphaSchedule::Adversarial => {
+                let alpha = if out.vdot < 0.0 {
+                    p.alpha_max
+                } else {
+                    p.alpha_min
+                };
+                self.current = Some(Scale { alpha, gamma: 1.0 });
+                return self.current;
+            }
+            AlphaSchedule::Random => {
+                let u = uniform(p.seed, out.robot, k);
+                let alpha = p.alpha_min + u * (p.alpha_max - p.alpha_min);
+                self.current = Some(Scale { alpha, gamma: 1.0 });
+                return self.current;
+            }
+            AlphaSchedule::Optimal => {}
         }
         let (s_norm, d_norm) = (out.s.norm(), out.d.norm());
         let start = *self.contact_start.get_or_insert(k);
@@ -207,6 +234,7 @@ pub struct Agent {
     pub mode: Mode,
     pub params: ControlParams,
     schedule: ScaleSchedule,
+    tank: Tank,
 }
 
 /// What an agent sends after one tick: its input to the world, and its broadcast if it publishes.
@@ -224,7 +252,18 @@ impl Agent {
             mode,
             params: ControlParams::new(scenario),
             schedule: ScaleSchedule::default(),
+            tank: Tank::new(TankParams {
+                initial: scenario.tank_initial,
+                max: scenario.tank_max,
+                fill: scenario.tank_fill,
+                dt: scenario.dt,
+            }),
         }
+    }
+
+    /// The robot's energy tank (guarded mode).
+    pub fn tank(&self) -> &Tank {
+        &self.tank
     }
 
     /// Computes u_i for tick `tick` from the snapshot and the scales in effect, and decides the broadcast.
@@ -237,17 +276,63 @@ impl Agent {
     ) -> AgentStep {
         let out = control_input(self.id, states, scales, &self.params);
         let (s_norm, d_norm) = (out.s.norm(), out.d.norm());
-        let published =
+        let guarded = self.mode == Mode::Guarded;
+        let schedule_mode = if guarded { Mode::Tunable } else { self.mode };
+        let wanted =
             self.schedule
-                .publish(tick, self.mode, sensed.contact(), &out, &self.params);
+                .publish(tick, schedule_mode, sensed.contact(), &out, &self.params);
+        let mut limited = false;
+        let published = if guarded {
+            self.tank.settle(self.id, states, scales, &self.params);
+            // Out of contact, a robot brings its edges back to α_0 and publishes until it has;
+            // it goes on publishing α_0 while a neighbour publishes more, since letting go would
+            // raise their shared edge with nothing paid for it.
+            let a0 = self.params.alpha_0;
+            let holds_down = || {
+                neighbours(self.id, states, &self.params.coupling)
+                    .any(|(j, _, _)| scales.own(j).is_some_and(|s| s.alpha > a0))
+            };
+            let wanted = wanted.or_else(|| {
+                scales
+                    .own(self.id)
+                    .filter(|s| s.alpha != a0 || holds_down())
+                    .map(|_| Scale {
+                        alpha: a0,
+                        gamma: 1.0,
+                    })
+            });
+            let afforded = wanted.map(|w| {
+                let (s, l) = self.tank.afford(self.id, states, scales, w, &self.params);
+                limited = l;
+                s
+            });
+            self.tank.remember(self.id, states, scales, &self.params);
+            afforded
+        } else {
+            wanted
+        };
+        let (tank, paid, refused, filled) = if guarded {
+            (
+                self.tank.level,
+                self.tank.paid,
+                self.tank.refused,
+                self.tank.filled,
+            )
+        } else {
+            (0.0, 0.0, 0.0, 0.0)
+        };
         AgentStep {
             input: ControlInput {
                 tick,
                 robot: self.id as u32,
-                reserved: 0,
+                limited: limited as u32,
                 u: out.u.into(),
                 s_norm,
                 d_norm,
+                tank,
+                paid,
+                refused,
+                filled,
             },
             broadcast: published.map(|s| ScaleBroadcast {
                 effective_tick: tick + 1,
@@ -314,6 +399,7 @@ mod tests {
             s: Vector3::new(s_norm, 0.0, 0.0),
             d: Vector3::zeros(),
             neighbours: 1,
+            robot: 0,
             vdot: 0.0,
         }
     }

@@ -108,6 +108,7 @@ fn mode_color(m: Mode) -> RGBColor {
     match m {
         Mode::Nominal => RGBColor(200, 30, 30),
         Mode::Tunable => RGBColor(20, 150, 60),
+        Mode::Guarded => RGBColor(30, 80, 200),
     }
 }
 
@@ -179,10 +180,10 @@ fn cost<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, s: &Scenario, data: &
         for pts in by_robot.values() {
             for seg in segments(pts, 1.5 * s.dt) {
                 let style = color.stroke_width(2);
-                let anno = if d.mode == Mode::Tunable {
-                    chart.draw_series(DashedLineSeries::new(seg, 8, 5, style))
-                } else {
-                    chart.draw_series(LineSeries::new(seg, style))
+                let anno = match d.mode {
+                    Mode::Tunable => chart.draw_series(DashedLineSeries::new(seg, 8, 5, style)),
+                    Mode::Guarded => chart.draw_series(DashedLineSeries::new(seg, 2, 4, style)),
+                    Mode::Nominal => chart.draw_series(LineSeries::new(seg, style)),
                 }
                 .map_err(draw_err)?;
                 if !labelled {
@@ -423,10 +424,10 @@ fn energy<DB: DrawingBackend>(
         for (q, pts) in curves.into_iter().enumerate() {
             let style = colors[q].stroke_width(2);
             let label = format!("{} ({mode})", names[q]);
-            let anno = if mode == Mode::Nominal {
-                chart.draw_series(DashedLineSeries::new(pts, 8, 5, style))
-            } else {
-                chart.draw_series(LineSeries::new(pts, style))
+            let anno = match mode {
+                Mode::Nominal => chart.draw_series(DashedLineSeries::new(pts, 8, 5, style)),
+                Mode::Guarded => chart.draw_series(DashedLineSeries::new(pts, 2, 4, style)),
+                Mode::Tunable => chart.draw_series(LineSeries::new(pts, style)),
             }
             .map_err(draw_err)?;
             anno.label(label)
@@ -608,7 +609,7 @@ fn report_md(summary: &RunSummary, figures: &[PathBuf], dir: &Path) -> String {
         "Cost f(α) during contact: nominal (red, solid) against tunable (green, dashed), log axis (the paper's Fig. 1a).",
         "Barycentre deviation along x, tunable against nominal, in percent of the distance travelled; contact periods shaded (Fig. 1b).",
         "α in effect on the robots in contact, with α_m, α_M and α_0 marked.",
-        "The energy ledger: H_s, supplied, dissipated, injected and the passivity margin (nominal dashed).",
+        "The energy ledger: H_s, supplied, dissipated, injected and the passivity margin (nominal dashed, guarded dotted).",
         "Top view of the trajectories with the obstacle and its δ_s and δ_d circles.",
     ];
     for (fig, cap) in figures.iter().zip(captions) {

@@ -73,6 +73,11 @@ pub fn barycenter_deviation(
         })
 }
 
+/// A tank figure of a mode's summary, or "-" outside guarded mode.
+fn tank(m: &ModeSummary, f: impl Fn(&world::TankSummary) -> String) -> String {
+    m.energy.tanks.as_ref().map_or("-".into(), f)
+}
+
 /// Comparison of the modes of one run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Comparison {
@@ -150,7 +155,7 @@ impl RunSummary {
                 .map_or_else(|_| "?".into(), |v| v.as_str().unwrap_or("?").to_string()),
             self.transport.as_str()
         );
-        let _ = write!(out, "{:<28}", "");
+        let _ = write!(out, "{:<31}", "");
         for (m, _) in &modes {
             let _ = write!(out, "{:>18}", m.as_str());
         }
@@ -209,6 +214,30 @@ impl RunSummary {
                 "passivity margin min",
                 Box::new(|m| format!("{:.4}", m.energy.passivity_margin_min)),
             ),
+            (
+                "tanks: final / initial",
+                Box::new(|m| tank(m, |t| format!("{:.3}/{:.3}", t.final_level, t.initial))),
+            ),
+            (
+                "tanks: min level",
+                Box::new(|m| tank(m, |t| format!("{:.4e}", t.min_level))),
+            ),
+            (
+                "tanks: paid",
+                Box::new(|m| tank(m, |t| format!("{:.4}", t.paid))),
+            ),
+            (
+                "tanks: refused",
+                Box::new(|m| tank(m, |t| format!("{:.4}", t.refused))),
+            ),
+            (
+                "tanks: α limited (robot-ticks)",
+                Box::new(|m| tank(m, |t| t.limited_robot_ticks.to_string())),
+            ),
+            (
+                "tanks: unpaid max",
+                Box::new(|m| tank(m, |t| format!("{:.3e}", t.unpaid_max))),
+            ),
             ("wall s", Box::new(|m| format!("{:.3}", m.wall_s))),
             ("ticks per s", Box::new(|m| format!("{:.0}", m.ticks_per_s))),
             (
@@ -217,7 +246,7 @@ impl RunSummary {
             ),
         ];
         for (name, cell) in rows {
-            let _ = write!(out, "{name:<28}");
+            let _ = write!(out, "{name:<31}");
             for (_, m) in &modes {
                 let _ = write!(out, "{:>18}", cell(m));
             }

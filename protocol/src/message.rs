@@ -46,13 +46,22 @@ impl Sensed {
 pub struct ControlInput {
     pub tick: u64,
     pub robot: u32,
-    pub reserved: u32,
+    /// 1 when the robot's tank limited the α it wanted at this tick (guarded mode).
+    pub limited: u32,
     /// u_i.
     pub u: [f64; 3],
     /// |S_i|, S_i = Σ_j κ_ij (x_i - x_j).
     pub s_norm: f64,
     /// |D_i|, D_i = Σ_j β (v_i - v_j).
     pub d_norm: f64,
+    /// T_i, the robot's energy-tank level at this tick (guarded mode; 0 otherwise), J.
+    pub tank: f64,
+    /// Energy the robot's tank has paid for scale changes so far (refunds count negative), J.
+    pub paid: f64,
+    /// Energy of scale increases the robot wanted but its tank could not pay, so far, J.
+    pub refused: f64,
+    /// Energy its local damping has put into its tank so far, J.
+    pub filled: f64,
 }
 
 /// A coupling scale (α for the spring, γ for the damping).

@@ -59,6 +59,8 @@ pub enum AlphaSchedule {
     /// α_M while the robot's coupling energy decreases (V̇_i < 0), α_m otherwise, every tick:
     /// the schedule that breaks the paper's Proposition 2.
     Adversarial,
+    /// α uniform in [α_m, α_M], drawn anew every tick from (seed, robot, tick).
+    Random,
 }
 
 /// How the coupling scale is chosen.
@@ -81,15 +83,18 @@ pub enum Mode {
     Nominal,
     /// Robots in contact tune α* (and γ* when enabled) and broadcast it.
     Tunable,
+    /// As tunable, but every increase of α is paid from the robot's energy tank first.
+    Guarded,
 }
 
 impl Mode {
-    pub const ALL: [Mode; 2] = [Mode::Nominal, Mode::Tunable];
+    pub const ALL: [Mode; 3] = [Mode::Nominal, Mode::Tunable, Mode::Guarded];
 
     pub fn as_str(self) -> &'static str {
         match self {
             Mode::Nominal => "nominal",
             Mode::Tunable => "tunable",
+            Mode::Guarded => "guarded",
         }
     }
 }
@@ -189,6 +194,27 @@ pub struct Scenario {
     /// How a robot in contact picks α in tunable mode.
     #[serde(default)]
     pub alpha_schedule: AlphaSchedule,
+    /// T_i(0), every robot's initial energy-tank level (guarded mode), J.
+    #[serde(default = "default_tank_initial")]
+    pub tank_initial: f64,
+    /// Upper bound of a tank's level, J.
+    #[serde(default = "default_tank_max")]
+    pub tank_max: f64,
+    /// Fraction of the power a robot's local damping dissipates that flows into its tank.
+    #[serde(default = "default_tank_fill")]
+    pub tank_fill: f64,
+}
+
+fn default_tank_initial() -> f64 {
+    1.0
+}
+
+fn default_tank_max() -> f64 {
+    100.0
+}
+
+fn default_tank_fill() -> f64 {
+    1.0
 }
 
 fn default_c_e() -> f64 {
@@ -448,6 +474,9 @@ impl Scenario {
             "c_e",
             "k_e",
             "alpha_schedule",
+            "tank_initial",
+            "tank_max",
+            "tank_fill",
         ] {
             names.push(optional.to_string());
         }
@@ -515,6 +544,9 @@ impl Scenario {
             ("obstacle_offset", self.obstacle_offset),
             ("c_e", self.c_e),
             ("k_e", self.k_e),
+            ("tank_initial", self.tank_initial),
+            ("tank_max", self.tank_max),
+            ("tank_fill", self.tank_fill),
         ];
         for (field, value) in finite {
             if !value.is_finite() {
@@ -575,6 +607,8 @@ impl Scenario {
             ("jitter", self.jitter),
             ("c_e", self.c_e),
             ("k_e", self.k_e),
+            ("tank_initial", self.tank_initial),
+            ("tank_max", self.tank_max),
         ];
         for (field, value) in non_negative {
             if value < 0.0 {
@@ -607,6 +641,16 @@ impl Scenario {
                 "gamma_max",
                 self.gamma_max,
                 format!("must be greater than gamma_min = {}", self.gamma_min),
+            ));
+        }
+        if !(0.0..=1.0).contains(&self.tank_fill) {
+            return Err(fail("tank_fill", self.tank_fill, "must be between 0 and 1"));
+        }
+        if self.tank_initial > self.tank_max {
+            return Err(fail(
+                "tank_initial",
+                self.tank_initial,
+                format!("must not exceed tank_max = {}", self.tank_max),
             ));
         }
         if self.t_bar < self.dt {

@@ -19,7 +19,7 @@ use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 
 /// Bumped whenever a message layout or the meaning of a field changes.
-pub const PROTOCOL_VERSION: u32 = 1;
+pub const PROTOCOL_VERSION: u32 = 2;
 
 /// Extra subscriber, publisher, listener and node slots for inspectors beyond the run's own ports.
 pub const SPARE_PORTS: usize = 4;

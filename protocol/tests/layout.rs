@@ -17,7 +17,10 @@ macro_rules! layout {
 fn message_layouts_are_fixed() {
     layout!(RobotState, size 48, align 8, { x @ 0, v @ 24 });
     layout!(Sensed, size 40, align 8, { fe @ 0, obstacle_distance @ 24, in_contact @ 32, reserved @ 36 });
-    layout!(ControlInput, size 56, align 8, { tick @ 0, robot @ 8, reserved @ 12, u @ 16, s_norm @ 40, d_norm @ 48 });
+    layout!(ControlInput, size 88, align 8, {
+        tick @ 0, robot @ 8, limited @ 12, u @ 16, s_norm @ 40, d_norm @ 48, tank @ 56, paid @ 64,
+        refused @ 72, filled @ 80,
+    });
     layout!(Scale, size 16, align 8, { alpha @ 0, gamma @ 8 });
     layout!(ScaleBroadcast, size 32, align 8, { effective_tick @ 0, sender @ 8, reserved @ 12, alpha @ 16, gamma @ 24 });
     layout!(SnapshotHeader, size 40, align 8, {
@@ -25,9 +28,9 @@ fn message_layouts_are_fixed() {
     });
     layout!(SnapshotEntry, size 88, align 8, { state @ 0, sensed @ 48 });
     layout!(AlphaHeader, size 16, align 8, { effective_tick @ 0, count @ 8, reserved @ 12 });
-    layout!(Uplink, size 120, align 8, {
+    layout!(Uplink, size 152, align 8, {
         kind @ 0, protocol_version @ 4, scenario_hash @ 8, robot @ 16, pid @ 20, has_broadcast @ 24,
-        reserved @ 28, input @ 32, broadcast @ 88,
+        reserved @ 28, input @ 32, broadcast @ 120,
     });
 }
 

@@ -91,3 +91,90 @@ fn the_pump_ledger_residual_shrinks_with_dt() {
     let ratio = r("0.002") / r("0.001");
     assert!((1.6..=2.5).contains(&ratio), "residual ratio {ratio}");
 }
+
+#[test]
+fn guarded_mode_keeps_passivity_where_the_paper_rule_fails() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = run(dir.path(), &["--mode", "all"]);
+    let e = &s["modes"]["guarded"]["energy"];
+    let t = &e["tanks"];
+    let f = |v: &Value| v.as_f64().unwrap();
+    assert!(f(&e["passivity_margin_min"]) >= 0.0, "guarded margin {e}");
+    assert!(f(&s["modes"]["tunable"]["energy"]["passivity_margin_min"]) < 0.0);
+    // What the scale changes injected, the tanks paid.
+    assert!(f(&t["unpaid_max"]) < 1e-9, "{t}");
+    assert!((f(&e["injected"]) - f(&t["paid"])).abs() < 1e-9, "{e}");
+    assert!(f(&t["min_level"]) > -1e-6, "a tank ran dry: {t}");
+    assert!(
+        t["limited_robot_ticks"].as_u64().unwrap() > 0,
+        "the tank had to limit α"
+    );
+    assert!(s["modes"]["nominal"]["energy"]["tanks"].is_null());
+}
+
+#[test]
+fn guarded_mode_on_the_paper_experiment_pays_every_scale_change() {
+    let scenario = protocol::Scenario::default();
+    let out = launch::inprocess::run_mode(&scenario, protocol::Mode::Guarded, None, 20).unwrap();
+    let e = out.summary.energy;
+    let t = e.tanks.expect("guarded mode reports its tanks");
+    assert!(t.unpaid_max < 1e-9, "{t:?}");
+    assert!(t.min_level >= -1e-6, "{t:?}");
+    assert!(e.passivity_margin_min >= 0.0);
+    assert!(
+        out.summary.cost.median.unwrap() < 1e-3,
+        "tuning still works: {:?}",
+        out.summary.cost
+    );
+}
+
+#[test]
+fn guarded_mode_never_breaks_passivity_under_random_schedules_and_environments() {
+    use protocol::{AlphaSchedule, Environment, Mode, Scenario};
+    for seed in 1..=24u64 {
+        let u = |k: usize| agent::uniform(seed, 1000 + k, 0);
+        let s = Scenario {
+            seed,
+            duration: 4.0,
+            environment: if u(0) < 0.5 {
+                Environment::Damper
+            } else {
+                Environment::Spring
+            },
+            c_e: 0.1 + 2.0 * u(1),
+            k_e: 0.1 + 2.0 * u(2),
+            spacing: Some(6.0 + 14.0 * u(3)),
+            alpha_schedule: if u(4) < 0.5 {
+                AlphaSchedule::Random
+            } else {
+                AlphaSchedule::Adversarial
+            },
+            tank_initial: 2.0 * u(5),
+            ..Scenario::preset("pump").unwrap()
+        };
+        let what = format!(
+            "seed {seed}: {:?} c_e {:.3} k_e {:.3} spacing {:.3} {:?} tank {:.3} (reproduce with these fields)",
+            s.environment,
+            s.c_e,
+            s.k_e,
+            s.spacing.unwrap(),
+            s.alpha_schedule,
+            s.tank_initial
+        );
+        let out = launch::inprocess::run_mode(&s, Mode::Guarded, None, 100).expect(&what);
+        let e = out.summary.energy;
+        let t = e.tanks.unwrap();
+        assert!(
+            e.passivity_margin_min >= -e.ledger_residual_max,
+            "{what}: margin {} (residual {})",
+            e.passivity_margin_min,
+            e.ledger_residual_max
+        );
+        assert!(
+            t.min_level > -1e-6,
+            "{what}: a tank went to {}",
+            t.min_level
+        );
+        assert!(t.unpaid_max < 1e-9, "{what}: unpaid {}", t.unpaid_max);
+    }
+}

@@ -15,7 +15,32 @@ pub struct EnergySummary {
     pub dissipated: f64,
     pub injected: f64,
     pub ledger_residual_max: f64,
+    /// min_k (H_s(0) + Σ T_i(0) + supplied(k)); the tanks count only in guarded mode.
     pub passivity_margin_min: f64,
+    /// Guarded mode's energy tanks (null in the other modes).
+    #[serde(default)]
+    pub tanks: Option<TankSummary>,
+}
+
+/// The robots' energy tanks over a guarded run.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TankSummary {
+    /// Σ T_i(0).
+    pub initial: f64,
+    /// Σ T_i at the last tick.
+    pub final_level: f64,
+    /// The lowest level of any tank at any tick.
+    pub min_level: f64,
+    /// Paid by the tanks for scale changes (refunds negative).
+    pub paid: f64,
+    /// Wanted by the robots but not affordable.
+    pub refused: f64,
+    /// Banked from local damping.
+    pub filled: f64,
+    /// Robot-ticks at which a tank limited α.
+    pub limited_robot_ticks: u64,
+    /// max_k |injected(k) - paid(k)|: what the scale changes injected that no tank paid.
+    pub unpaid_max: f64,
 }
 
 /// Running energy balance H_s(k) - H_s(0) = supplied - dissipated + injected + residual.
@@ -41,6 +66,8 @@ pub struct Ledger {
     injected: f64,
     residual_max: f64,
     margin_min: f64,
+    /// Σ T_i(0), counted in the storage in guarded mode.
+    margin_offset: f64,
 }
 
 impl Ledger {
@@ -64,6 +91,7 @@ impl Ledger {
             injected: 0.0,
             residual_max: 0.0,
             margin_min: 0.0,
+            margin_offset: 0.0,
         };
         l.h0 = l.storage(states, edges, scales);
         l.h = l.h0;
@@ -140,7 +168,16 @@ impl Ledger {
         self.h = self.storage(after, edges_next, scales_next);
         let residual = self.h - self.h0 - self.supplied + self.dissipated - self.injected;
         self.residual_max = self.residual_max.max(residual.abs());
-        self.margin_min = self.margin_min.min(self.h0 + self.supplied);
+        self.margin_min = self
+            .margin_min
+            .min(self.h0 + self.margin_offset + self.supplied);
+    }
+
+    /// Counts the tanks' initial energy in the storage of the passivity margin.
+    pub fn with_tanks(mut self, initial_total: f64) -> Self {
+        self.margin_offset = initial_total;
+        self.margin_min = self.h0 + initial_total;
+        self
     }
 
     pub fn h0(&self) -> f64 {
@@ -168,6 +205,7 @@ impl Ledger {
             injected: self.injected,
             ledger_residual_max: self.residual_max,
             passivity_margin_min: self.margin_min,
+            tanks: None,
         }
     }
 }

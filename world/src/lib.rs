@@ -7,7 +7,7 @@ pub mod process;
 mod record;
 pub mod runlog;
 
-pub use ledger::{EnergySummary, Ledger};
+pub use ledger::{EnergySummary, Ledger, TankSummary};
 pub use record::Recorder;
 
 use nalgebra::Vector3;
@@ -313,6 +313,7 @@ pub struct World {
     min_pair: f64,
     min_obstacle: f64,
     alpha_range: AlphaRange,
+    tanks: Option<TankSummary>,
 }
 
 impl World {
@@ -324,7 +325,21 @@ impl World {
         let field = ObstacleField::new(scenario);
         let (edges, min) = edges(&states, &coupling);
         let scales = Scales::none(states.len());
-        let ledger = Ledger::new(scenario, &states, &edges, &scales);
+        let mut ledger = Ledger::new(scenario, &states, &edges, &scales);
+        let tanks = (mode == Mode::Guarded).then(|| {
+            let initial = scenario.tank_initial * states.len() as f64;
+            ledger = ledger.clone().with_tanks(initial);
+            TankSummary {
+                initial,
+                final_level: initial,
+                min_level: scenario.tank_initial,
+                paid: 0.0,
+                refused: 0.0,
+                filled: 0.0,
+                limited_robot_ticks: 0,
+                unpaid_max: 0.0,
+            }
+        });
         let mut w = Self {
             scenario: scenario.clone(),
             mode,
@@ -351,6 +366,7 @@ impl World {
                 min: f64::INFINITY,
                 max: f64::NEG_INFINITY,
             },
+            tanks,
         };
         w.observe_state();
         Ok(w)
@@ -489,6 +505,15 @@ impl World {
             rec.frame(k, &self.states, inputs, broadcasts)?;
         }
         self.measure_contacts(inputs)?;
+        if let Some(t) = &mut self.tanks {
+            t.final_level = inputs.iter().map(|i| i.tank).sum();
+            t.min_level = inputs.iter().map(|i| i.tank).fold(t.min_level, f64::min);
+            t.paid = inputs.iter().map(|i| i.paid).sum();
+            t.refused = inputs.iter().map(|i| i.refused).sum();
+            t.filled = inputs.iter().map(|i| i.filled).sum();
+            t.limited_robot_ticks += inputs.iter().filter(|i| i.limited != 0).count() as u64;
+            t.unpaid_max = t.unpaid_max.max((self.ledger.injected() - t.paid).abs());
+        }
         for e in &self.edges {
             let a = self
                 .scales
@@ -580,7 +605,10 @@ impl World {
             max_simultaneous_contacts: self.contacts.iter().copied().max().unwrap_or(0) as usize,
             cost: CostSummary::of(&self.costs),
             alpha: self.alpha_range,
-            energy: self.ledger.summary(),
+            energy: EnergySummary {
+                tanks: self.tanks,
+                ..self.ledger.summary()
+            },
             barycenter_final: *self.barycenter.last().expect("tick 0 is observed"),
             barycenter_dev_pct_max: None,
             wall_s,

@@ -15,7 +15,11 @@ use std::path::PathBuf;
 pub enum ModeChoice {
     Nominal,
     Tunable,
+    Guarded,
+    /// nominal and tunable: the paper's comparison.
     Both,
+    /// nominal, tunable and guarded.
+    All,
 }
 
 impl ModeChoice {
@@ -23,7 +27,9 @@ impl ModeChoice {
         match self {
             ModeChoice::Nominal => vec![Mode::Nominal],
             ModeChoice::Tunable => vec![Mode::Tunable],
-            ModeChoice::Both => Mode::ALL.to_vec(),
+            ModeChoice::Guarded => vec![Mode::Guarded],
+            ModeChoice::Both => vec![Mode::Nominal, Mode::Tunable],
+            ModeChoice::All => Mode::ALL.to_vec(),
         }
     }
 }

@@ -1,0 +1,199 @@
+//! The energy tank of guarded mode (after Ferraguti, Secchi, Fantuzzi, ICRA 2013): a robot pays
+//! for every increase of the coupling scale on its edges before it is made, and banks what its
+//! local damping dissipates and what lowering a scale releases. The books use the very formulas
+//! of the world's energy ledger, so that what the robots pay equals what the scale changes inject.
+
+use crate::ControlParams;
+use nalgebra::Vector3;
+use protocol::{RobotState, Scale, Scales};
+
+/// How far beyond R a robot counts as about to enter robot i's range, m.
+pub const ENTRY_MARGIN: f64 = 0.5;
+
+/// What robot i remembers of the previous tick to settle the change to this one.
+#[derive(Debug, Clone)]
+struct Previous {
+    v: Vector3<f64>,
+    scales: Scales,
+    in_range: Vec<bool>,
+}
+
+/// Tank parameters.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TankParams {
+    pub initial: f64,
+    pub max: f64,
+    pub fill: f64,
+    pub dt: f64,
+}
+
+/// One robot's tank and its books.
+#[derive(Debug, Clone)]
+pub struct Tank {
+    pub params: TankParams,
+    /// T_i.
+    pub level: f64,
+    /// Paid for scale changes so far (refunds negative).
+    pub paid: f64,
+    /// Wanted but not affordable so far.
+    pub refused: f64,
+    /// Banked from local damping so far.
+    pub filled: f64,
+    prev: Option<Previous>,
+}
+
+fn pair<T: AsRef<RobotState>>(i: usize, j: usize, states: &[T]) -> f64 {
+    (Vector3::from(states[i].as_ref().x) - Vector3::from(states[j].as_ref().x)).norm()
+}
+
+impl Tank {
+    pub fn new(params: TankParams) -> Self {
+        Self {
+            level: params.initial,
+            params,
+            paid: 0.0,
+            refused: 0.0,
+            filled: 0.0,
+            prev: None,
+        }
+    }
+
+    /// Books the step from the previous tick to this one: the fill from robot i's local damping,
+    /// b v_i(k-1)·v̄_i dt, and its share of every scale change on its edges at the new positions.
+    /// An edge's change is split evenly between the ends that publish (now or before).
+    pub fn settle<T: AsRef<RobotState>>(
+        &mut self,
+        i: usize,
+        states: &[T],
+        scales: &Scales,
+        p: &ControlParams,
+    ) {
+        let Some(prev) = self.prev.take() else {
+            return;
+        };
+        let v = Vector3::from(states[i].as_ref().v);
+        let fill = self.params.fill * self.params.dt * p.b * prev.v.dot(&(0.5 * (prev.v + v)));
+        let room = (self.params.max - self.level).max(0.0);
+        let banked = fill.min(room);
+        self.level += banked;
+        self.filled += banked;
+        let v_range = p.coupling.v(p.coupling.range);
+        let published = |s: &Scales, k: usize| s.own(k).is_some();
+        for j in 0..states.len() {
+            if j == i {
+                continue;
+            }
+            let r = pair(i, j, states);
+            let (was, is) = (prev.in_range[j], p.coupling.in_range(r));
+            if !was && !is {
+                continue;
+            }
+            let mut delta = 0.0;
+            if is {
+                let old = prev.scales.edge(i, j, p.alpha_0).alpha;
+                let new = scales.edge(i, j, p.alpha_0).alpha;
+                if old != new {
+                    delta += (new - old) * p.coupling.v(r);
+                }
+            }
+            if was != is && (published(&prev.scales, i) || published(&prev.scales, j)) {
+                let jump = (prev.scales.edge(i, j, p.alpha_0).alpha - p.alpha_0) * v_range;
+                delta += if is { jump } else { -jump };
+            }
+            let mine = published(&prev.scales, i) || published(scales, i);
+            if delta == 0.0 || !mine {
+                continue;
+            }
+            let theirs = published(&prev.scales, j) || published(scales, j);
+            let share = if theirs { 0.5 * delta } else { delta };
+            self.level -= share;
+            self.paid += share;
+        }
+    }
+
+    /// Remembers this tick for the next settlement.
+    pub fn remember<T: AsRef<RobotState>>(
+        &mut self,
+        i: usize,
+        states: &[T],
+        scales: &Scales,
+        p: &ControlParams,
+    ) {
+        self.prev = Some(Previous {
+            v: Vector3::from(states[i].as_ref().v),
+            scales: scales.clone(),
+            in_range: (0..states.len())
+                .map(|j| j != i && p.coupling.in_range(pair(i, j, states)))
+                .collect(),
+        });
+    }
+
+    /// The largest scale up to `wanted` that the tank can cover now. Raising robot i's scale to α
+    /// costs at most Σ_j (α - α_ij)⁺ V(r_ij) over its edges, and every robot just beyond R that
+    /// may enter it will cost (α - α_0)⁺ V(R): the tank holds that in reserve, and the robot
+    /// lowers α toward α_0 when it cannot. Returns the scale and whether it was limited.
+    pub fn afford<T: AsRef<RobotState>>(
+        &mut self,
+        i: usize,
+        states: &[T],
+        scales: &Scales,
+        wanted: Scale,
+        p: &ControlParams,
+    ) -> (Scale, bool) {
+        // V is settled at the next positions: reserve the largest V the pair can reach in a tick,
+        // r ± 2 dt |ṙ| (V has one minimum, at δ_d, so the largest is at an end).
+        let vi = Vector3::from(states[i].as_ref().v);
+        let dt = self.params.dt;
+        let edges: Vec<(f64, f64)> = crate::neighbours(i, states, &p.coupling)
+            .map(|(j, r, dx)| {
+                let rdot = dx.dot(&(vi - Vector3::from(states[j].as_ref().v))) / r;
+                let h = 2.0 * dt * rdot.abs();
+                let v = p
+                    .coupling
+                    .v(r)
+                    .max(p.coupling.v(r + h))
+                    .max(p.coupling.v(r - h));
+                (scales.edge(i, j, p.alpha_0).alpha, v)
+            })
+            .collect();
+        let range = p.coupling.range;
+        let near = (0..states.len())
+            .filter(|&j| j != i)
+            .map(|j| pair(i, j, states))
+            .filter(|&r| r > range && r <= range + ENTRY_MARGIN)
+            .count() as f64;
+        let entry = near * p.coupling.v(range);
+        let cost = |a: f64| {
+            edges
+                .iter()
+                .map(|(old, v)| (a - old).max(0.0) * v)
+                .sum::<f64>()
+                + (a - p.alpha_0).max(0.0) * entry
+        };
+        if cost(wanted.alpha) <= self.level {
+            return (wanted, false);
+        }
+        let floor = edges
+            .iter()
+            .map(|e| e.0)
+            .fold(wanted.alpha.min(p.alpha_0), f64::min)
+            .max(p.alpha_min);
+        let (mut lo, mut hi) = (floor, wanted.alpha);
+        for _ in 0..60 {
+            let mid = 0.5 * (lo + hi);
+            if cost(mid) <= self.level {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        self.refused += cost(wanted.alpha) - cost(lo);
+        (
+            Scale {
+                alpha: lo,
+                gamma: wanted.gamma,
+            },
+            true,
+        )
+    }
+}
