@@ -375,7 +375,7 @@ fn energy<DB: DrawingBackend>(
         "supplied",
         "dissipated",
         "injected",
-        "passivity margin H_s(0) + supplied",
+        "passivity margin (storage(0) + supplied)",
     ];
     let colors = [
         BLUE,
@@ -385,7 +385,10 @@ fn energy<DB: DrawingBackend>(
         BLACK,
     ];
     let curves = |d: &ModeData| -> Vec<Curve> {
-        let h0 = summary.modes.get(&d.mode).map_or(0.0, |m| m.energy.h0);
+        // The margin's storage counts the tanks in guarded mode: H_s(0) + Σ T_i(0).
+        let h0 = summary.modes.get(&d.mode).map_or(0.0, |m| {
+            m.energy.h0 + m.energy.tanks.map_or(0.0, |t| t.initial)
+        });
         (0..5)
             .map(|q| {
                 d.energy

@@ -245,7 +245,11 @@ impl RunSummary {
                 Box::new(|m| m.trajectory_hash[..16].to_string()),
             ),
         ];
+        let tanks = modes.iter().any(|(_, m)| m.energy.tanks.is_some());
         for (name, cell) in rows {
+            if !tanks && name.starts_with("tanks:") {
+                continue;
+            }
             let _ = write!(out, "{name:<31}");
             for (_, m) in &modes {
                 let _ = write!(out, "{:>18}", cell(m));

@@ -56,6 +56,14 @@ fn the_adversarial_schedule_breaks_passivity_and_a_fixed_alpha_does_not() {
     }
     assert_eq!(s["scenario"]["environment"], "damper");
     assert_eq!(s["scenario"]["alpha_schedule"], "adversarial");
+    // No point obstacle: its distance is infinite, null in JSON, and the report reads it back.
+    assert!(s["modes"]["tunable"]["min_obstacle_distance"].is_null());
+    let o = Command::new(tests::bin("launch"))
+        .arg("report")
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
 }
 
 #[test]

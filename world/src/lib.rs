@@ -247,6 +247,8 @@ pub struct ModeSummary {
     pub trajectory_hash: String,
     pub ticks: u64,
     pub min_pair_distance: f64,
+    /// Infinite (null in JSON) when the environment is no point obstacle.
+    #[serde(deserialize_with = "null_is_infinite")]
     pub min_obstacle_distance: f64,
     pub contact_ticks: u64,
     pub max_simultaneous_contacts: usize,
@@ -258,6 +260,15 @@ pub struct ModeSummary {
     pub barycenter_dev_pct_max: Option<f64>,
     pub wall_s: f64,
     pub ticks_per_s: f64,
+}
+
+/// JSON has no infinity: serde_json writes it as null, read back here as +∞.
+fn null_is_infinite<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    if d.is_human_readable() {
+        Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::INFINITY))
+    } else {
+        f64::deserialize(d)
+    }
 }
 
 /// A finished run of one mode: its summary and the per-tick series comparisons need.
