@@ -47,6 +47,9 @@ pub enum Environment {
     Damper,
     /// Robot 0 is held by a spring to its initial position, F^e_0 = -k_e (x_0 - x_0(0)).
     Spring,
+    /// A plane through x_o normal to x across the group's path, with the barrier V_o of the
+    /// distance to it: the whole front row touches at once.
+    Wall,
 }
 
 /// How a robot in contact picks its coupling scale (tunable mode).
@@ -264,6 +267,7 @@ pub enum ScenarioError {
 pub const PRESETS: &[(&str, &str)] = &[
     ("paper-64", include_str!("paper-64.toml")),
     ("pump", include_str!("pump.toml")),
+    ("wall", include_str!("wall.toml")),
 ];
 
 /// The name of the preset a run with no arguments uses.

@@ -320,7 +320,7 @@ fn export_writes_an_mcap_that_reads_back() {
     topics.sort();
     let expected: Vec<String> = ["alpha", "barycenter", "cost", "energy", "scene"]
         .iter()
-        .flat_map(|t| ["nominal", "tunable"].map(|m| format!("/{m}/{t}")))
+        .flat_map(|t| ["nominal", "tunable", "guarded"].map(|m| format!("/{m}/{t}")))
         .collect::<std::collections::BTreeSet<_>>()
         .into_iter()
         .collect();
@@ -333,9 +333,9 @@ fn export_writes_an_mcap_that_reads_back() {
         let s = c.schema.as_ref().unwrap();
         assert_eq!(s.encoding, "jsonschema");
     }
-    // 2000 ticks, one message every 50 and at the last tick: 41 per channel.
+    // 2000 ticks, one message every 50 and at the last tick: 41 per channel, 5 channels a mode.
     let stats = summary.stats.unwrap();
-    assert_eq!(stats.message_count, 41 * 10);
+    assert_eq!(stats.message_count, 41 * 15);
     for n in stats.channel_message_counts.values() {
         assert_eq!(*n, 41);
     }

@@ -38,7 +38,7 @@ fn run_ok(out: &Path, run_id: Option<&str>, args: &[&str]) -> Value {
 }
 
 fn assert_no_leftovers(run_id: &str) {
-    for mode in ["nominal", "tunable"] {
+    for mode in ["nominal", "tunable", "guarded"] {
         let run = RunId::new(run_id).unwrap().child(mode).unwrap();
         assert!(
             run.leftovers().is_empty(),
@@ -67,7 +67,11 @@ fn same_as_in_process(robots: usize) {
     );
     assert_eq!(multi["transport"], "iceoryx2");
     assert_eq!(single["transport"], "in-process");
-    for mode in ["nominal", "tunable"] {
+    for mode in ["nominal", "tunable", "guarded"] {
+        assert!(
+            multi["modes"].get(mode).is_some(),
+            "the default run has {mode}"
+        );
         assert_eq!(
             tests::physics(&multi["modes"][mode]),
             tests::physics(&single["modes"][mode]),

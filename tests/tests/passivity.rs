@@ -186,3 +186,51 @@ fn guarded_mode_never_breaks_passivity_under_random_schedules_and_environments()
         assert!(t.unpaid_max < 1e-9, "{what}: unpaid {}", t.unpaid_max);
     }
 }
+
+#[test]
+fn a_wall_puts_many_robots_in_contact_and_guarded_mode_still_pays_for_every_change() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = Command::new(tests::bin("launch"))
+        .args([
+            "run",
+            "--transport",
+            "in-process",
+            "--preset",
+            "wall",
+            "--mode",
+            "all",
+            "-q",
+        ])
+        .args(["--duration", "70", "--out"])
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let s: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("summary.json")).unwrap())
+            .unwrap();
+    let f = |v: &Value| v.as_f64().unwrap();
+    for mode in ["nominal", "tunable", "guarded"] {
+        let m = &s["modes"][mode];
+        assert!(
+            m["max_simultaneous_contacts"].as_u64().unwrap() >= 8,
+            "{mode}: {}",
+            m["max_simultaneous_contacts"]
+        );
+        assert!(
+            m["cost_by_robot"].as_object().unwrap().len() >= 8,
+            "{mode}: cost per contact robot"
+        );
+        assert!(
+            f(&m["min_pair_distance"]) > 5.0,
+            "{mode}: {}",
+            m["min_pair_distance"]
+        );
+    }
+    let median = |m: &str| f(&s["modes"][m]["cost"]["median"]);
+    assert!(median("nominal") / median("tunable") >= 100.0);
+    assert!(median("nominal") / median("guarded") >= 100.0);
+    let t = &s["modes"]["guarded"]["energy"]["tanks"];
+    assert!(f(&t["unpaid_max"]) < 1e-9, "{t}");
+    assert!(f(&t["min_level"]) > -1e-6, "{t}");
+}

@@ -138,12 +138,30 @@ pub fn sense(x: &[f64; 3], obstacle: &[f64; 3], field: &ObstacleField) -> Sensed
     }
 }
 
+/// The wall sensor: the plane through x_o normal to x; d_i = |x_i - x_o| along x and
+/// F^e_i = -(dV_o/dd) along the normal, away from the wall.
+pub fn sense_wall(x: &[f64; 3], obstacle: &[f64; 3], field: &ObstacleField) -> Sensed {
+    let along = x[0] - obstacle[0];
+    let d = along.abs();
+    let fe = if field.in_contact(d) {
+        [-field.dv(d) * along.signum(), 0.0, 0.0]
+    } else {
+        [0.0; 3]
+    };
+    Sensed {
+        fe,
+        obstacle_distance: d,
+        in_contact: field.in_contact(d) as u32,
+        reserved: 0,
+    }
+}
+
 /// The sensor of robot 0 held by a damper (F^e = -c_e v) or a spring (F^e = -k_e (x - x(0))).
 pub fn held(env: Environment, s: &RobotState, anchor: &[f64; 3], sc: &Scenario) -> Sensed {
     let fe = match env {
         Environment::Damper => -sc.c_e * Vector3::from(s.v),
         Environment::Spring => -sc.k_e * (Vector3::from(s.x) - Vector3::from(*anchor)),
-        Environment::Point => Vector3::zeros(),
+        Environment::Point | Environment::Wall => Vector3::zeros(),
     };
     Sensed {
         fe: fe.into(),
@@ -253,6 +271,8 @@ pub struct ModeSummary {
     pub contact_ticks: u64,
     pub max_simultaneous_contacts: usize,
     pub cost: CostSummary,
+    /// f_i(k) of every robot that was in contact, by robot: several robots touch at once.
+    pub cost_by_robot: std::collections::BTreeMap<usize, CostSummary>,
     pub alpha: AlphaRange,
     pub energy: EnergySummary,
     pub barycenter_final: [f64; 3],
@@ -319,6 +339,7 @@ pub struct World {
     recorder: Option<Recorder>,
     started: Instant,
     costs: Vec<f64>,
+    costs_by_robot: std::collections::BTreeMap<usize, Vec<f64>>,
     contacts: Vec<u32>,
     barycenter: Vec<[f64; 3]>,
     min_pair: f64,
@@ -369,6 +390,7 @@ impl World {
             recorder: None,
             started: Instant::now(),
             costs: Vec::new(),
+            costs_by_robot: std::collections::BTreeMap::new(),
             contacts: Vec::with_capacity(scenario.ticks() as usize),
             barycenter: Vec::with_capacity(scenario.ticks() as usize + 1),
             min_pair: min.0,
@@ -431,6 +453,11 @@ impl World {
                 .states
                 .iter()
                 .map(|s| sense(&s.x, &self.obstacle, &self.field))
+                .collect(),
+            Environment::Wall => self
+                .states
+                .iter()
+                .map(|s| sense_wall(&s.x, &self.obstacle, &self.field))
                 .collect(),
             env => {
                 let mut sensed = vec![
@@ -590,6 +617,7 @@ impl World {
             let e = p.kappa_d * p.delta - alpha * inp.s_norm;
             let f = e * e;
             self.costs.push(f);
+            self.costs_by_robot.entry(i).or_default().push(f);
             if let Some(rec) = &mut self.recorder {
                 rec.contact(self.tick, t, i, inp.s_norm, alpha, f)?;
             }
@@ -615,6 +643,11 @@ impl World {
             contact_ticks,
             max_simultaneous_contacts: self.contacts.iter().copied().max().unwrap_or(0) as usize,
             cost: CostSummary::of(&self.costs),
+            cost_by_robot: self
+                .costs_by_robot
+                .iter()
+                .map(|(&i, c)| (i, CostSummary::of(c)))
+                .collect(),
             alpha: self.alpha_range,
             energy: EnergySummary {
                 tanks: self.tanks,

@@ -22,6 +22,15 @@ pub enum ModeChoice {
     All,
 }
 
+/// The modes a list of choices names, in the order nominal, tunable, guarded.
+pub fn modes_of(choices: &[ModeChoice]) -> Vec<Mode> {
+    let named: Vec<Mode> = choices.iter().flat_map(|c| c.modes()).collect();
+    Mode::ALL
+        .into_iter()
+        .filter(|m| named.contains(m))
+        .collect()
+}
+
 impl ModeChoice {
     pub fn modes(self) -> Vec<Mode> {
         match self {
@@ -39,9 +48,9 @@ pub struct Run {
     /// How the world and the agents talk.
     #[arg(long, value_enum, default_value = "iceoryx2")]
     pub transport: Transport,
-    /// Which modes to run.
-    #[arg(long, value_enum, default_value = "both")]
-    pub mode: ModeChoice,
+    /// Which modes to run: a list such as nominal,guarded; both = nominal,tunable; all = the three.
+    #[arg(long, value_enum, value_delimiter = ',', default_value = "all")]
+    pub mode: Vec<ModeChoice>,
     #[command(flatten)]
     pub scenario: ScenarioArgs,
     /// Write trajectory and energy rows every K ticks.
@@ -113,7 +122,7 @@ impl Executable for Run {
         let out = self.out_dir(&scenario)?;
         std::fs::create_dir_all(&out)
             .with_context(|| format!("creating output directory {}", out.display()))?;
-        let modes = self.mode.modes();
+        let modes = modes_of(&self.mode);
         tracing::info!(
             robots = scenario.robots,
             ticks = scenario.ticks(),
