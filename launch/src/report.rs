@@ -238,6 +238,10 @@ impl RunSummary {
                 "tanks: unpaid max",
                 Box::new(|m| tank(m, |t| format!("{:.3e}", t.unpaid_max))),
             ),
+            (
+                "tanks: returns to α_0, max s",
+                Box::new(|m| tank(m, |t| format!("{} / {:.3}", t.returns, t.return_s_max))),
+            ),
             ("wall s", Box::new(|m| format!("{:.3}", m.wall_s))),
             ("ticks per s", Box::new(|m| format!("{:.0}", m.ticks_per_s))),
             (

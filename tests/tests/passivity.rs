@@ -134,6 +134,10 @@ fn guarded_mode_on_the_paper_experiment_pays_every_scale_change() {
         "tuning still works: {:?}",
         out.summary.cost
     );
+    assert!(
+        t.returns > 0 && t.return_s_max > 0.0,
+        "robots leaving contact brought α back: {t:?}"
+    );
 }
 
 #[test]

@@ -41,6 +41,10 @@ pub struct TankSummary {
     pub limited_robot_ticks: u64,
     /// max_k |injected(k) - paid(k)|: what the scale changes injected that no tank paid.
     pub unpaid_max: f64,
+    /// Times a robot left contact and brought its edges back to α_0.
+    pub returns: u64,
+    /// The longest of those returns: from leaving contact to publishing no scale, s.
+    pub return_s_max: f64,
 }
 
 /// Running energy balance H_s(k) - H_s(0) = supplied - dissipated + injected + residual.

@@ -346,6 +346,8 @@ pub struct World {
     min_obstacle: f64,
     alpha_range: AlphaRange,
     tanks: Option<TankSummary>,
+    /// Since when each robot out of contact still publishes a scale (guarded mode).
+    returning: Vec<Option<u64>>,
 }
 
 impl World {
@@ -370,6 +372,8 @@ impl World {
                 filled: 0.0,
                 limited_robot_ticks: 0,
                 unpaid_max: 0.0,
+                returns: 0,
+                return_s_max: 0.0,
             }
         });
         let mut w = Self {
@@ -400,7 +404,9 @@ impl World {
                 max: f64::NEG_INFINITY,
             },
             tanks,
+            returning: Vec::new(),
         };
+        w.returning = vec![None; w.states.len()];
         w.observe_state();
         Ok(w)
     }
@@ -551,6 +557,19 @@ impl World {
             t.filled = inputs.iter().map(|i| i.filled).sum();
             t.limited_robot_ticks += inputs.iter().filter(|i| i.limited != 0).count() as u64;
             t.unpaid_max = t.unpaid_max.max((self.ledger.injected() - t.paid).abs());
+            for (i, r) in self.returning.iter_mut().enumerate() {
+                let scaled = self.scales.own(i).is_some();
+                match (self.sensed[i].contact(), scaled, *r) {
+                    (false, true, None) => *r = Some(k),
+                    (true, _, Some(_)) => *r = None,
+                    (false, false, Some(start)) => {
+                        t.returns += 1;
+                        t.return_s_max = t.return_s_max.max((k - start) as f64 * self.scenario.dt);
+                        *r = None;
+                    }
+                    _ => {}
+                }
+            }
         }
         for e in &self.edges {
             let a = self
