@@ -39,6 +39,8 @@ pub struct Tank {
     pub refused: f64,
     /// Banked from local damping so far.
     pub filled: f64,
+    /// Refunds that found the tank full (released from the coupling, stored nowhere) so far.
+    pub spilled: f64,
     prev: Option<Previous>,
 }
 
@@ -54,13 +56,15 @@ impl Tank {
             paid: 0.0,
             refused: 0.0,
             filled: 0.0,
+            spilled: 0.0,
             prev: None,
         }
     }
 
     /// Books the step from the previous tick to this one: the fill from robot i's local damping,
     /// b v_i(k-1)·v̄_i dt, and its share of every scale change on its edges at the new positions.
-    /// An edge's change is split evenly between the ends that publish (now or before).
+    /// An edge's change is split evenly between the ends that publish (now or before). The tank
+    /// holds at most tank_max: fills and refunds beyond it are let go.
     pub fn settle<T: AsRef<RobotState>>(
         &mut self,
         i: usize,
@@ -108,6 +112,11 @@ impl Tank {
             let share = if theirs { 0.5 * delta } else { delta };
             self.level -= share;
             self.paid += share;
+        }
+        // A refund fills the tank up to tank_max only; the rest is let go.
+        if self.level > self.params.max {
+            self.spilled += self.level - self.params.max;
+            self.level = self.params.max;
         }
     }
 

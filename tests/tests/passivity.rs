@@ -78,26 +78,25 @@ fn a_spring_environment_is_passive_with_a_fixed_alpha() {
 }
 
 #[test]
-fn the_pump_ledger_residual_shrinks_with_dt() {
+fn the_pump_ledger_residual_shrinks_with_dt_in_every_mode() {
     let dir = tempfile::tempdir().unwrap();
-    let r = |dt: &str| {
-        let s = run(
-            &dir.path().join(dt),
-            &[
-                "--mode",
-                "tunable",
-                "--dt",
-                dt,
-                "--set",
-                &format!("t_bar={dt}"),
-            ],
+    for mode in ["tunable", "guarded"] {
+        let r = |dt: &str| {
+            let d = dir.path().join(format!("{mode}-{dt}"));
+            let s = run(
+                &d,
+                &["--mode", mode, "--dt", dt, "--set", &format!("t_bar={dt}")],
+            );
+            s["modes"][mode]["energy"]["ledger_residual_max"]
+                .as_f64()
+                .unwrap()
+        };
+        let ratio = r("0.002") / r("0.001");
+        assert!(
+            (1.6..=2.5).contains(&ratio),
+            "{mode}: residual ratio {ratio}"
         );
-        s["modes"]["tunable"]["energy"]["ledger_residual_max"]
-            .as_f64()
-            .unwrap()
-    };
-    let ratio = r("0.002") / r("0.001");
-    assert!((1.6..=2.5).contains(&ratio), "residual ratio {ratio}");
+    }
 }
 
 #[test]
@@ -117,6 +116,8 @@ fn guarded_mode_keeps_passivity_where_the_paper_rule_fails() {
         t["limited_robot_ticks"].as_u64().unwrap() > 0,
         "the tank had to limit α"
     );
+    // The tanks' books balance: T(0) + filled - paid - spilled = T(end); nothing spills here.
+    assert!(f(&t["spilled"]).abs() < 1e-9, "{t}");
     assert!(s["modes"]["nominal"]["energy"]["tanks"].is_null());
 }
 

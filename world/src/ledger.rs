@@ -37,6 +37,8 @@ pub struct TankSummary {
     pub refused: f64,
     /// Banked from local damping.
     pub filled: f64,
+    /// Refunds that found a tank full, let go: Σ T_i(0) + filled - paid - Σ T_i.
+    pub spilled: f64,
     /// Robot-ticks at which a tank limited α.
     pub limited_robot_ticks: u64,
     /// max_k |injected(k) - paid(k)|: what the scale changes injected that no tank paid.

@@ -370,6 +370,7 @@ impl World {
                 paid: 0.0,
                 refused: 0.0,
                 filled: 0.0,
+                spilled: 0.0,
                 limited_robot_ticks: 0,
                 unpaid_max: 0.0,
                 returns: 0,
@@ -555,6 +556,7 @@ impl World {
             t.paid = inputs.iter().map(|i| i.paid).sum();
             t.refused = inputs.iter().map(|i| i.refused).sum();
             t.filled = inputs.iter().map(|i| i.filled).sum();
+            t.spilled = t.initial + t.filled - t.paid - t.final_level;
             t.limited_robot_ticks += inputs.iter().filter(|i| i.limited != 0).count() as u64;
             t.unpaid_max = t.unpaid_max.max((self.ledger.injected() - t.paid).abs());
             for (i, r) in self.returning.iter_mut().enumerate() {
