@@ -48,29 +48,17 @@ pub fn republish(
     let published = {
         let node = run.node("world", true)?;
         let services = Services::open(&node, run, n)?;
-        let state = services
-            .state
-            .publisher_builder()
-            .initial_max_slice_len(n)
-            .create()
-            .map_err(port("state publisher"))?;
-        let alpha = services
-            .alpha
-            .publisher_builder()
-            .initial_max_slice_len(n)
-            .create()
-            .map_err(port("alpha publisher"))?;
+        let shm::WorldPorts {
+            state,
+            alpha,
+            notifier: state_note,
+        } = services.world_ports(n)?;
         let input = services
             .input
             .publisher_builder()
             .max_loaned_samples(4)
             .create()
             .map_err(port("input publisher"))?;
-        let state_note = services
-            .state_event
-            .notifier_builder()
-            .create()
-            .map_err(port("state notifier"))?;
         let input_note = services
             .input_event
             .notifier_builder()

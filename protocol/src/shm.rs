@@ -570,6 +570,43 @@ pub fn waitset() -> Result<WaitSet<ipc::Service>, IpcError> {
         .map_err(iox("creating a waitset"))
 }
 
+pub type StatePublisher =
+    iceoryx2::port::publisher::Publisher<ipc::Service, [SnapshotEntry], SnapshotHeader>;
+pub type AlphaPublisher =
+    iceoryx2::port::publisher::Publisher<ipc::Service, [ScaleBroadcast], AlphaHeader>;
+
+/// The ports a world publishes with: snapshots, the α relay, and the notifier that wakes agents.
+pub struct WorldPorts {
+    pub state: StatePublisher,
+    pub alpha: AlphaPublisher,
+    pub notifier: iceoryx2::port::notifier::Notifier<ipc::Service>,
+}
+
+impl Services {
+    /// A world's publishing ports, sized for N robots.
+    pub fn world_ports(&self, robots: usize) -> Result<WorldPorts, IpcError> {
+        Ok(WorldPorts {
+            state: self
+                .state
+                .publisher_builder()
+                .initial_max_slice_len(robots)
+                .create()
+                .map_err(iox("state publisher"))?,
+            alpha: self
+                .alpha
+                .publisher_builder()
+                .initial_max_slice_len(robots)
+                .create()
+                .map_err(iox("alpha publisher"))?,
+            notifier: self
+                .state_event
+                .notifier_builder()
+                .create()
+                .map_err(iox("state notifier"))?,
+        })
+    }
+}
+
 /// Converts an iceoryx2 port or call error into an [`IpcError`].
 pub fn port_error<E: std::fmt::Debug>(what: impl Into<String>) -> impl FnOnce(E) -> IpcError {
     iox(what)

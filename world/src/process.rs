@@ -181,23 +181,11 @@ fn run_until_done(args: &WorldArgs, run: &RunId) -> Result<(WorldExit, bool), Pr
 
     let node = run.node("world", true)?;
     let services = Services::open(&node, run, n)?;
-    let state = services
-        .state
-        .publisher_builder()
-        .initial_max_slice_len(n)
-        .create()
-        .map_err(port("state publisher"))?;
-    let alpha = services
-        .alpha
-        .publisher_builder()
-        .initial_max_slice_len(n)
-        .create()
-        .map_err(port("alpha publisher"))?;
-    let notifier = services
-        .state_event
-        .notifier_builder()
-        .create()
-        .map_err(port("state notifier"))?;
+    let shm::WorldPorts {
+        state,
+        alpha,
+        notifier,
+    } = services.world_ports(n)?;
     let inputs = services
         .input
         .subscriber_builder()
