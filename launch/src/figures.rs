@@ -112,6 +112,19 @@ fn mode_color(m: Mode) -> RGBColor {
     }
 }
 
+/// The frame every figure shares: a titled chart with room for axis labels.
+fn frame<'a, 'b, DB: DrawingBackend>(
+    root: &'a DrawingArea<DB, Shift>,
+    caption: String,
+) -> ChartBuilder<'a, 'b, DB> {
+    let mut b = ChartBuilder::on(root);
+    b.caption(caption, ("sans-serif", 26))
+        .margin(20)
+        .x_label_area_size(50)
+        .y_label_area_size(90);
+    b
+}
+
 /// Splits samples of one robot into runs without gaps longer than `gap`.
 fn segments(points: &[(f64, f64)], gap: f64) -> Vec<Vec<(f64, f64)>> {
     let mut out: Vec<Vec<(f64, f64)>> = Vec::new();
@@ -149,19 +162,15 @@ fn cost<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, s: &Scenario, data: &
         (t0, t1, lo, hi) = (0.0, s.duration, 1e-6, 1.0);
     }
     let floor = lo.max(1e-12) / 2.0;
-    let mut chart = ChartBuilder::on(root)
-        .caption(
-            title(s, "cost f(α) during contact", &modes_label(data)),
-            ("sans-serif", 26),
-        )
-        .margin(20)
-        .x_label_area_size(50)
-        .y_label_area_size(90)
-        .build_cartesian_2d(
-            t0..t1.max(t0 + s.dt),
-            (floor..hi.max(floor * 10.0) * 2.0).log_scale(),
-        )
-        .map_err(draw_err)?;
+    let mut chart = frame(
+        root,
+        title(s, "cost f(α) during contact", &modes_label(data)),
+    )
+    .build_cartesian_2d(
+        t0..t1.max(t0 + s.dt),
+        (floor..hi.max(floor * 10.0) * 2.0).log_scale(),
+    )
+    .map_err(draw_err)?;
     chart
         .configure_mesh()
         .x_desc("time t [s]")
@@ -250,16 +259,12 @@ fn deviation<DB: DrawingBackend>(
             .map(|(k, pct)| (k as f64 * s.dt, pct))
             .collect();
     let peak = series.iter().map(|p| p.1.abs()).fold(1e-9, f64::max);
-    let mut chart = ChartBuilder::on(root)
-        .caption(
-            title(s, "barycentre deviation along x", "tunable vs nominal"),
-            ("sans-serif", 26),
-        )
-        .margin(20)
-        .x_label_area_size(50)
-        .y_label_area_size(90)
-        .build_cartesian_2d(0.0..s.duration, -1.1 * peak..1.1 * peak)
-        .map_err(draw_err)?;
+    let mut chart = frame(
+        root,
+        title(s, "barycentre deviation along x", "tunable vs nominal"),
+    )
+    .build_cartesian_2d(0.0..s.duration, -1.1 * peak..1.1 * peak)
+    .map_err(draw_err)?;
     chart
         .configure_mesh()
         .x_desc("time t [s]")
@@ -305,19 +310,15 @@ fn alpha<DB: DrawingBackend>(
     data: &[ModeData],
 ) -> Res {
     root.fill(&WHITE).map_err(draw_err)?;
-    let mut chart = ChartBuilder::on(root)
-        .caption(
-            title(s, "α in effect on contact robots", &modes_label(data)),
-            ("sans-serif", 26),
-        )
-        .margin(20)
-        .x_label_area_size(50)
-        .y_label_area_size(90)
-        .build_cartesian_2d(
-            0.0..s.duration,
-            (s.alpha_min / 2.0..s.alpha_max * 2.0).log_scale(),
-        )
-        .map_err(draw_err)?;
+    let mut chart = frame(
+        root,
+        title(s, "α in effect on contact robots", &modes_label(data)),
+    )
+    .build_cartesian_2d(
+        0.0..s.duration,
+        (s.alpha_min / 2.0..s.alpha_max * 2.0).log_scale(),
+    )
+    .map_err(draw_err)?;
     chart
         .configure_mesh()
         .x_desc("time t [s]")
@@ -403,14 +404,7 @@ fn energy<DB: DrawingBackend>(
         .iter()
         .flat_map(|(_, c)| c.iter().flatten())
         .fold((0.0f64, 1.0f64), |(lo, hi), p| (lo.min(p.1), hi.max(p.1)));
-    let mut chart = ChartBuilder::on(root)
-        .caption(
-            title(s, "energy ledger", &modes_label(data)),
-            ("sans-serif", 26),
-        )
-        .margin(20)
-        .x_label_area_size(50)
-        .y_label_area_size(90)
+    let mut chart = frame(root, title(s, "energy ledger", &modes_label(data)))
         .build_cartesian_2d(
             0.0..s.duration,
             lo - 0.05 * (hi - lo)..hi + 0.05 * (hi - lo),
@@ -482,13 +476,7 @@ fn top_view<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, s: &Scenario, d: 
         let extra = w / plot_aspect - h;
         (y0, y1) = (y0 - extra / 2.0, y1 + extra / 2.0);
     }
-    let mut chart = ChartBuilder::on(root)
-        .caption(
-            title(s, "trajectories, top view", d.mode.as_str()),
-            ("sans-serif", 26),
-        )
-        .margin(20)
-        .x_label_area_size(50)
+    let mut chart = frame(root, title(s, "trajectories, top view", d.mode.as_str()))
         .y_label_area_size(70)
         .build_cartesian_2d(x0..x1, y0..y1)
         .map_err(draw_err)?;
