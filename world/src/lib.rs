@@ -272,6 +272,7 @@ pub struct ModeSummary {
     pub max_simultaneous_contacts: usize,
     pub cost: CostSummary,
     /// f_i(k) of every robot that was in contact, by robot: several robots touch at once.
+    #[serde(default)]
     pub cost_by_robot: std::collections::BTreeMap<usize, CostSummary>,
     pub alpha: AlphaRange,
     pub energy: EnergySummary,
@@ -302,18 +303,30 @@ pub struct ModeOutcome {
     pub contacts: Vec<u32>,
 }
 
+/// Magic and format version at the start of outcome.bin; bumped whenever [`ModeOutcome`] changes.
+const OUTCOME_MAGIC: &[u8; 8] = b"SWPOUT02";
+
 impl ModeOutcome {
-    /// Writes the outcome with the exact bits of every figure (bincode).
+    /// Writes the outcome with the exact bits of every figure (bincode behind a versioned magic).
     pub fn write(&self, path: &std::path::Path) -> std::io::Result<()> {
-        let bytes = bincode::serde::encode_to_vec(self, bincode::config::standard())
+        let mut bytes = OUTCOME_MAGIC.to_vec();
+        bincode::serde::encode_into_std_write(self, &mut bytes, bincode::config::standard())
             .map_err(std::io::Error::other)?;
         std::fs::write(path, bytes)
     }
 
-    /// Reads an outcome written by [`ModeOutcome::write`].
+    /// Reads an outcome written by [`ModeOutcome::write`] of this version.
     pub fn read(path: &std::path::Path) -> std::io::Result<Self> {
         let bytes = std::fs::read(path)?;
-        bincode::serde::decode_from_slice(&bytes, bincode::config::standard())
+        let body = bytes
+            .strip_prefix(OUTCOME_MAGIC.as_slice())
+            .ok_or_else(|| {
+                std::io::Error::other(
+                    "written by another version of this program (or not an outcome); \
+                 rerun the scenario, or `launch replay` its run.log",
+                )
+            })?;
+        bincode::serde::decode_from_slice(body, bincode::config::standard())
             .map(|(o, _)| o)
             .map_err(std::io::Error::other)
     }
