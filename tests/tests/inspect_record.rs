@@ -296,6 +296,10 @@ fn replay_reproduces_the_summary_and_bad_recordings_name_the_frame() {
     check(&["corrupted", "frame"]);
     std::fs::write(&target, b"not a recording").unwrap();
     check(&["not a run.log"]);
+    let mut older = bytes.clone();
+    older[7] = b'1';
+    std::fs::write(&target, &older).unwrap();
+    check(&["format version 1", "reads 2"]);
 }
 
 #[test]

@@ -11,9 +11,9 @@ use std::fs::File;
 use std::io::{BufReader, BufWriter, Read, Write};
 use std::path::Path;
 
-/// Bumped whenever the frame layout changes.
-pub const FORMAT_VERSION: u32 = 1;
-const MAGIC: &[u8; 8] = b"SWPRLOG1";
+/// Bumped whenever the frame layout changes (2: protocol v2's ControlInput, tank fields).
+pub const FORMAT_VERSION: u32 = 2;
+const MAGIC: &[u8; 8] = b"SWPRLOG2";
 /// Frames larger than this are taken as corruption rather than allocated.
 const MAX_FRAME: u32 = 1 << 30;
 
@@ -163,8 +163,12 @@ impl RunLogReader {
         })?;
         let mut input = BufReader::with_capacity(1 << 20, file);
         let mut magic = [0u8; 8];
-        if input.read_exact(&mut magic).is_err() || &magic != MAGIC {
+        if input.read_exact(&mut magic).is_err() || !magic.starts_with(b"SWPRLOG") {
             return Err(RunLogError::Magic(name));
+        }
+        if &magic != MAGIC {
+            let found = (magic[7] as char).to_digit(10).unwrap_or(0);
+            return Err(RunLogError::Version { path: name, found });
         }
         let mut r = Self {
             path: name,
