@@ -9,8 +9,8 @@ use tank::{Tank, TankParams};
 
 use nalgebra::Vector3;
 use protocol::{
-    AlphaSchedule, ControlInput, Coupling, Mode, RobotState, Scale, ScaleBroadcast, Scales,
-    Scenario, Sensed,
+    AlphaSchedule, ControlInput, Coupling, Member, Mode, Scale, ScaleBroadcast, Scales, Scenario,
+    Sensed,
 };
 
 /// The parameters of the control law, resolved from a scenario.
@@ -84,31 +84,31 @@ pub struct ControlOutput {
     pub vdot: f64,
 }
 
-/// The neighbours j of robot i, N_i = { j != i : r_ij <= R }, with r_ij and x_i - x_j, in index order.
-pub fn neighbours<'a, T: AsRef<RobotState>>(
+/// The neighbours j of robot i, N_i = { j != i, j up : r_ij <= R }, with r_ij and x_i - x_j, in index order.
+pub fn neighbours<'a, T: Member>(
     i: usize,
     states: &'a [T],
     coupling: &'a Coupling,
 ) -> impl Iterator<Item = (usize, f64, Vector3<f64>)> + 'a {
-    let xi = Vector3::from(states[i].as_ref().x);
+    let xi = Vector3::from(states[i].state().x);
     states.iter().enumerate().filter_map(move |(j, sj)| {
-        if j == i {
+        if j == i || !sj.up() {
             return None;
         }
-        let d = xi - Vector3::from(sj.as_ref().x);
+        let d = xi - Vector3::from(sj.state().x);
         let r = d.norm();
         coupling.in_range(r).then_some((j, r, d))
     })
 }
 
 /// Robot i's control input at one tick, from the snapshot and the scales in effect (issue 2, u_i).
-pub fn control_input<T: AsRef<RobotState>>(
+pub fn control_input<T: Member>(
     i: usize,
     states: &[T],
     scales: &Scales,
     p: &ControlParams,
 ) -> ControlOutput {
-    let vi = Vector3::from(states[i].as_ref().v);
+    let vi = Vector3::from(states[i].state().v);
     let mut coupling = Vector3::zeros();
     let mut damping = Vector3::zeros();
     let mut s = Vector3::zeros();
@@ -118,7 +118,7 @@ pub fn control_input<T: AsRef<RobotState>>(
     for (j, r, dx) in neighbours(i, states, &p.coupling) {
         let kappa = p.coupling.kappa(r);
         let e = scales.edge(i, j, p.alpha_0);
-        let dv = vi - Vector3::from(states[j].as_ref().v);
+        let dv = vi - Vector3::from(states[j].state().v);
         s += kappa * dx;
         coupling -= e.alpha * kappa * dx;
         d += p.beta * dv;
@@ -261,13 +261,21 @@ impl Agent {
         }
     }
 
+    /// A robot that joins a run after tick 0 (a restarted process). Its tank starts empty: the
+    /// run's energy budget counted every tank once, at tick 0, and a restart creates no energy.
+    pub fn joining(id: usize, scenario: &Scenario, mode: Mode) -> Self {
+        let mut a = Self::new(id, scenario, mode);
+        a.tank.level = 0.0;
+        a
+    }
+
     /// The robot's energy tank (guarded mode).
     pub fn tank(&self) -> &Tank {
         &self.tank
     }
 
     /// Computes u_i for tick `tick` from the snapshot and the scales in effect, and decides the broadcast.
-    pub fn step<T: AsRef<RobotState>>(
+    pub fn step<T: Member>(
         &mut self,
         tick: u64,
         states: &[T],
@@ -349,6 +357,7 @@ impl Agent {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use protocol::RobotState;
 
     fn params() -> ControlParams {
         ControlParams::new(&Scenario::default())

@@ -6,7 +6,7 @@ use crate::Agent;
 use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetRunResult;
 use protocol::shm::{self, IpcError, RunId, Services, SnapshotHeader, Uplink};
-use protocol::{Mode, ScaleBroadcast, Scales, ScenarioArgs, ScenarioError};
+use protocol::{Member, Mode, ScaleBroadcast, Scales, ScenarioArgs, ScenarioError};
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
@@ -31,6 +31,9 @@ pub struct AgentArgs {
     /// Exit when no world has appeared after this long, seconds.
     #[arg(long, default_value_t = 60.0)]
     pub startup_timeout: f64,
+    /// Test only: sleep this long before answering each tick, ms (a deliberately slow robot).
+    #[arg(long, default_value_t = 0.0, hide = true)]
+    pub delay_ms: f64,
 }
 
 /// Why an agent stopped before the run's end.
@@ -48,8 +51,6 @@ pub enum AgentError {
     ScenarioMismatch { world: u64, ours: u64 },
     #[error("the world's snapshot has {world} robots, this agent's scenario {ours}")]
     RobotCount { world: u32, ours: usize },
-    #[error("expected the snapshot of tick {expected}, got tick {got}")]
-    TickSkipped { expected: u64, got: u64 },
     #[error(
         "tick {tick}: the snapshot announces {expected} α broadcast(s) in effect, the relay holds {got}"
     )]
@@ -60,6 +61,8 @@ pub enum AgentError {
     },
     #[error("no world appeared within {0:.1} s")]
     WorldSilent(f64),
+    #[error("the world took this robot down at tick {tick} (its inputs came too late)")]
+    TakenDown { tick: u64 },
     #[error("the world's process is gone (silent for {0:.1} s)")]
     WorldDead(f64),
     #[error("invalid --world-timeout {0}: must be a positive number of seconds")]
@@ -139,11 +142,15 @@ pub fn run(args: &AgentArgs) -> Result<AgentExit, AgentError> {
         .map_err(port("attaching listener"))?;
 
     let mut handle = Handler {
-        agent: Agent::new(i, &scenario, args.mode),
+        agent: None,
+        scenario: &scenario,
+        mode: args.mode,
+        id: i,
         robots: n,
         hash,
-        expected: 0,
+        answered: None,
         relay: BTreeMap::new(),
+        delay: Duration::from_secs_f64(args.delay_ms.max(0.0) / 1e3),
         state: &state,
         alpha: &alpha,
         input: &input,
@@ -181,11 +188,11 @@ pub fn run(args: &AgentArgs) -> Result<AgentExit, AgentError> {
         ) {
             return Ok(AgentExit::Stopped);
         }
-        let before = handle.expected;
+        let before = handle.expected();
         if let Some(ticks) = handle.handle()? {
             return Ok(AgentExit::Finished { ticks });
         }
-        if woke || handle.expected != before {
+        if woke || handle.expected() != before {
             last_heard = Instant::now();
         }
         // Until the first snapshot, repeat the hello with an exponential backoff (100 ms to 2 s):
@@ -212,13 +219,21 @@ type Sub<P, H> = iceoryx2::port::subscriber::Subscriber<ipc::Service, P, H>;
 
 /// One agent's state across ticks, with the ports it reads and writes.
 struct Handler<'a> {
-    agent: Agent,
+    /// None until the first snapshot in which this robot is up: a robot that joins late (a
+    /// restarted process) starts from that tick, with an empty tank.
+    agent: Option<Agent>,
+    scenario: &'a protocol::Scenario,
+    mode: Mode,
+    id: usize,
     robots: usize,
     hash: u64,
-    /// The tick whose snapshot comes next.
-    expected: u64,
+    /// The tick and attempt last answered, and the agent as it was before that tick, to redo
+    /// it when the world issues the tick again.
+    answered: Option<(u64, u32, Agent)>,
     /// α relays by the tick they take effect.
     relay: BTreeMap<u64, Vec<ScaleBroadcast>>,
+    /// Test-only: sleep this long before answering each tick.
+    delay: Duration,
     state: &'a Sub<[shm::SnapshotEntry], SnapshotHeader>,
     alpha: &'a Sub<[ScaleBroadcast], shm::AlphaHeader>,
     input: &'a iceoryx2::port::publisher::Publisher<ipc::Service, Uplink, ()>,
@@ -226,16 +241,21 @@ struct Handler<'a> {
 }
 
 impl Handler<'_> {
-    /// Whether the world has sent its first snapshot.
+    /// Whether the world has sent a snapshot in which this robot takes part.
     fn started(&self) -> bool {
-        self.expected > 0
+        self.agent.is_some()
     }
 
-    /// Keeps every α relay that takes effect at a tick still to come.
+    /// The tick whose snapshot comes next.
+    fn expected(&self) -> u64 {
+        self.answered.as_ref().map_or(0, |a| a.0 + 1)
+    }
+
+    /// Keeps every α relay that takes effect at a tick still to come (or being answered).
     fn receive_relays(&mut self) -> Result<(), AgentError> {
         while let Some(batch) = self.alpha.receive().map_err(port("receiving α relay"))? {
             let h = *batch.user_header();
-            if h.effective_tick >= self.expected {
+            if h.effective_tick + 1 >= self.expected() {
                 self.relay
                     .insert(h.effective_tick, batch.payload().to_vec());
             }
@@ -243,9 +263,10 @@ impl Handler<'_> {
         Ok(())
     }
 
-    /// Handles every relay and snapshot visible now; Some(ticks) once the world ends the run.
+    /// Answers the newest snapshot visible now; Some(ticks) once the world ends the run.
     fn handle(&mut self) -> Result<Option<u64>, AgentError> {
         self.receive_relays()?;
+        let mut newest = None;
         while let Some(sample) = self.state.receive().map_err(port("receiving snapshot"))? {
             let h: SnapshotHeader = *sample.user_header();
             if h.protocol_version != shm::PROTOCOL_VERSION {
@@ -269,45 +290,64 @@ impl Handler<'_> {
             if h.done() {
                 return Ok(Some(h.tick));
             }
-            if h.tick < self.expected {
-                continue;
+            newest = Some(sample);
+        }
+        let Some(sample) = newest else {
+            return Ok(None);
+        };
+        let h: SnapshotHeader = *sample.user_header();
+        let entries = sample.payload();
+        let me = &entries[self.id];
+        if !me.up() {
+            if self.started() {
+                return Err(AgentError::TakenDown { tick: h.tick });
             }
-            if h.tick > self.expected {
-                return Err(AgentError::TickSkipped {
-                    expected: self.expected,
-                    got: h.tick,
+            // Not taken back yet (a restarted process waits for its first tick).
+            return Ok(None);
+        }
+        let agent = match self.answered.take() {
+            Some((t, a, before)) if t == h.tick && h.attempt > a => before,
+            Some((t, a, before)) if t > h.tick || (t == h.tick && h.attempt <= a) => {
+                self.answered = Some((t, a, before));
+                return Ok(None);
+            }
+            _ => match self.agent.take() {
+                Some(agent) => agent,
+                None if h.tick == 0 => Agent::new(self.id, self.scenario, self.mode),
+                None => Agent::joining(self.id, self.scenario, self.mode),
+            },
+        };
+        let scales = if h.broadcasts == 0 {
+            Scales::none(self.robots)
+        } else {
+            if !self.relay.contains_key(&h.tick) {
+                // The world sends the relay before the snapshot: it is visible now.
+                self.receive_relays()?;
+            }
+            let batch = self.relay.get(&h.tick).map_or(&[][..], Vec::as_slice);
+            if batch.len() != h.broadcasts as usize {
+                return Err(AgentError::MissingRelay {
+                    tick: h.tick,
+                    expected: h.broadcasts,
+                    got: batch.len(),
                 });
             }
-            let scales = if h.broadcasts == 0 {
-                Scales::none(self.robots)
-            } else {
-                if !self.relay.contains_key(&h.tick) {
-                    // The world sends the relay before the snapshot: it is visible now.
-                    self.receive_relays()?;
-                }
-                let batch = self.relay.get(&h.tick).map_or(&[][..], Vec::as_slice);
-                if batch.len() != h.broadcasts as usize {
-                    return Err(AgentError::MissingRelay {
-                        tick: h.tick,
-                        expected: h.broadcasts,
-                        got: batch.len(),
-                    });
-                }
-                Scales::from_broadcasts(self.robots, h.tick, batch)
-            };
-            let entries = sample.payload();
-            let step = self
-                .agent
-                .step(h.tick, entries, &entries[self.agent.id].sensed, &scales);
-            self.input
-                .send_copy(Uplink::input(step.input, step.broadcast, self.hash))
-                .map_err(port("sending input"))?;
-            self.notifier
-                .notify()
-                .map_err(port("notifying the world"))?;
-            self.expected = h.tick + 1;
-            self.relay.retain(|&t, _| t > h.tick);
+            Scales::from_broadcasts(self.robots, h.tick, batch)
+        };
+        let mut next = agent.clone();
+        let step = next.step(h.tick, entries, &me.sensed, &scales);
+        if !self.delay.is_zero() {
+            std::thread::sleep(self.delay);
         }
+        let mut up = Uplink::input(step.input, step.broadcast, self.hash);
+        up.attempt = h.attempt;
+        self.input.send_copy(up).map_err(port("sending input"))?;
+        self.notifier
+            .notify()
+            .map_err(port("notifying the world"))?;
+        self.agent = Some(next);
+        self.answered = Some((h.tick, h.attempt, agent));
+        self.relay.retain(|&t, _| t >= h.tick);
         Ok(None)
     }
 }

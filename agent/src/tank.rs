@@ -5,7 +5,7 @@
 
 use crate::ControlParams;
 use nalgebra::Vector3;
-use protocol::{RobotState, Scale, Scales};
+use protocol::{Member, Scale, Scales};
 
 /// How far beyond R a robot counts as about to enter robot i's range, m.
 pub const ENTRY_MARGIN: f64 = 0.5;
@@ -16,6 +16,7 @@ struct Previous {
     v: Vector3<f64>,
     scales: Scales,
     in_range: Vec<bool>,
+    up: Vec<bool>,
 }
 
 /// Tank parameters.
@@ -44,8 +45,8 @@ pub struct Tank {
     prev: Option<Previous>,
 }
 
-fn pair<T: AsRef<RobotState>>(i: usize, j: usize, states: &[T]) -> f64 {
-    (Vector3::from(states[i].as_ref().x) - Vector3::from(states[j].as_ref().x)).norm()
+fn pair<T: Member>(i: usize, j: usize, states: &[T]) -> f64 {
+    (Vector3::from(states[i].state().x) - Vector3::from(states[j].state().x)).norm()
 }
 
 impl Tank {
@@ -65,7 +66,7 @@ impl Tank {
     /// b v_i(k-1)·v̄_i dt, and its share of every scale change on its edges at the new positions.
     /// An edge's change is split evenly between the ends that publish (now or before). The tank
     /// holds at most tank_max: fills and refunds beyond it are let go.
-    pub fn settle<T: AsRef<RobotState>>(
+    pub fn settle<T: Member>(
         &mut self,
         i: usize,
         states: &[T],
@@ -75,7 +76,7 @@ impl Tank {
         let Some(prev) = self.prev.take() else {
             return;
         };
-        let v = Vector3::from(states[i].as_ref().v);
+        let v = Vector3::from(states[i].state().v);
         let fill = self.params.fill * self.params.dt * p.b * prev.v.dot(&(0.5 * (prev.v + v)));
         let room = (self.params.max - self.level).max(0.0);
         let banked = fill.min(room);
@@ -84,7 +85,9 @@ impl Tank {
         let v_range = p.coupling.v(p.coupling.range);
         let published = |s: &Scales, k: usize| s.own(k).is_some();
         for j in 0..states.len() {
-            if j == i {
+            // A pair with a robot down at either tick is no edge: its coupling was cut or made
+            // by the world, which books that apart from the scale changes a tank pays for.
+            if j == i || !prev.up[j] || !states[j].up() {
                 continue;
             }
             let r = pair(i, j, states);
@@ -121,7 +124,7 @@ impl Tank {
     }
 
     /// Remembers this tick for the next settlement.
-    pub fn remember<T: AsRef<RobotState>>(
+    pub fn remember<T: Member>(
         &mut self,
         i: usize,
         states: &[T],
@@ -129,11 +132,12 @@ impl Tank {
         p: &ControlParams,
     ) {
         self.prev = Some(Previous {
-            v: Vector3::from(states[i].as_ref().v),
+            v: Vector3::from(states[i].state().v),
             scales: scales.clone(),
             in_range: (0..states.len())
                 .map(|j| j != i && p.coupling.in_range(pair(i, j, states)))
                 .collect(),
+            up: states.iter().map(Member::up).collect(),
         });
     }
 
@@ -141,7 +145,7 @@ impl Tank {
     /// costs at most Σ_j (α - α_ij)⁺ V(r_ij) over its edges, and every robot just beyond R that
     /// may enter it will cost (α - α_0)⁺ V(R): the tank holds that in reserve, and the robot
     /// lowers α toward α_0 when it cannot. Returns the scale and whether it was limited.
-    pub fn afford<T: AsRef<RobotState>>(
+    pub fn afford<T: Member>(
         &mut self,
         i: usize,
         states: &[T],
@@ -151,11 +155,11 @@ impl Tank {
     ) -> (Scale, bool) {
         // V is settled at the next positions: reserve the largest V the pair can reach in a tick,
         // r ± 2 dt |ṙ| (V has one minimum, at δ_d, so the largest is at an end).
-        let vi = Vector3::from(states[i].as_ref().v);
+        let vi = Vector3::from(states[i].state().v);
         let dt = self.params.dt;
         let edges: Vec<(f64, f64)> = crate::neighbours(i, states, &p.coupling)
             .map(|(j, r, dx)| {
-                let rdot = dx.dot(&(vi - Vector3::from(states[j].as_ref().v))) / r;
+                let rdot = dx.dot(&(vi - Vector3::from(states[j].state().v))) / r;
                 let h = 2.0 * dt * rdot.abs();
                 let v = p
                     .coupling
@@ -167,7 +171,7 @@ impl Tank {
             .collect();
         let range = p.coupling.range;
         let near = (0..states.len())
-            .filter(|&j| j != i)
+            .filter(|&j| j != i && states[j].up())
             .map(|j| pair(i, j, states))
             .filter(|&r| r > range && r <= range + ENTRY_MARGIN)
             .count() as f64;

@@ -39,7 +39,12 @@ class Sensed(ctypes.Structure):
 
 
 class SnapshotEntry(ctypes.Structure):
-    _fields_ = [("state", RobotState), ("sensed", Sensed)]
+    _fields_ = [
+        ("state", RobotState),
+        ("sensed", Sensed),
+        ("status", ctypes.c_uint32),
+        ("reserved", ctypes.c_uint32),
+    ]
 
     @staticmethod
     def type_name() -> str:
@@ -55,6 +60,8 @@ class SnapshotHeader(ctypes.Structure):
         ("scenario_hash", ctypes.c_uint64),
         ("robots", ctypes.c_uint32),
         ("broadcasts", ctypes.c_uint32),
+        ("attempt", ctypes.c_uint32),
+        ("down", ctypes.c_uint32),
     ]
 
     @staticmethod

@@ -1,6 +1,7 @@
 //! The in-process transport: the world and every agent in one process, stepped in lock-step.
 
 use agent::{Agent, AgentStep};
+use protocol::shm::SnapshotEntry;
 use protocol::{ControlInput, Mode, ScaleBroadcast, Scales, Scenario};
 use std::path::Path;
 use world::{ModeOutcome, Recorder, World, WorldError};
@@ -54,11 +55,14 @@ pub fn run_mode_observed(
     let mut steps: Vec<AgentStep> = Vec::with_capacity(n);
     let mut inputs: Vec<ControlInput> = Vec::with_capacity(n);
     let mut broadcasts: Vec<ScaleBroadcast> = Vec::new();
+    let mut entries: Vec<SnapshotEntry> = Vec::with_capacity(n);
     while !world.is_done() {
         let tick = world.tick();
         steps.clear();
+        entries.clear();
+        entries.extend(world.entries());
         for a in &mut agents {
-            steps.push(a.step(tick, world.states(), &world.sensed()[a.id], &scales));
+            steps.push(a.step(tick, &entries, &entries[a.id].sensed, &scales));
         }
         observe(&world, &steps);
         inputs.clear();

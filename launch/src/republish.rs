@@ -4,7 +4,7 @@
 use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetRunResult;
 use protocol::shm::{
-    self, AlphaHeader, IpcError, RunEntry, RunId, Services, SnapshotEntry, SnapshotHeader, Uplink,
+    self, AlphaHeader, IpcError, RunEntry, RunId, Services, SnapshotHeader, Uplink,
 };
 use std::time::Duration;
 
@@ -101,14 +101,13 @@ pub fn republish(
                     scenario_hash: hash,
                     robots: n as u32,
                     broadcasts: relay.len() as u32,
+                    attempt: 0,
+                    down: w.up().iter().filter(|&&u| !u).count() as u32,
                 };
-                let (st, se) = (w.states(), w.sensed());
-                snap.write_from_fn(|j| SnapshotEntry {
-                    state: st[j],
-                    sensed: se[j],
-                })
-                .send()
-                .map_err(port("send"))?;
+                let mut entries = w.entries();
+                snap.write_from_fn(|_| entries.next().expect("one entry per robot"))
+                    .send()
+                    .map_err(port("send"))?;
                 state_note.notify().map_err(port("notify"))?;
                 for inp in &frame.inputs {
                     let b = frame

@@ -13,8 +13,17 @@ pub struct RobotState {
     pub v: [f64; 3],
 }
 
-impl AsRef<RobotState> for RobotState {
-    fn as_ref(&self) -> &RobotState {
+/// A robot as a controller sees it: its state, and whether it takes part in the coupling.
+pub trait Member {
+    fn state(&self) -> &RobotState;
+    /// False for a robot the world has marked down: it is no one's neighbour.
+    fn up(&self) -> bool {
+        true
+    }
+}
+
+impl Member for RobotState {
+    fn state(&self) -> &RobotState {
         self
     }
 }

@@ -10,7 +10,7 @@
 //! - `<run>/agent/input`: every agent publishes its [`Uplink`] (hello, then one input per tick,
 //!   carrying its own broadcast) and notifies the event service of the same name; the world listens.
 
-use crate::message::{ControlInput, RobotState, ScaleBroadcast, Sensed};
+use crate::message::{ControlInput, Member, RobotState, ScaleBroadcast, Sensed};
 use iceoryx2::config::Config;
 use iceoryx2::node::NodeView;
 use iceoryx2::prelude::*;
@@ -19,7 +19,7 @@ use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 
 /// Bumped whenever a message layout or the meaning of a field changes.
-pub const PROTOCOL_VERSION: u32 = 2;
+pub const PROTOCOL_VERSION: u32 = 3;
 
 /// Extra subscriber, publisher, listener and node slots for inspectors beyond the run's own ports.
 pub const SPARE_PORTS: usize = 4;
@@ -39,6 +39,11 @@ pub struct SnapshotHeader {
     pub robots: u32,
     /// How many α broadcasts are in effect at this tick (relayed on `swarm/alpha`).
     pub broadcasts: u32,
+    /// 0, then 1, 2, ... when the world issues the tick again because a robot went down while
+    /// it collected inputs: agents redo the tick from their state before it.
+    pub attempt: u32,
+    /// How many robots are down at this tick ([`SnapshotEntry::status`]).
+    pub down: u32,
 }
 
 impl SnapshotHeader {
@@ -57,11 +62,25 @@ impl SnapshotHeader {
 pub struct SnapshotEntry {
     pub state: RobotState,
     pub sensed: Sensed,
+    /// [`SnapshotEntry::UP`] or [`SnapshotEntry::DOWN`].
+    pub status: u32,
+    pub reserved: u32,
 }
 
-impl AsRef<RobotState> for SnapshotEntry {
-    fn as_ref(&self) -> &RobotState {
+impl SnapshotEntry {
+    /// The robot's controller runs; it takes part in the coupling.
+    pub const UP: u32 = 0;
+    /// The robot's controller is gone: the world brakes it with its local damping only, and it
+    /// is no one's neighbour.
+    pub const DOWN: u32 = 1;
+}
+
+impl Member for SnapshotEntry {
+    fn state(&self) -> &RobotState {
         &self.state
+    }
+    fn up(&self) -> bool {
+        self.status == Self::UP
     }
 }
 
@@ -88,7 +107,8 @@ pub struct Uplink {
     pub pid: u32,
     /// 1 when `broadcast` holds the robot's publication for this tick.
     pub has_broadcast: u32,
-    pub reserved: u32,
+    /// The [`SnapshotHeader::attempt`] this input answers.
+    pub attempt: u32,
     pub input: ControlInput,
     pub broadcast: ScaleBroadcast,
 }
@@ -107,7 +127,7 @@ impl Uplink {
             robot,
             pid: std::process::id(),
             has_broadcast: 0,
-            reserved: 0,
+            attempt: 0,
             input: ControlInput::default(),
             broadcast: ScaleBroadcast {
                 effective_tick: 0,
@@ -285,6 +305,30 @@ impl RunId {
         found
     }
 
+    /// The names of this run's live nodes, and of its dead ones, whose stale resources (ports
+    /// of a process that was killed) it removes so that a restarted process finds room.
+    pub fn sweep_nodes(&self) -> NodeSweep {
+        let mut sweep = NodeSweep::default();
+        let Ok(cfg) = self.config(false) else {
+            return sweep;
+        };
+        let _ = Node::<ipc::Service>::list(&cfg, |state| {
+            let name = |d: &Option<iceoryx2::node::NodeDetails>| {
+                d.as_ref().map(|d| d.name().as_str().to_string())
+            };
+            match state {
+                NodeState::Alive(v) => sweep.alive.extend(name(v.details())),
+                NodeState::Dead(v) => {
+                    sweep.dead.extend(name(v.details()));
+                    let _ = v.try_remove_stale_resources();
+                }
+                _ => {}
+            }
+            CallbackProgression::Continue
+        });
+        sweep
+    }
+
     /// Files of this run still in /dev/shm, and the root directory if it exists.
     pub fn leftovers(&self) -> Vec<PathBuf> {
         let prefix = self.prefix();
@@ -314,6 +358,19 @@ impl RunId {
             n += removed.is_ok() as usize;
         }
         n
+    }
+}
+
+/// What [`RunId::sweep_nodes`] found.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct NodeSweep {
+    pub alive: Vec<String>,
+    pub dead: Vec<String>,
+}
+
+impl NodeSweep {
+    pub fn is_alive(&self, name: &str) -> bool {
+        self.alive.iter().any(|n| n == name)
     }
 }
 

@@ -23,14 +23,15 @@ fn message_layouts_are_fixed() {
     });
     layout!(Scale, size 16, align 8, { alpha @ 0, gamma @ 8 });
     layout!(ScaleBroadcast, size 32, align 8, { effective_tick @ 0, sender @ 8, reserved @ 12, alpha @ 16, gamma @ 24 });
-    layout!(SnapshotHeader, size 40, align 8, {
+    layout!(SnapshotHeader, size 48, align 8, {
         protocol_version @ 0, flags @ 4, tick @ 8, t @ 16, scenario_hash @ 24, robots @ 32, broadcasts @ 36,
+        attempt @ 40, down @ 44,
     });
-    layout!(SnapshotEntry, size 88, align 8, { state @ 0, sensed @ 48 });
+    layout!(SnapshotEntry, size 96, align 8, { state @ 0, sensed @ 48, status @ 88, reserved @ 92 });
     layout!(AlphaHeader, size 16, align 8, { effective_tick @ 0, count @ 8, reserved @ 12 });
     layout!(Uplink, size 152, align 8, {
         kind @ 0, protocol_version @ 4, scenario_hash @ 8, robot @ 16, pid @ 20, has_broadcast @ 24,
-        reserved @ 28, input @ 32, broadcast @ 120,
+        attempt @ 28, input @ 32, broadcast @ 120,
     });
 }
 

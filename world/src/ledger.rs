@@ -3,7 +3,7 @@
 
 use crate::Edge;
 use nalgebra::Vector3;
-use protocol::{Coupling, RobotState, Scales, Scenario, Sensed};
+use protocol::{ControlInput, Coupling, RobotState, Scales, Scenario, Sensed};
 use serde::{Deserialize, Serialize};
 
 /// The ledger's figures for summary.json.
@@ -15,6 +15,13 @@ pub struct EnergySummary {
     pub dissipated: f64,
     pub injected: f64,
     pub ledger_residual_max: f64,
+    /// What robots going down or coming back changed in the storage: the coupling they cut or made.
+    #[serde(default)]
+    pub status_change: f64,
+    /// Σ dt (u_i - u_i^model)·v̄_i: what inputs other than the control law's (held inputs of
+    /// late agents in real time) put in; ≈ 0 in lock-step.
+    #[serde(default)]
+    pub input_mismatch: f64,
     /// min_k (H_s(0) + Σ T_i(0) + supplied(k)); the tanks count only in guarded mode.
     pub passivity_margin_min: f64,
     /// Guarded mode's energy tanks (null in the other modes).
@@ -70,6 +77,8 @@ pub struct Ledger {
     supplied: f64,
     dissipated: f64,
     injected: f64,
+    status_change: f64,
+    input_mismatch: f64,
     residual_max: f64,
     margin_min: f64,
     /// Σ T_i(0), counted in the storage in guarded mode.
@@ -95,6 +104,8 @@ impl Ledger {
             supplied: 0.0,
             dissipated: 0.0,
             injected: 0.0,
+            status_change: 0.0,
+            input_mismatch: 0.0,
             residual_max: 0.0,
             margin_min: 0.0,
             margin_offset: 0.0,
@@ -119,12 +130,28 @@ impl Ledger {
         kinetic + coupled + uncoupled
     }
 
-    /// Books one step from tick k (`before`, edges and scales at k) to k+1 (`after`, edges and scales at k+1).
+    /// Books robots going down or coming back at the current positions: the storage of the
+    /// edges they cut or made, kept apart from the scale changes.
+    pub fn rebook(
+        &mut self,
+        states: &[RobotState],
+        (old, new): (&[Edge], &[Edge]),
+        scales: &Scales,
+    ) {
+        let change = self.storage(states, new, scales) - self.storage(states, old, scales);
+        self.status_change += change;
+        self.h += change;
+    }
+
+    /// Books one step from tick k (`before`, edges and scales at k) to k+1 (`after`, edges and
+    /// scales at k+1). `up[i]` is false for a robot that is down over the step: no F^c, no edges.
+    #[allow(clippy::too_many_arguments)]
     pub fn step(
         &mut self,
         before: &[RobotState],
         after: &[RobotState],
         sensed: &[Sensed],
+        (inputs, up): (&[ControlInput], &[bool]),
         (edges_k, scales_k): (&[Edge], &Scales),
         (edges_next, scales_next): (&[Edge], &Scales),
     ) {
@@ -135,15 +162,26 @@ impl Ledger {
             .zip(after)
             .map(|(a, b)| 0.5 * (Vector3::from(a.v) + Vector3::from(b.v)))
             .collect();
-        for ((s, vb), se) in before.iter().zip(&vbar).zip(sensed) {
-            self.supplied += dt * (f_c + Vector3::from(se.fe)).dot(vb);
+        // u_i^model = F^c - b v_i - Σ_j (α_ij κ_ij (x_i - x_j) + γ_ij β (v_i - v_j)), F^c only when up.
+        let mut model: Vec<Vector3<f64>> = Vec::with_capacity(before.len());
+        for (((s, vb), se), &up) in before.iter().zip(&vbar).zip(sensed).zip(up) {
+            let fc = if up { f_c } else { Vector3::zeros() };
+            self.supplied += dt * (fc + Vector3::from(se.fe)).dot(vb);
             self.dissipated += dt * self.b * Vector3::from(s.v).dot(vb);
+            model.push(fc - self.b * Vector3::from(s.v));
         }
         for e in edges_k {
             let (i, j) = (e.i as usize, e.j as usize);
-            let gamma = scales_k.edge(i, j, self.alpha_0).gamma;
+            let sc = scales_k.edge(i, j, self.alpha_0);
             let dv = Vector3::from(before[i].v) - Vector3::from(before[j].v);
-            self.dissipated += dt * gamma * self.beta * dv.dot(&(vbar[i] - vbar[j]));
+            self.dissipated += dt * sc.gamma * self.beta * dv.dot(&(vbar[i] - vbar[j]));
+            let dx = Vector3::from(before[i].x) - Vector3::from(before[j].x);
+            let f = sc.alpha * self.coupling.kappa(e.r) * dx + sc.gamma * self.beta * dv;
+            model[i] -= f;
+            model[j] += f;
+        }
+        for ((inp, m), vb) in inputs.iter().zip(&model).zip(&vbar) {
+            self.input_mismatch += dt * (Vector3::from(inp.u) - m).dot(vb);
         }
         // Scale changes at the new positions: Σ (α_new - α_old) V_k.
         for e in edges_next {
@@ -158,7 +196,7 @@ impl Ledger {
         if scales_k.any() {
             for i in scales_k.published() {
                 for j in 0..before.len() {
-                    if j == i || (j < i && scales_k.own(j).is_some()) {
+                    if j == i || (j < i && scales_k.own(j).is_some()) || !up[i] || !up[j] {
                         continue;
                     }
                     let was = self.coupling.in_range(distance(&before[i], &before[j]));
@@ -172,7 +210,10 @@ impl Ledger {
             }
         }
         self.h = self.storage(after, edges_next, scales_next);
-        let residual = self.h - self.h0 - self.supplied + self.dissipated - self.injected;
+        let residual = self.h - self.h0 - self.supplied + self.dissipated
+            - self.injected
+            - self.status_change
+            - self.input_mismatch;
         self.residual_max = self.residual_max.max(residual.abs());
         self.margin_min = self
             .margin_min
@@ -210,6 +251,8 @@ impl Ledger {
             dissipated: self.dissipated,
             injected: self.injected,
             ledger_residual_max: self.residual_max,
+            status_change: self.status_change,
+            input_mismatch: self.input_mismatch,
             passivity_margin_min: self.margin_min,
             tanks: None,
         }

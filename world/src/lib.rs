@@ -13,7 +13,7 @@ pub use record::Recorder;
 use nalgebra::Vector3;
 use protocol::{
     ControlInput, Coupling, Environment, Mode, ObstacleField, RobotState, ScaleBroadcast, Scales,
-    Scenario, ScenarioError, Sensed,
+    Scenario, ScenarioError, Sensed, shm::SnapshotEntry,
 };
 use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
@@ -198,8 +198,12 @@ pub struct Edge {
     pub v: f64,
 }
 
-/// Every pair within R, and the minimum distance over all pairs.
-pub fn edges(states: &[RobotState], coupling: &Coupling) -> (Vec<Edge>, (f64, usize, usize)) {
+/// Every pair within R of two robots that are up, and the minimum distance over all pairs.
+pub fn edges(
+    states: &[RobotState],
+    coupling: &Coupling,
+    up: &[bool],
+) -> (Vec<Edge>, (f64, usize, usize)) {
     let mut out = Vec::new();
     let mut min = (f64::INFINITY, 0, 0);
     for i in 0..states.len() {
@@ -209,7 +213,7 @@ pub fn edges(states: &[RobotState], coupling: &Coupling) -> (Vec<Edge>, (f64, us
             if r < min.0 {
                 min = (r, i, j);
             }
-            if coupling.in_range(r) {
+            if up[i] && up[j] && coupling.in_range(r) {
                 out.push(Edge {
                     i: i as u32,
                     j: j as u32,
@@ -259,6 +263,159 @@ pub struct AlphaRange {
     pub max: f64,
 }
 
+/// What happened to a robot's controller during a run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FaultKind {
+    /// The world marked the robot down: it brakes with its local damping only, and it is no
+    /// one's neighbour.
+    Down,
+    /// The robot's controller came back (a restarted process) and the world took it back.
+    Up,
+    /// The launcher started the robot's process again.
+    Restarted,
+}
+
+/// One fault event, with the tick it took effect at and the wall clock.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FaultEvent {
+    pub kind: FaultKind,
+    pub robot: usize,
+    pub tick: u64,
+    /// t = tick · dt.
+    pub t: f64,
+    /// Unix time, ms.
+    pub unix_ms: u64,
+    /// Why, in words (e.g. "process dead, no input for 83 ms").
+    pub detail: String,
+}
+
+/// Percentiles of a latency distribution, µs.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LatencySummary {
+    pub samples: u64,
+    pub p50_us: f64,
+    pub p99_us: f64,
+    pub max_us: f64,
+}
+
+/// A latency histogram in constant memory: 1 µs bins up to 10 ms, 1 ms bins up to 10 s.
+#[derive(Debug, Clone)]
+pub struct LatencyHistogram {
+    fine: Vec<u64>,
+    coarse: Vec<u64>,
+    count: u64,
+    max_us: f64,
+}
+
+impl Default for LatencyHistogram {
+    fn default() -> Self {
+        Self {
+            fine: vec![0; 10_000],
+            coarse: vec![0; 10_000],
+            count: 0,
+            max_us: 0.0,
+        }
+    }
+}
+
+impl LatencyHistogram {
+    pub fn record(&mut self, us: f64) {
+        let us = us.max(0.0);
+        if us < 10_000.0 {
+            self.fine[us as usize] += 1;
+        } else {
+            self.coarse[((us / 1000.0) as usize).min(9_999)] += 1;
+        }
+        self.count += 1;
+        self.max_us = self.max_us.max(us);
+    }
+
+    /// The upper edge of the bin holding the nearest-rank q-quantile.
+    fn quantile(&self, q: f64) -> f64 {
+        let rank = ((q * self.count as f64).ceil() as u64).clamp(1, self.count);
+        let mut seen = 0;
+        for (b, &c) in self.fine.iter().enumerate() {
+            seen += c;
+            if seen >= rank {
+                return ((b + 1) as f64).min(self.max_us);
+            }
+        }
+        for (b, &c) in self.coarse.iter().enumerate() {
+            seen += c;
+            if seen >= rank {
+                return (((b + 1) * 1000) as f64).min(self.max_us);
+            }
+        }
+        self.max_us
+    }
+
+    /// p50, p99 and max; None before any sample.
+    pub fn summary(&self) -> Option<LatencySummary> {
+        (self.count > 0).then(|| LatencySummary {
+            samples: self.count,
+            p50_us: self.quantile(0.5),
+            p99_us: self.quantile(0.99),
+            max_us: self.max_us,
+        })
+    }
+}
+
+/// Messages the world dropped as invalid, by sender and reason.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Reject {
+    /// The robot id the message claimed.
+    pub robot: u32,
+    pub pid: u32,
+    pub reason: String,
+    pub count: u64,
+}
+
+/// Faults, deadlines and rejected messages over one mode's run.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct FaultSummary {
+    pub events: Vec<FaultEvent>,
+    /// Robot-ticks at which a robot was down.
+    pub down_robot_ticks: u64,
+    /// Real-time mode: ticks whose input came too late, by robot (their last input was held).
+    pub deadline_misses: std::collections::BTreeMap<usize, u64>,
+    /// Real-time mode: from sending a snapshot to receiving each input, µs.
+    pub input_latency: Option<LatencySummary>,
+    pub rejected: Vec<Reject>,
+    /// The guarded tanks of robots that went down, lost with them, J.
+    pub tank_lost: f64,
+}
+
+impl FaultSummary {
+    /// Counts one rejected message.
+    pub fn reject(&mut self, robot: u32, pid: u32, reason: &str) {
+        match self
+            .rejected
+            .iter_mut()
+            .find(|r| r.robot == robot && r.pid == pid && r.reason == reason)
+        {
+            Some(r) => r.count += 1,
+            None => self.rejected.push(Reject {
+                robot,
+                pid,
+                reason: reason.to_string(),
+                count: 1,
+            }),
+        }
+    }
+
+    pub fn rejected_total(&self) -> u64 {
+        self.rejected.iter().map(|r| r.count).sum()
+    }
+}
+
+/// Milliseconds since the Unix epoch.
+pub fn unix_ms() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_millis() as u64)
+}
+
 /// One mode's results, as written to summary.json.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ModeSummary {
@@ -281,6 +438,16 @@ pub struct ModeSummary {
     pub barycenter_dev_pct_max: Option<f64>,
     pub wall_s: f64,
     pub ticks_per_s: f64,
+    /// Robot deaths, restarts, deadline misses and rejected messages.
+    #[serde(default)]
+    pub faults: FaultSummary,
+    /// False when the run was stopped before its last tick (SIGINT/SIGTERM).
+    #[serde(default = "yes")]
+    pub complete: bool,
+}
+
+fn yes() -> bool {
+    true
 }
 
 /// JSON has no infinity: serde_json writes it as null, read back here as +∞.
@@ -304,7 +471,7 @@ pub struct ModeOutcome {
 }
 
 /// Magic and format version at the start of outcome.bin; bumped whenever [`ModeOutcome`] changes.
-const OUTCOME_MAGIC: &[u8; 8] = b"SWPOUT02";
+const OUTCOME_MAGIC: &[u8; 8] = b"SWPOUT03";
 
 impl ModeOutcome {
     /// Writes the outcome with the exact bits of every figure (bincode behind a versioned magic).
@@ -361,6 +528,13 @@ pub struct World {
     tanks: Option<TankSummary>,
     /// Since when each robot out of contact still publishes a scale (guarded mode).
     returning: Vec<Option<u64>>,
+    /// up[i] is false while robot i's controller is gone.
+    up: Vec<bool>,
+    faults: FaultSummary,
+    /// Each robot's tank figures (level, paid, refused, filled) from its last input.
+    tank_last: Vec<[f64; 4]>,
+    /// Paid, refused and filled by robots before they went down.
+    tank_retired: [f64; 3],
 }
 
 impl World {
@@ -370,7 +544,8 @@ impl World {
         let (states, obstacle) = initial_conditions(scenario)?;
         let coupling = Coupling::new(scenario);
         let field = ObstacleField::new(scenario);
-        let (edges, min) = edges(&states, &coupling);
+        let up = vec![true; states.len()];
+        let (edges, min) = edges(&states, &coupling, &up);
         let scales = Scales::none(states.len());
         let mut ledger = Ledger::new(scenario, &states, &edges, &scales);
         let tanks = (mode == Mode::Guarded).then(|| {
@@ -419,6 +594,10 @@ impl World {
             },
             tanks,
             returning: Vec::new(),
+            tank_last: vec![[scenario.tank_initial, 0.0, 0.0, 0.0]; up.len()],
+            up,
+            faults: FaultSummary::default(),
+            tank_retired: [0.0; 3],
         };
         w.returning = vec![None; w.states.len()];
         w.observe_state();
@@ -464,6 +643,65 @@ impl World {
     /// t = k dt.
     pub fn time(&self) -> f64 {
         self.tick as f64 * self.scenario.dt
+    }
+    /// Whether robot i's controller takes part (false while it is down).
+    pub fn up(&self) -> &[bool] {
+        &self.up
+    }
+    pub fn faults(&self) -> &FaultSummary {
+        &self.faults
+    }
+    pub fn faults_mut(&mut self) -> &mut FaultSummary {
+        &mut self.faults
+    }
+
+    /// The snapshot of the current tick as the agents read it.
+    pub fn entries(&self) -> impl Iterator<Item = SnapshotEntry> + '_ {
+        self.states
+            .iter()
+            .zip(&self.sensed)
+            .zip(&self.up)
+            .map(|((&state, &sensed), &up)| SnapshotEntry {
+                state,
+                sensed,
+                status: if up {
+                    SnapshotEntry::UP
+                } else {
+                    SnapshotEntry::DOWN
+                },
+                reserved: 0,
+            })
+    }
+
+    /// Marks robot i down (its controller is gone) or up again from the current tick on. The
+    /// edges it loses or regains change the stored energy; the ledger books that apart.
+    pub fn set_up(&mut self, robot: usize, up: bool, detail: impl Into<String>) {
+        if self.up[robot] == up {
+            return;
+        }
+        self.up[robot] = up;
+        if !up {
+            let [level, paid, refused, filled] = self.tank_last[robot];
+            if self.tanks.is_some() {
+                self.faults.tank_lost += level;
+            }
+            self.tank_retired[0] += paid;
+            self.tank_retired[1] += refused;
+            self.tank_retired[2] += filled;
+            self.tank_last[robot] = [0.0; 4];
+        }
+        let (new, _) = edges(&self.states, &self.coupling, &self.up);
+        self.ledger
+            .rebook(&self.states, (&self.edges, &new), &self.scales);
+        self.edges = new;
+        self.faults.events.push(FaultEvent {
+            kind: if up { FaultKind::Up } else { FaultKind::Down },
+            robot,
+            tick: self.tick,
+            t: self.time(),
+            unix_ms: unix_ms(),
+            detail: detail.into(),
+        });
     }
 
     /// Senses, hashes and measures the current state (tick `self.tick`).
@@ -558,18 +796,65 @@ impl World {
                 input_tick: inp.tick,
             });
         }
+        // A robot that is down brakes with its local damping only: u_i = -b v_i.
+        let braked: Vec<ControlInput>;
+        let inputs = if self.up.iter().all(|&u| u) {
+            inputs
+        } else {
+            braked = inputs
+                .iter()
+                .zip(&self.states)
+                .zip(&self.up)
+                .map(|((inp, s), &up)| {
+                    if up {
+                        *inp
+                    } else {
+                        ControlInput {
+                            tick: k,
+                            robot: inp.robot,
+                            u: (-self.scenario.b * Vector3::from(s.v)).into(),
+                            ..ControlInput::default()
+                        }
+                    }
+                })
+                .collect();
+            &braked
+        };
+        let kept: Vec<ScaleBroadcast>;
+        let broadcasts = if broadcasts.iter().all(|b| self.up[b.sender as usize]) {
+            broadcasts
+        } else {
+            kept = broadcasts
+                .iter()
+                .filter(|b| self.up[b.sender as usize])
+                .copied()
+                .collect();
+            &kept
+        };
+        self.faults.down_robot_ticks += self.up.iter().filter(|&&u| !u).count() as u64;
         self.record_tick()?;
         if let Some(rec) = &mut self.recorder {
-            rec.frame(k, &self.states, inputs, broadcasts)?;
+            rec.frame(k, &self.states, inputs, broadcasts, &self.up)?;
         }
         self.measure_contacts(inputs)?;
         if let Some(t) = &mut self.tanks {
-            t.final_level = inputs.iter().map(|i| i.tank).sum();
-            t.min_level = inputs.iter().map(|i| i.tank).fold(t.min_level, f64::min);
-            t.paid = inputs.iter().map(|i| i.paid).sum();
-            t.refused = inputs.iter().map(|i| i.refused).sum();
-            t.filled = inputs.iter().map(|i| i.filled).sum();
-            t.spilled = t.initial + t.filled - t.paid - t.final_level;
+            for ((last, inp), &up) in self.tank_last.iter_mut().zip(inputs).zip(&self.up) {
+                if up {
+                    *last = [inp.tank, inp.paid, inp.refused, inp.filled];
+                }
+            }
+            let live = |f: usize| self.tank_last.iter().map(|l| l[f]).sum::<f64>();
+            t.final_level = live(0);
+            t.min_level = inputs
+                .iter()
+                .zip(&self.up)
+                .filter(|(_, up)| **up)
+                .map(|(i, _)| i.tank)
+                .fold(t.min_level, f64::min);
+            t.paid = self.tank_retired[0] + live(1);
+            t.refused = self.tank_retired[1] + live(2);
+            t.filled = self.tank_retired[2] + live(3);
+            t.spilled = t.initial + t.filled - t.paid - t.final_level - self.faults.tank_lost;
             t.limited_robot_ticks += inputs.iter().filter(|i| i.limited != 0).count() as u64;
             t.unpaid_max = t.unpaid_max.max((self.ledger.injected() - t.paid).abs());
             for (i, r) in self.returning.iter_mut().enumerate() {
@@ -611,7 +896,7 @@ impl World {
             return Err(WorldError::Diverged { tick: k + 1, robot });
         }
         let next_scales = Scales::from_broadcasts(n, k + 1, broadcasts);
-        let (next_edges, min) = edges(&self.states, &self.coupling);
+        let (next_edges, min) = edges(&self.states, &self.coupling, &self.up);
         if min.0 <= self.scenario.delta_s {
             return Err(WorldError::BarrierCrossed {
                 tick: k + 1,
@@ -627,6 +912,7 @@ impl World {
             &before,
             &self.states,
             &self.sensed,
+            (inputs, &self.up),
             (&self.edges, &self.scales),
             (&next_edges, &next_scales),
         );
@@ -647,6 +933,9 @@ impl World {
                 continue;
             }
             in_contact += 1;
+            if !self.up[i] {
+                continue;
+            }
             let alpha = self.scales.own(i).map_or(p.alpha_0, |s| s.alpha);
             let e = p.kappa_d * p.delta - alpha * inp.s_norm;
             let f = e * e;
@@ -691,6 +980,8 @@ impl World {
             barycenter_dev_pct_max: None,
             wall_s,
             ticks_per_s: ticks as f64 / wall_s.max(1e-9),
+            faults: self.faults,
+            complete: ticks >= self.ticks,
         };
         Ok(ModeOutcome {
             mode: self.mode,

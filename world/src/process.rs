@@ -2,12 +2,12 @@
 //! agents are separate processes. Lock-step: each tick it publishes the α relay and the snapshot,
 //! notifies, sleeps in a WaitSet until every agent's input of that tick is in, and advances.
 
-use crate::{ModeOutcome, Recorder, World, WorldError};
+use crate::{LatencyHistogram, ModeOutcome, Recorder, World, WorldError};
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::PortFactory;
 use iceoryx2::waitset::WaitSetRunResult;
 use protocol::shm::{
-    self, AlphaHeader, IpcError, RunEntry, RunId, Services, SnapshotEntry, SnapshotHeader, Uplink,
+    self, AlphaHeader, IpcError, RunEntry, RunId, Services, SnapshotHeader, Uplink,
 };
 use protocol::{ControlInput, Mode, ScaleBroadcast, ScenarioArgs};
 use std::path::PathBuf;
@@ -48,6 +48,9 @@ pub struct WorldArgs {
     /// Ticks per wall-clock second with --sync realtime (default 1/dt: simulated time runs at real speed).
     #[arg(long)]
     pub rate: Option<f64>,
+    /// With --sync realtime, a robot whose input misses this many deadlines in a row is taken down.
+    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u32).range(1..))]
+    pub max_misses: u32,
 }
 
 /// How ticks are paced.
@@ -244,45 +247,16 @@ fn run_until_done(args: &WorldArgs, run: &RunId) -> Result<(WorldExit, bool), Pr
             WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
         ))
     };
-    let check = |u: &Uplink| -> Result<(), ProcessError> {
-        if u.protocol_version != shm::PROTOCOL_VERSION {
-            return Err(ProcessError::Version {
-                robot: u.robot,
-                pid: u.pid,
-                theirs: u.protocol_version,
-                ours: shm::PROTOCOL_VERSION,
-            });
-        }
-        if u.scenario_hash != hash {
-            return Err(ProcessError::ScenarioMismatch {
-                robot: u.robot,
-                pid: u.pid,
-                theirs: u.scenario_hash,
-                ours: hash,
-            });
-        }
-        if u.robot as usize >= n {
-            return Err(ProcessError::NoSuchRobot {
-                robot: u.robot,
-                robots: n,
-            });
-        }
-        Ok(())
-    };
 
-    // Start-up: every agent announces itself.
+    // Start-up: every agent announces itself. Hellos of another scenario or protocol are
+    // refused (the agent sees the same mismatch in the snapshot and exits).
     let started = Instant::now();
-    let mut connected = vec![false; n];
-    let mut count = 0;
-    while count < n {
+    let mut gate = Gate::new(n, hash);
+    while gate.pids.iter().any(|p| p.is_none()) {
         while let Some(u) = inputs.receive().map_err(port("receiving hello"))? {
-            check(&u)?;
-            if u.kind == Uplink::HELLO && !connected[u.robot as usize] {
-                connected[u.robot as usize] = true;
-                count += 1;
-            }
+            gate.admit(&u, &mut world);
         }
-        if count == n {
+        if gate.pids.iter().all(Option::is_some) {
             break;
         }
         let left = startup_timeout.saturating_sub(started.elapsed());
@@ -290,7 +264,7 @@ fn run_until_done(args: &WorldArgs, run: &RunId) -> Result<(WorldExit, bool), Pr
             return Err(ProcessError::MissingAgents {
                 waited: started.elapsed().as_secs_f64(),
                 robots: n,
-                missing: (0..n).filter(|&i| !connected[i]).collect(),
+                missing: (0..n).filter(|&i| gate.pids[i].is_none()).collect(),
             });
         }
         // Short naps: an agent that announced itself before this listener existed notified no one.
@@ -298,6 +272,7 @@ fn run_until_done(args: &WorldArgs, run: &RunId) -> Result<(WorldExit, bool), Pr
             return Ok((WorldExit::Stopped, false));
         }
     }
+    gate.joining.iter_mut().for_each(|j| *j = false);
     tracing::info!(robots = n, run = %run, secs = started.elapsed().as_secs_f64(), "all agents connected");
     let held = Instant::now();
     while held.elapsed() < hold || (args.pause_at_start && !resumed.get()) {
@@ -321,114 +296,251 @@ fn run_until_done(args: &WorldArgs, run: &RunId) -> Result<(WorldExit, bool), Pr
             });
         }
     };
+    let due = |k: u64| rate.map(|r| Duration::from_secs_f64(k as f64 / r));
     let clock = Instant::now();
 
     let mut slots: Vec<Option<ControlInput>> = vec![None; n];
+    let mut held_input: Vec<Option<ControlInput>> = vec![None; n];
+    let mut misses_in_row = vec![0u32; n];
+    let mut late = vec![false; n];
+    let mut latency = LatencyHistogram::default();
     let mut received: Vec<ControlInput> = Vec::with_capacity(n);
     let mut relay: Vec<ScaleBroadcast> = Vec::new();
     let mut next_relay: Vec<ScaleBroadcast> = Vec::new();
-    loop {
+    let mut stopped = false;
+    'ticks: loop {
         let k = world.tick();
         let done = world.is_done();
-        if let Some(rate) = rate {
-            let due = Duration::from_secs_f64(k as f64 / rate);
+        for i in 0..n {
+            if std::mem::take(&mut gate.joining[i]) {
+                let pid = gate.pids[i].unwrap_or(0);
+                tracing::warn!(robot = i, pid, tick = k, "robot back up");
+                world.set_up(i, true, format!("process pid {pid} rejoined"));
+                held_input[i] = None;
+                misses_in_row[i] = 0;
+            }
+        }
+        if let Some(due) = due(k) {
             while clock.elapsed() < due {
                 if !wait(due.saturating_sub(clock.elapsed()))? {
-                    return Ok((WorldExit::Stopped, false));
+                    stopped = true;
+                    break 'ticks;
                 }
             }
         }
-        if !relay.is_empty() {
-            let mut batch = alpha
-                .loan_slice_uninit(relay.len())
-                .map_err(port("loaning α relay"))?;
-            *batch.user_header_mut() = AlphaHeader {
-                effective_tick: k,
-                count: relay.len() as u32,
-                reserved: 0,
+        let mut attempt = 0u32;
+        // Issue tick k; again (attempt + 1) whenever a robot is found down while collecting,
+        // so that no edge is driven from one end only.
+        'issue: loop {
+            if !relay.is_empty() {
+                let mut batch = alpha
+                    .loan_slice_uninit(relay.len())
+                    .map_err(port("loaning α relay"))?;
+                *batch.user_header_mut() = AlphaHeader {
+                    effective_tick: k,
+                    count: relay.len() as u32,
+                    reserved: 0,
+                };
+                batch
+                    .write_from_slice(&relay)
+                    .send()
+                    .map_err(port("sending α relay"))?;
+            }
+            let mut sample = state
+                .loan_slice_uninit(n)
+                .map_err(port("loaning snapshot"))?;
+            *sample.user_header_mut() = SnapshotHeader {
+                protocol_version: shm::PROTOCOL_VERSION,
+                flags: if done { SnapshotHeader::DONE } else { 0 },
+                tick: k,
+                t: world.time(),
+                scenario_hash: hash,
+                robots: n as u32,
+                broadcasts: relay.len() as u32,
+                attempt,
+                down: world.up().iter().filter(|&&u| !u).count() as u32,
             };
-            batch
-                .write_from_slice(&relay)
-                .send()
-                .map_err(port("sending α relay"))?;
-        }
-        let mut sample = state
-            .loan_slice_uninit(n)
-            .map_err(port("loaning snapshot"))?;
-        *sample.user_header_mut() = SnapshotHeader {
-            protocol_version: shm::PROTOCOL_VERSION,
-            flags: if done { SnapshotHeader::DONE } else { 0 },
-            tick: k,
-            t: world.time(),
-            scenario_hash: hash,
-            robots: n as u32,
-            broadcasts: relay.len() as u32,
-        };
-        let (states, sensed) = (world.states(), world.sensed());
-        sample
-            .write_from_fn(|j| SnapshotEntry {
-                state: states[j],
-                sensed: sensed[j],
-            })
-            .send()
-            .map_err(port("sending snapshot"))?;
-        notifier.notify().map_err(port("notifying agents"))?;
-        if done {
+            {
+                let mut entries = world.entries();
+                sample
+                    .write_from_fn(|_| entries.next().expect("one entry per robot"))
+                    .send()
+                    .map_err(port("sending snapshot"))?;
+            }
+            notifier.notify().map_err(port("notifying agents"))?;
+            if done {
+                break 'ticks;
+            }
+
+            // Collect every live agent's input for tick k.
+            slots.iter_mut().for_each(|s| *s = None);
+            next_relay.clear();
+            let need = world.up().iter().filter(|&&u| u).count();
+            let mut have = 0;
+            let asked = Instant::now();
+            let mut swept = asked;
+            let deadline = due(k + 1).map(|d| clock + d);
+            loop {
+                while let Some(u) = inputs.receive().map_err(port("receiving input"))? {
+                    let Some(robot) = gate.admit(&u, &mut world) else {
+                        continue;
+                    };
+                    if u.kind != Uplink::INPUT || !world.up()[robot] {
+                        continue;
+                    }
+                    match gate.timing(&u, k, attempt, rate.is_some()) {
+                        Timing::Current => {}
+                        Timing::Earlier => continue,
+                        Timing::Invalid(reason) => {
+                            gate.reject(&mut world, &u, reason);
+                            continue;
+                        }
+                    }
+                    let slot = &mut slots[robot];
+                    if slot.is_none() {
+                        have += 1;
+                        next_relay.extend(u.broadcast());
+                        latency.record(asked.elapsed().as_secs_f64() * 1e6);
+                    }
+                    *slot = Some(u.input);
+                }
+                // A restarted process announced itself while its robot still counted as up: its
+                // old process is gone.
+                let restarted: Vec<usize> = (0..n)
+                    .filter(|&i| gate.joining[i] && world.up()[i])
+                    .collect();
+                if !restarted.is_empty() {
+                    for &i in &restarted {
+                        world.set_up(i, false, "process restarted before its death was seen");
+                    }
+                    attempt += 1;
+                    continue 'issue;
+                }
+                if have == need {
+                    break;
+                }
+                let now = Instant::now();
+                if now.duration_since(swept) >= LIVENESS {
+                    swept = now;
+                    let sweep = run.sweep_nodes();
+                    let dead: Vec<usize> = (0..n)
+                        .filter(|&i| {
+                            world.up()[i]
+                                && slots[i].is_none()
+                                && !sweep.is_alive(&format!("agent-{i}"))
+                        })
+                        .collect();
+                    if !dead.is_empty() {
+                        for &i in &dead {
+                            let silent = gate.heard[i].elapsed().as_secs_f64() * 1e3;
+                            tracing::warn!(
+                                robot = i,
+                                tick = k,
+                                silent_ms = silent,
+                                "agent process dead: robot down"
+                            );
+                            world.set_up(
+                                i,
+                                false,
+                                format!("process dead, last heard {silent:.0} ms before"),
+                            );
+                        }
+                        attempt += 1;
+                        continue 'issue;
+                    }
+                }
+                if let Some(deadline) = deadline
+                    && now >= deadline
+                {
+                    // Real time: a late robot's last input is held for this tick (zero-order
+                    // hold); after max_misses in a row it counts as dead.
+                    for i in 0..n {
+                        if world.up()[i] && slots[i].is_none() {
+                            late[i] = true;
+                        }
+                    }
+                    break;
+                }
+                let left = match deadline {
+                    Some(d) => d.saturating_duration_since(now),
+                    None => {
+                        let left = tick_timeout.saturating_sub(asked.elapsed());
+                        if left.is_zero() {
+                            return Err(ProcessError::InputTimeout {
+                                tick: k,
+                                waited: asked.elapsed().as_secs_f64(),
+                                missing: (0..n)
+                                    .filter(|&i| world.up()[i] && slots[i].is_none())
+                                    .collect(),
+                            });
+                        }
+                        left
+                    }
+                };
+                // Notifications travel over unix datagram sockets and can be dropped when a buffer
+                // is full (iceoryx2 #925): wake at least every 20 ms to look for inputs anyway.
+                if !wait(left.min(Duration::from_millis(20)))? {
+                    stopped = true;
+                    break 'ticks;
+                }
+            }
             break;
         }
-
-        // Collect every agent's input for tick k.
-        slots.iter_mut().for_each(|s| *s = None);
-        next_relay.clear();
-        let mut have = 0;
-        let asked = Instant::now();
-        loop {
-            while let Some(u) = inputs.receive().map_err(port("receiving input"))? {
-                check(&u)?;
-                if u.kind != Uplink::INPUT {
-                    continue;
-                }
-                if u.input.tick != k {
-                    return Err(ProcessError::WrongTick {
-                        tick: k,
-                        robot: u.robot,
-                        got: u.input.tick,
-                    });
-                }
-                let slot = &mut slots[u.robot as usize];
-                if slot.is_none() {
-                    have += 1;
-                    next_relay.extend(u.broadcast());
-                }
-                *slot = Some(u.input);
-            }
-            if have == n {
-                break;
-            }
-            let left = tick_timeout.saturating_sub(asked.elapsed());
-            if left.is_zero() {
-                return Err(ProcessError::InputTimeout {
-                    tick: k,
-                    waited: asked.elapsed().as_secs_f64(),
-                    missing: (0..n).filter(|&i| slots[i].is_none()).collect(),
-                });
-            }
-            // Notifications travel over unix datagram sockets and can be dropped when a buffer
-            // is full (iceoryx2 #925): wake at least every 20 ms to look for inputs anyway.
-            if !wait(left.min(Duration::from_millis(20)))? {
-                return Ok((WorldExit::Stopped, false));
-            }
-        }
         received.clear();
-        received.extend(slots.iter().map(|s| s.expect("every slot is filled")));
+        for i in 0..n {
+            let input = match slots[i] {
+                Some(input) => {
+                    misses_in_row[i] = 0;
+                    held_input[i] = Some(input);
+                    input
+                }
+                None if late[i] => {
+                    *world.faults_mut().deadline_misses.entry(i).or_default() += 1;
+                    misses_in_row[i] += 1;
+                    ControlInput {
+                        tick: k,
+                        robot: i as u32,
+                        ..held_input[i].unwrap_or_default()
+                    }
+                }
+                None => ControlInput {
+                    tick: k,
+                    robot: i as u32,
+                    ..ControlInput::default()
+                },
+            };
+            received.push(input);
+        }
         next_relay.sort_by_key(|b| b.sender);
         world.advance(&received, &next_relay)?;
         std::mem::swap(&mut relay, &mut next_relay);
+        for i in 0..n {
+            late[i] = false;
+            if misses_in_row[i] >= args.max_misses && world.up()[i] {
+                tracing::warn!(
+                    robot = i,
+                    tick = k + 1,
+                    misses = misses_in_row[i],
+                    "agent too late: robot down"
+                );
+                world.set_up(
+                    i,
+                    false,
+                    format!("{} deadlines missed in a row", misses_in_row[i]),
+                );
+                gate.expel(i);
+            }
+        }
     }
 
+    world.faults_mut().input_latency = latency.summary();
     let outcome = world.finish()?;
     if let Some(dir) = &args.out {
         outcome.write(&dir.join("outcome.bin"))?;
+    }
+    if stopped {
+        tracing::warn!(run = %run, ticks = outcome.summary.ticks, "stopped by a signal; incomplete outcome written");
+        return Ok((WorldExit::Stopped, false));
     }
     tracing::info!(run = %run, ticks = outcome.summary.ticks, "run finished");
     // Agents exit on the last snapshot; the world lets go last, so that it removes the services.
@@ -445,6 +557,150 @@ fn run_until_done(args: &WorldArgs, run: &RunId) -> Result<(WorldExit, bool), Pr
         if !wait(Duration::from_millis(10))? {
             break;
         }
+        run.sweep_nodes();
     }
     Ok((WorldExit::Finished(Box::new(outcome)), others() == 0))
+}
+
+/// How often the world looks for dead agents while an input is missing.
+const LIVENESS: Duration = Duration::from_millis(50);
+
+/// Where an input stands against the tick being collected.
+enum Timing {
+    Current,
+    /// For an earlier attempt or tick: superseded, dropped without a word.
+    Earlier,
+    Invalid(&'static str),
+}
+
+/// Who may speak for each robot: the process (pid) whose hello the world accepted.
+struct Gate {
+    hash: u64,
+    pids: Vec<Option<u32>>,
+    /// A process announced itself for a robot after start-up (a restart).
+    joining: Vec<bool>,
+    heard: Vec<Instant>,
+    warned: std::collections::HashSet<(u32, u32, &'static str)>,
+}
+
+impl Gate {
+    fn new(n: usize, hash: u64) -> Self {
+        Self {
+            hash,
+            pids: vec![None; n],
+            joining: vec![false; n],
+            heard: vec![Instant::now(); n],
+            warned: Default::default(),
+        }
+    }
+
+    /// Counts and logs an invalid message, once per sender and reason in the log.
+    fn reject(&mut self, world: &mut World, u: &Uplink, reason: &'static str) {
+        world.faults_mut().reject(u.robot, u.pid, reason);
+        if self.warned.insert((u.robot, u.pid, reason)) {
+            tracing::warn!(robot = u.robot, pid = u.pid, reason, "message refused");
+        }
+    }
+
+    /// Forgets the process of a robot taken down, so that only a new hello brings it back.
+    fn expel(&mut self, robot: usize) {
+        self.pids[robot] = None;
+    }
+
+    /// Validates a message and its sender; the robot it speaks for, None when refused.
+    fn admit(&mut self, u: &Uplink, world: &mut World) -> Option<usize> {
+        let n = self.pids.len();
+        if u.protocol_version != shm::PROTOCOL_VERSION {
+            self.reject(world, u, "another protocol version");
+            return None;
+        }
+        if u.scenario_hash != self.hash {
+            self.reject(world, u, "another scenario (hash)");
+            return None;
+        }
+        let robot = u.robot as usize;
+        if robot >= n {
+            self.reject(world, u, "robot id out of range");
+            return None;
+        }
+        if u.kind == Uplink::HELLO {
+            match self.pids[robot] {
+                Some(p) if p == u.pid => {}
+                // Another process claims a robot whose process still lives: refused.
+                Some(p) if process_alive(p) => {
+                    self.reject(world, u, "robot already run by a live process");
+                    return None;
+                }
+                _ => {
+                    self.pids[robot] = Some(u.pid);
+                    self.joining[robot] = true;
+                }
+            }
+            self.heard[robot] = Instant::now();
+            return Some(robot);
+        }
+        if u.kind != Uplink::INPUT {
+            self.reject(world, u, "unknown message kind");
+            return None;
+        }
+        match self.pids[robot] {
+            // A robot taken down for lateness: its process's inputs no longer count.
+            None => return None,
+            Some(p) if p != u.pid => {
+                self.reject(world, u, "not the robot's process");
+                return None;
+            }
+            Some(_) => {}
+        }
+        if u.input.robot != u.robot || (u.has_broadcast != 0 && u.broadcast.sender != u.robot) {
+            self.reject(world, u, "robot id inconsistent");
+            return None;
+        }
+        let i = &u.input;
+        let finite =
+            i.u.iter()
+                .chain([
+                    &i.s_norm, &i.d_norm, &i.tank, &i.paid, &i.refused, &i.filled,
+                ])
+                .all(|x| x.is_finite());
+        let b = &u.broadcast;
+        let scale_ok = u.has_broadcast == 0
+            || (b.alpha.is_finite() && b.alpha > 0.0 && b.gamma.is_finite() && b.gamma > 0.0);
+        if !finite || !scale_ok {
+            self.reject(world, u, "non-finite or non-positive number");
+            return None;
+        }
+        self.heard[robot] = Instant::now();
+        Some(robot)
+    }
+
+    fn timing(&self, u: &Uplink, k: u64, attempt: u32, realtime: bool) -> Timing {
+        let t = u.input.tick;
+        if t > k {
+            Timing::Invalid("input for a future tick")
+        } else if t == k && u.attempt == attempt {
+            if u.has_broadcast != 0 && u.broadcast.effective_tick != k + 1 {
+                Timing::Invalid("broadcast for another tick")
+            } else {
+                Timing::Current
+            }
+        } else if t == k && u.attempt < attempt {
+            Timing::Earlier
+        } else if t == k {
+            Timing::Invalid("input for an attempt not issued")
+        } else if realtime || t + 1 == k {
+            // A late input (real time), or one of the tick just before a retry.
+            Timing::Earlier
+        } else {
+            Timing::Invalid("stale tick")
+        }
+    }
+}
+
+/// Whether a process with this pid exists on this host.
+fn process_alive(pid: u32) -> bool {
+    match nix::sys::signal::kill(nix::unistd::Pid::from_raw(pid as i32), None) {
+        Ok(()) => true,
+        Err(e) => e == nix::errno::Errno::EPERM,
+    }
 }

@@ -127,8 +127,9 @@ impl Recorder {
         states: &[RobotState],
         inputs: &[ControlInput],
         broadcasts: &[ScaleBroadcast],
+        up: &[bool],
     ) -> std::io::Result<()> {
-        self.log.tick(tick, states, inputs, broadcasts)
+        self.log.tick(tick, states, inputs, broadcasts, up)
     }
 
     pub fn finish(mut self) -> std::io::Result<()> {

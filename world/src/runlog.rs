@@ -1,6 +1,6 @@
 //! The full-resolution recording of a run, `<mode>/run.log`, and its replay.
 //!
-//! Layout: the 8-byte magic `SWPRLOG1`, then frames `[u32 length][u32 crc32][bincode 2 payload]`
+//! Layout: the 8-byte magic `SWPRLOG3`, then frames `[u32 length][u32 crc32][bincode 2 payload]`
 //! (little endian). The first frame is a [`Header`]; every further frame is one tick's
 //! [`TickFrame`]: the state the agents saw, their inputs and their broadcasts.
 
@@ -11,9 +11,10 @@ use std::fs::File;
 use std::io::{BufReader, BufWriter, Read, Write};
 use std::path::Path;
 
-/// Bumped whenever the frame layout changes (2: protocol v2's ControlInput, tank fields).
-pub const FORMAT_VERSION: u32 = 2;
-const MAGIC: &[u8; 8] = b"SWPRLOG2";
+/// Bumped whenever the frame layout changes (2: protocol v2's ControlInput, tank fields; 3: the
+/// robots down at each tick).
+pub const FORMAT_VERSION: u32 = 3;
+const MAGIC: &[u8; 8] = b"SWPRLOG3";
 /// Frames larger than this are taken as corruption rather than allocated.
 const MAX_FRAME: u32 = 1 << 30;
 
@@ -33,6 +34,8 @@ pub struct TickFrame {
     pub states: Vec<RobotState>,
     pub inputs: Vec<ControlInput>,
     pub broadcasts: Vec<ScaleBroadcast>,
+    /// The robots that are down at tick k (their inputs are the world's brake, -b v_i).
+    pub down: Vec<u32>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -131,12 +134,14 @@ impl RunLogWriter {
         states: &[RobotState],
         inputs: &[ControlInput],
         broadcasts: &[ScaleBroadcast],
+        up: &[bool],
     ) -> std::io::Result<()> {
         self.frame(&Frame::Tick(TickFrame {
             tick,
             states: states.to_vec(),
             inputs: inputs.to_vec(),
             broadcasts: broadcasts.to_vec(),
+            down: (0..up.len() as u32).filter(|&i| !up[i as usize]).collect(),
         }))
     }
 
@@ -326,6 +331,12 @@ pub fn replay_observed(
                 frame,
                 robot,
             });
+        }
+        for i in 0..world.up().len() {
+            let up = !f.down.contains(&(i as u32));
+            if world.up()[i] != up {
+                world.set_up(i, up, "as recorded");
+            }
         }
         observe(&world, &f).map_err(|source| RunLogError::Io {
             path: name.clone(),
