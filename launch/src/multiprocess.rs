@@ -10,7 +10,7 @@ use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
-use world::ModeOutcome;
+use world::{FaultEvent, FaultKind, ModeOutcome};
 
 /// Why a multi-process run failed.
 #[derive(Debug, thiserror::Error)]
@@ -60,6 +60,21 @@ pub struct ProcessOptions {
     pub world_args: Vec<String>,
     /// The worlds wait before tick 0 until resumed (Enter here, or `launch resume`).
     pub pause_at_start: bool,
+    /// What to do when an agent's process fails during a run.
+    pub restart: RestartPolicy,
+    /// At most this many restarts per robot and mode.
+    pub max_restarts: u32,
+    /// Extra arguments for one robot's agent (test-only delays).
+    pub agent_args: Vec<(usize, Vec<String>)>,
+}
+
+/// What the launcher does when an agent's process exits with a failure during a run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum RestartPolicy {
+    /// Leave the robot down (the world brakes it; its neighbours drop it).
+    Never,
+    /// Start the agent again; it rejoins from the current snapshot.
+    OnFailure,
 }
 
 static CHILDREN: Mutex<Vec<u32>> = Mutex::new(Vec::new());
@@ -201,26 +216,91 @@ pub fn run_mode(
         world,
         agents: Vec::with_capacity(robots),
     };
-    for i in 0..robots {
+    let spawn_agent = |i: usize| -> Result<Child, LaunchError> {
+        let extra = opts
+            .agent_args
+            .iter()
+            .filter(|(r, _)| *r == i)
+            .flat_map(|(_, a)| a);
         let child = Command::new(&opts.exe)
             .arg("agent")
             .args(["--run-id", run_id, "--mode", mode_name])
             .args(["--robot", &i.to_string()])
             .arg("--scenario")
             .arg(scenario)
+            .args(extra)
             .stdin(Stdio::null())
             .stdout(Stdio::null())
             .stderr(agents_file.try_clone().map_err(io("sharing agents.log"))?)
             .spawn()
             .map_err(io(format!("starting agent {i}")))?;
         register(&child);
+        Ok(child)
+    };
+    for i in 0..robots {
+        let child = spawn_agent(i)?;
         procs.agents.push(child);
     }
     tracing::info!(run = %run, robots, "started world and agents");
 
-    let status = procs.world.wait().map_err(io("waiting for the world"))?;
+    // Supervise: an agent that fails during the run is an event, and restarted if the policy
+    // allows; the run goes on without it meanwhile.
+    let mut events: Vec<FaultEvent> = Vec::new();
+    let mut restarts = vec![0u32; robots];
+    let mut exited = vec![false; robots];
+    let status = loop {
+        if let Some(s) = procs.world.try_wait().map_err(io("waiting for the world"))? {
+            break s;
+        }
+        for i in 0..robots {
+            if exited[i] {
+                continue;
+            }
+            let Some(s) = procs.agents[i]
+                .try_wait()
+                .map_err(io(format!("waiting for agent {i}")))?
+            else {
+                continue;
+            };
+            if s.success() || INTERRUPTED.load(Ordering::SeqCst) {
+                exited[i] = true;
+                continue;
+            }
+            unregister(&[procs.agents[i].id()]);
+            let pid = procs.agents[i].id();
+            tracing::warn!(robot = i, pid, %s, "agent exited during the run");
+            events.push(launcher_event(FaultKind::Exited, i, format!("pid {pid}: {s}")));
+            if opts.restart == RestartPolicy::OnFailure && restarts[i] < opts.max_restarts {
+                restarts[i] += 1;
+                let child = spawn_agent(i)?;
+                events.push(launcher_event(
+                    FaultKind::Restarted,
+                    i,
+                    format!(
+                        "pid {} (restart {} of at most {})",
+                        child.id(),
+                        restarts[i],
+                        opts.max_restarts
+                    ),
+                ));
+                procs.agents[i] = child;
+            } else {
+                exited[i] = true;
+            }
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
     if INTERRUPTED.load(Ordering::SeqCst) {
-        return Err(LaunchError::Interrupted);
+        // The world wrote what it had, marked incomplete, when it was stopped in a tick.
+        drop(procs);
+        let path = dir.join("outcome.bin");
+        return match ModeOutcome::read(&path) {
+            Ok(mut o) if !o.summary.complete => {
+                merge(&mut o, events);
+                Ok(o)
+            }
+            _ => Err(LaunchError::Interrupted),
+        };
     }
     if !status.success() {
         return Err(LaunchError::Process {
@@ -232,6 +312,9 @@ pub fn run_mode(
     let grace = Duration::from_secs(10);
     let deadline = Instant::now() + grace;
     for (i, a) in procs.agents.iter_mut().enumerate() {
+        if exited[i] {
+            continue;
+        }
         match wait_until(a, deadline).map_err(io(format!("waiting for agent {i}")))? {
             Some(s) if s.success() => {}
             Some(s) => {
@@ -251,7 +334,27 @@ pub fn run_mode(
     }
     drop(procs);
     let path = dir.join("outcome.bin");
-    ModeOutcome::read(&path).map_err(io(format!("reading {}", path.display())))
+    let mut outcome = ModeOutcome::read(&path).map_err(io(format!("reading {}", path.display())))?;
+    merge(&mut outcome, events);
+    Ok(outcome)
+}
+
+fn launcher_event(kind: FaultKind, robot: usize, detail: String) -> FaultEvent {
+    FaultEvent {
+        kind,
+        robot,
+        tick: None,
+        t: None,
+        unix_ms: world::unix_ms(),
+        detail,
+    }
+}
+
+/// Adds what the launcher saw to the world's fault events, in time order.
+fn merge(outcome: &mut ModeOutcome, events: Vec<FaultEvent>) {
+    let all = &mut outcome.summary.faults.events;
+    all.extend(events);
+    all.sort_by_key(|e| e.unix_ms);
 }
 
 /// Runs several modes, each as its own set of processes, at the same time.

@@ -4,7 +4,7 @@ use protocol::{Mode, Scenario};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
-use world::{ModeOutcome, ModeSummary};
+use world::{FaultKind, FaultSummary, ModeOutcome, ModeSummary};
 
 /// How the world and the agents talk.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize, Deserialize)]
@@ -242,6 +242,49 @@ impl RunSummary {
                 "tanks: returns to α_0, max s",
                 Box::new(|m| tank(m, |t| format!("{} / {:.3}", t.returns, t.return_s_max))),
             ),
+            (
+                "faults: down / up / restarts",
+                Box::new(|m| {
+                    let count = |k: FaultKind| {
+                        m.faults.events.iter().filter(|e| e.kind == k).count()
+                    };
+                    format!(
+                        "{} / {} / {}",
+                        count(FaultKind::Down),
+                        count(FaultKind::Up),
+                        count(FaultKind::Restarted)
+                    )
+                }),
+            ),
+            (
+                "faults: robot-ticks down",
+                Box::new(|m| m.faults.down_robot_ticks.to_string()),
+            ),
+            (
+                "faults: status change, mismatch",
+                Box::new(|m| {
+                    format!(
+                        "{:.2e}, {:.1e}",
+                        m.energy.status_change, m.energy.input_mismatch
+                    )
+                }),
+            ),
+            (
+                "faults: deadline misses",
+                Box::new(|m| m.faults.deadline_misses.values().sum::<u64>().to_string()),
+            ),
+            (
+                "faults: rejected messages",
+                Box::new(|m| m.faults.rejected_total().to_string()),
+            ),
+            (
+                "input latency p50 / p99 µs",
+                Box::new(|m| {
+                    m.faults.input_latency.map_or("-".into(), |l| {
+                        format!("{:.0} / {:.0}", l.p50_us, l.p99_us)
+                    })
+                }),
+            ),
             ("wall s", Box::new(|m| format!("{:.3}", m.wall_s))),
             ("ticks per s", Box::new(|m| format!("{:.0}", m.ticks_per_s))),
             (
@@ -250,8 +293,17 @@ impl RunSummary {
             ),
         ];
         let tanks = modes.iter().any(|(_, m)| m.energy.tanks.is_some());
+        let faults = modes.iter().any(|(_, m)| {
+            let f = FaultSummary {
+                input_latency: None,
+                ..m.faults.clone()
+            };
+            f != FaultSummary::default()
+        });
+        let incomplete = modes.iter().any(|(_, m)| !m.complete);
         for (name, cell) in rows {
-            if !tanks && name.starts_with("tanks:") {
+            if (!tanks && name.starts_with("tanks:")) || (!faults && name.starts_with("faults:"))
+            {
                 continue;
             }
             let _ = write!(out, "{name:<31}");
@@ -259,6 +311,18 @@ impl RunSummary {
                 let _ = write!(out, "{:>18}", cell(m));
             }
             out.push('\n');
+        }
+        if incomplete {
+            let _ = writeln!(
+                out,
+                "INCOMPLETE: stopped before the last tick ({})",
+                modes
+                    .iter()
+                    .filter(|(_, m)| !m.complete)
+                    .map(|(mode, m)| format!("{} at tick {}", mode.as_str(), m.ticks))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            );
         }
         if let Some(r) = self.comparison.cost_median_ratio {
             let _ = writeln!(out, "cost median nominal / tunable: {r:.4e}");

@@ -272,6 +272,8 @@ pub enum FaultKind {
     Down,
     /// The robot's controller came back (a restarted process) and the world took it back.
     Up,
+    /// The launcher saw the robot's process exit during the run.
+    Exited,
     /// The launcher started the robot's process again.
     Restarted,
 }
@@ -281,9 +283,10 @@ pub enum FaultKind {
 pub struct FaultEvent {
     pub kind: FaultKind,
     pub robot: usize,
-    pub tick: u64,
+    /// The tick it took effect at (None for what the launcher saw: it keeps no clock).
+    pub tick: Option<u64>,
     /// t = tick · dt.
-    pub t: f64,
+    pub t: Option<f64>,
     /// Unix time, ms.
     pub unix_ms: u64,
     /// Why, in words (e.g. "process dead, no input for 83 ms").
@@ -694,11 +697,12 @@ impl World {
         self.ledger
             .rebook(&self.states, (&self.edges, &new), &self.scales);
         self.edges = new;
+        self.resense();
         self.faults.events.push(FaultEvent {
             kind: if up { FaultKind::Up } else { FaultKind::Down },
             robot,
-            tick: self.tick,
-            t: self.time(),
+            tick: Some(self.tick),
+            t: Some(self.time()),
             unix_ms: unix_ms(),
             detail: detail.into(),
         });
@@ -706,6 +710,25 @@ impl World {
 
     /// Senses, hashes and measures the current state (tick `self.tick`).
     fn observe_state(&mut self) {
+        self.resense();
+        for s in &self.states {
+            for c in s.x.iter().chain(&s.v) {
+                self.hasher.update(&c.to_bits().to_le_bytes());
+            }
+        }
+        let n = self.states.len() as f64;
+        let mut bary = Vector3::zeros();
+        for s in &self.states {
+            bary += Vector3::from(s.x);
+        }
+        self.barycenter.push((bary / n).into());
+        for s in &self.sensed {
+            self.min_obstacle = self.min_obstacle.min(s.obstacle_distance);
+        }
+    }
+
+    /// The simulated sensors at the current state: the environment, and robots that are down.
+    fn resense(&mut self) {
         self.sensed = match self.scenario.environment {
             Environment::Point => self
                 .states
@@ -731,19 +754,35 @@ impl World {
                 sensed
             }
         };
-        for s in &self.states {
-            for c in s.x.iter().chain(&s.v) {
-                self.hasher.update(&c.to_bits().to_le_bytes());
+        self.sense_down();
+    }
+
+    /// A robot that is down is part of the environment: within δ_d, it and any other robot
+    /// push each other apart with the barrier of the coupling at α_0, -α_0 κ(r) (x_j - x_i),
+    /// sensed as F^e at both, so that no one runs into a robot whose controller is gone.
+    fn sense_down(&mut self) {
+        if self.up.iter().all(|&u| u) {
+            return;
+        }
+        let a0 = self.scenario.alpha_0;
+        let delta_d = self.scenario.delta_d;
+        for i in (0..self.states.len()).filter(|&i| !self.up[i]) {
+            let xi = Vector3::from(self.states[i].x);
+            for j in 0..self.states.len() {
+                if j == i || (!self.up[j] && j < i) {
+                    continue;
+                }
+                let d = Vector3::from(self.states[j].x) - xi;
+                let r = d.norm();
+                if r >= delta_d {
+                    continue;
+                }
+                let f = -a0 * self.coupling.kappa(r) * d;
+                let fj = Vector3::from(self.sensed[j].fe) + f;
+                let fi = Vector3::from(self.sensed[i].fe) - f;
+                self.sensed[j].fe = fj.into();
+                self.sensed[i].fe = fi.into();
             }
-        }
-        let n = self.states.len() as f64;
-        let mut bary = Vector3::zeros();
-        for s in &self.states {
-            bary += Vector3::from(s.x);
-        }
-        self.barycenter.push((bary / n).into());
-        for s in &self.sensed {
-            self.min_obstacle = self.min_obstacle.min(s.obstacle_distance);
         }
     }
 

@@ -2,7 +2,7 @@
 
 use super::Executable;
 use crate::inprocess;
-use crate::multiprocess::{self, ProcessOptions};
+use crate::multiprocess::{self, ProcessOptions, RestartPolicy};
 use crate::report::{RunSummary, Transport};
 use anyhow::Context;
 use clap::{Args, ValueEnum};
@@ -77,9 +77,37 @@ pub struct Run {
     /// iceoryx2: ticks per wall-clock second with --sync realtime (default 1/dt).
     #[arg(long)]
     pub rate: Option<f64>,
+    /// iceoryx2: what to do when an agent's process fails during a run.
+    #[arg(long, value_enum, default_value = "on-failure")]
+    pub restart_policy: RestartPolicy,
+    /// iceoryx2: at most this many restarts per robot and mode.
+    #[arg(long, default_value_t = 3)]
+    pub max_restarts: u32,
+    /// iceoryx2 with --sync realtime: take a robot down after this many deadline misses in a row.
+    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u32).range(1..))]
+    pub max_misses: u32,
+    /// Test only: ROBOT:MS makes that robot's agent sleep MS ms before answering each tick.
+    #[arg(long, hide = true, value_parser = parse_slow_agent)]
+    pub slow_agent: Vec<(usize, f64)>,
     /// No progress bars.
     #[arg(long, short = 'q')]
     pub quiet: bool,
+}
+
+fn parse_slow_agent(s: &str) -> Result<(usize, f64), String> {
+    let (r, ms) = s
+        .split_once(':')
+        .ok_or_else(|| format!("'{s}': expected ROBOT:MS"))?;
+    let robot = r
+        .parse()
+        .map_err(|_| format!("'{r}': the robot must be an index"))?;
+    let ms: f64 = ms
+        .parse()
+        .map_err(|_| format!("'{ms}': the delay must be a number of ms"))?;
+    if !(ms.is_finite() && ms >= 0.0) {
+        return Err(format!("'{ms}': the delay must be a non-negative number of ms"));
+    }
+    Ok((robot, ms))
 }
 
 impl Run {
@@ -160,9 +188,17 @@ impl Executable for Run {
                         if self.pause_at_start {
                             a.push("--pause-at-start".to_string());
                         }
+                        a.extend(["--max-misses".to_string(), self.max_misses.to_string()]);
                         a
                     },
                     pause_at_start: self.pause_at_start,
+                    restart: self.restart_policy,
+                    max_restarts: self.max_restarts,
+                    agent_args: self
+                        .slow_agent
+                        .iter()
+                        .map(|&(r, ms)| (r, vec!["--delay-ms".to_string(), ms.to_string()]))
+                        .collect(),
                 };
                 let follower = progress.follow(opts.run_id.to_string());
                 let result = multiprocess::run_modes(&scenario, &modes, &out, &opts);
@@ -180,6 +216,18 @@ impl Executable for Run {
         std::fs::write(&path, json + "\n")
             .with_context(|| format!("writing {}", path.display()))?;
         print!("{}", summary.table());
+        let stopped: Vec<&str> = outcomes
+            .iter()
+            .filter(|o| !o.summary.complete)
+            .map(|o| o.mode.as_str())
+            .collect();
+        if !stopped.is_empty() {
+            anyhow::bail!(
+                "stopped by a signal: {} incomplete; what was run is in {} (summary.json marks it \"complete\": false)",
+                stopped.join(", "),
+                path.display()
+            );
+        }
         let figures = crate::figures::write_report(&out, &summary)?;
         for f in &figures {
             println!("figure  {}", f.display());
