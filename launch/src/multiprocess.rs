@@ -249,7 +249,11 @@ pub fn run_mode(
     let mut restarts = vec![0u32; robots];
     let mut exited = vec![false; robots];
     let status = loop {
-        if let Some(s) = procs.world.try_wait().map_err(io("waiting for the world"))? {
+        if let Some(s) = procs
+            .world
+            .try_wait()
+            .map_err(io("waiting for the world"))?
+        {
             break s;
         }
         for i in 0..robots {
@@ -269,7 +273,11 @@ pub fn run_mode(
             unregister(&[procs.agents[i].id()]);
             let pid = procs.agents[i].id();
             tracing::warn!(robot = i, pid, %s, "agent exited during the run");
-            events.push(launcher_event(FaultKind::Exited, i, format!("pid {pid}: {s}")));
+            events.push(launcher_event(
+                FaultKind::Exited,
+                i,
+                format!("pid {pid}: {s}"),
+            ));
             if opts.restart == RestartPolicy::OnFailure && restarts[i] < opts.max_restarts {
                 restarts[i] += 1;
                 let child = spawn_agent(i)?;
@@ -334,7 +342,8 @@ pub fn run_mode(
     }
     drop(procs);
     let path = dir.join("outcome.bin");
-    let mut outcome = ModeOutcome::read(&path).map_err(io(format!("reading {}", path.display())))?;
+    let mut outcome =
+        ModeOutcome::read(&path).map_err(io(format!("reading {}", path.display())))?;
     merge(&mut outcome, events);
     Ok(outcome)
 }

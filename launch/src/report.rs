@@ -245,9 +245,8 @@ impl RunSummary {
             (
                 "faults: down / up / restarts",
                 Box::new(|m| {
-                    let count = |k: FaultKind| {
-                        m.faults.events.iter().filter(|e| e.kind == k).count()
-                    };
+                    let count =
+                        |k: FaultKind| m.faults.events.iter().filter(|e| e.kind == k).count();
                     format!(
                         "{} / {} / {}",
                         count(FaultKind::Down),
@@ -270,8 +269,14 @@ impl RunSummary {
                 }),
             ),
             (
-                "faults: deadline misses",
-                Box::new(|m| m.faults.deadline_misses.values().sum::<u64>().to_string()),
+                "faults: deadline misses, overruns",
+                Box::new(|m| {
+                    format!(
+                        "{}, {}",
+                        m.faults.deadline_misses.values().sum::<u64>(),
+                        m.faults.world_overruns
+                    )
+                }),
             ),
             (
                 "faults: rejected messages",
@@ -280,9 +285,9 @@ impl RunSummary {
             (
                 "input latency p50 / p99 µs",
                 Box::new(|m| {
-                    m.faults.input_latency.map_or("-".into(), |l| {
-                        format!("{:.0} / {:.0}", l.p50_us, l.p99_us)
-                    })
+                    m.faults
+                        .input_latency
+                        .map_or("-".into(), |l| format!("{:.0} / {:.0}", l.p50_us, l.p99_us))
                 }),
             ),
             ("wall s", Box::new(|m| format!("{:.3}", m.wall_s))),
@@ -302,8 +307,7 @@ impl RunSummary {
         });
         let incomplete = modes.iter().any(|(_, m)| !m.complete);
         for (name, cell) in rows {
-            if (!tanks && name.starts_with("tanks:")) || (!faults && name.starts_with("faults:"))
-            {
+            if (!tanks && name.starts_with("tanks:")) || (!faults && name.starts_with("faults:")) {
                 continue;
             }
             let _ = write!(out, "{name:<31}");

@@ -180,7 +180,10 @@ fn iox<E: std::fmt::Debug>(what: impl Into<String>) -> impl FnOnce(E) -> IpcErro
 
 /// The namespace of one run: its services, its shared-memory prefix and its root directory.
 #[derive(Debug, Clone, PartialEq, Eq, Hash)]
-pub struct RunId(String);
+pub struct RunId {
+    id: String,
+    tag: String,
+}
 
 impl RunId {
     pub fn new(id: &str) -> Result<Self, IpcError> {
@@ -188,7 +191,10 @@ impl RunId {
             && id.len() <= 48
             && id.chars().all(|c| c.is_ascii_alphanumeric() || c == '-');
         if ok {
-            Ok(Self(id.to_string()))
+            Ok(Self {
+                id: id.to_string(),
+                tag: blake3::hash(id.as_bytes()).to_hex()[..10].to_string(),
+            })
         } else {
             Err(IpcError::RunId(id.to_string()))
         }
@@ -199,26 +205,54 @@ impl RunId {
         let nanos = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
             .map_or(0, |d| d.as_nanos());
-        Self(format!(
-            "r{:x}-{:x}",
-            nanos & 0xffff_ffff_ffff,
-            std::process::id()
-        ))
+        let id = format!("r{:x}-{:x}", nanos & 0xffff_ffff_ffff, std::process::id());
+        Self::new(&id).expect("a generated id is valid")
     }
 
     /// This id with a suffix, e.g. one run id per mode.
     pub fn child(&self, suffix: &str) -> Result<Self, IpcError> {
-        Self::new(&format!("{}-{suffix}", self.0))
+        Self::new(&format!("{}-{suffix}", self.id))
     }
 
     pub fn as_str(&self) -> &str {
-        &self.0
+        &self.id
     }
 
     /// A short fixed-length tag of the id: iceoryx2 puts sockets at `<root>/<prefix><id>.event`,
     /// which must fit the 108 bytes of a unix socket path.
     pub fn tag(&self) -> String {
-        blake3::hash(self.0.as_bytes()).to_hex()[..10].to_string()
+        self.tag.clone()
+    }
+
+    /// Every namespace with files on this machine (in /dev/shm or under /tmp/swp), known by its
+    /// tag only: enough to look for live nodes and to remove what is left.
+    pub fn on_disk() -> Vec<RunId> {
+        let mut tags: Vec<String> = std::fs::read_dir("/tmp/swp")
+            .into_iter()
+            .flatten()
+            .flatten()
+            .filter_map(|e| e.file_name().to_str().map(str::to_string))
+            .collect();
+        tags.extend(
+            std::fs::read_dir("/dev/shm")
+                .into_iter()
+                .flatten()
+                .flatten()
+                .filter_map(|e| {
+                    let name = e.file_name().to_str()?.to_string();
+                    let rest = name.strip_prefix("swp_")?;
+                    Some(rest.get(..10)?.to_string())
+                }),
+        );
+        tags.sort();
+        tags.dedup();
+        tags.into_iter()
+            .filter(|t| t.len() == 10 && t.chars().all(|c| c.is_ascii_hexdigit()))
+            .map(|tag| RunId {
+                id: format!("tag-{tag}"),
+                tag,
+            })
+            .collect()
     }
 
     /// Prefix of every file of this run in /dev/shm. Tags have a fixed length, so no prefix is
@@ -234,7 +268,7 @@ impl RunId {
 
     /// `<run>/<suffix>`.
     pub fn service_name(&self, suffix: &str) -> Result<ServiceName, IpcError> {
-        let name = format!("{}/{suffix}", self.0);
+        let name = format!("{}/{suffix}", self.id);
         ServiceName::new(&name).map_err(iox(format!("service name {name}")))
     }
 
@@ -480,7 +514,7 @@ impl RunEntry {
 
 impl std::fmt::Display for RunId {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(&self.0)
+        f.write_str(&self.id)
     }
 }
 

@@ -76,6 +76,9 @@ pub fn physics(mode: &serde_json::Value) -> serde_json::Value {
     if let Some(o) = m.as_object_mut() {
         o.remove("wall_s");
         o.remove("ticks_per_s");
+        if let Some(f) = o.get_mut("faults").and_then(|f| f.as_object_mut()) {
+            f.remove("input_latency");
+        }
     }
     m
 }

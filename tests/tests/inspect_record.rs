@@ -58,7 +58,7 @@ fn floats(v: &Value) -> Vec<f64> {
 fn live_run(dir: &Path, id: &str, rate: &str, extra: &[&str]) -> std::process::Child {
     Command::new(tests::bin("launch"))
         .args([
-            "run", "-n", "4", "--mode", "tunable", "--sync", "realtime", "--rate", rate,
+            "run", "-n", "4", "--mode", "tunable", "--sync", "paced", "--rate", rate,
         ])
         .args([
             "--duration",
@@ -299,7 +299,7 @@ fn replay_reproduces_the_summary_and_bad_recordings_name_the_frame() {
     let mut older = bytes.clone();
     older[7] = b'1';
     std::fs::write(&target, &older).unwrap();
-    check(&["format version 1", "reads 2"]);
+    check(&["format version 1", "reads 3"]);
 }
 
 #[test]

@@ -382,7 +382,10 @@ pub struct FaultSummary {
     pub down_robot_ticks: u64,
     /// Real-time mode: ticks whose input came too late, by robot (their last input was held).
     pub deadline_misses: std::collections::BTreeMap<usize, u64>,
-    /// Real-time mode: from sending a snapshot to receiving each input, µs.
+    /// Real-time mode: ticks the world itself issued more than a period after they were due.
+    #[serde(default)]
+    pub world_overruns: u64,
+    /// From sending a snapshot to receiving each input, µs.
     pub input_latency: Option<LatencySummary>,
     pub rejected: Vec<Reject>,
     /// The guarded tanks of robots that went down, lost with them, J.

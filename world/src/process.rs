@@ -42,10 +42,11 @@ pub struct WorldArgs {
     /// Wait before tick 0 until notified on `<run>/world/control` (`launch run --pause-at-start`).
     #[arg(long)]
     pub pause_at_start: bool,
-    /// lockstep: as fast as the agents answer; realtime: also pace ticks on the wall clock.
+    /// lockstep: as fast as the agents answer; paced: lock-step at most --rate; realtime: on the
+    /// wall clock, holding late inputs.
     #[arg(long, value_enum, default_value = "lockstep")]
     pub sync: Sync,
-    /// Ticks per wall-clock second with --sync realtime (default 1/dt: simulated time runs at real speed).
+    /// Ticks per wall-clock second with --sync paced|realtime (default 1/dt: real speed).
     #[arg(long)]
     pub rate: Option<f64>,
     /// With --sync realtime, a robot whose input misses this many deadlines in a row is taken down.
@@ -58,7 +59,11 @@ pub struct WorldArgs {
 pub enum Sync {
     /// Each tick as soon as every agent's input for the previous one is in.
     Lockstep,
-    /// Lock-step, and tick k no earlier than k / rate seconds after tick 0.
+    /// Lock-step, and tick k no earlier than k / rate seconds after tick 0: deterministic,
+    /// at most real speed (for watching a run).
+    Paced,
+    /// Tick k at k / rate seconds on the wall clock, whoever is late: an input that misses its
+    /// tick's deadline (the next tick) is a deadline miss, and the robot's last input is held.
     Realtime,
 }
 
@@ -287,9 +292,9 @@ fn run_until_done(args: &WorldArgs, run: &RunId) -> Result<(WorldExit, bool), Pr
     }
     let rate = match (args.sync, args.rate) {
         (Sync::Lockstep, _) => None,
-        (Sync::Realtime, None) => Some(1.0 / scenario.dt),
-        (Sync::Realtime, Some(r)) if r.is_finite() && r > 0.0 => Some(r),
-        (Sync::Realtime, Some(r)) => {
+        (_, None) => Some(1.0 / scenario.dt),
+        (_, Some(r)) if r.is_finite() && r > 0.0 => Some(r),
+        (_, Some(r)) => {
             return Err(ProcessError::Duration {
                 field: "rate",
                 value: r,
@@ -297,6 +302,7 @@ fn run_until_done(args: &WorldArgs, run: &RunId) -> Result<(WorldExit, bool), Pr
         }
     };
     let due = |k: u64| rate.map(|r| Duration::from_secs_f64(k as f64 / r));
+    let period = rate.map_or(Duration::ZERO, |r| Duration::from_secs_f64(1.0 / r));
     let clock = Instant::now();
 
     let mut slots: Vec<Option<ControlInput>> = vec![None; n];
@@ -321,6 +327,9 @@ fn run_until_done(args: &WorldArgs, run: &RunId) -> Result<(WorldExit, bool), Pr
             }
         }
         if let Some(due) = due(k) {
+            if args.sync == Sync::Realtime && clock.elapsed() > due + period {
+                world.faults_mut().world_overruns += 1;
+            }
             while clock.elapsed() < due {
                 if !wait(due.saturating_sub(clock.elapsed()))? {
                     stopped = true;
@@ -379,7 +388,11 @@ fn run_until_done(args: &WorldArgs, run: &RunId) -> Result<(WorldExit, bool), Pr
             let mut have = 0;
             let asked = Instant::now();
             let mut swept = asked;
-            let deadline = due(k + 1).map(|d| clock + d);
+            // An input is due by the next tick, and never sooner than one period after its
+            // snapshot: when the world itself ran late, it catches up without blaming the agents.
+            let deadline = due(k + 1)
+                .filter(|_| args.sync == Sync::Realtime)
+                .map(|d| (clock + d).max(asked + period));
             loop {
                 while let Some(u) = inputs.receive().map_err(port("receiving input"))? {
                     let Some(robot) = gate.admit(&u, &mut world) else {
@@ -388,7 +401,7 @@ fn run_until_done(args: &WorldArgs, run: &RunId) -> Result<(WorldExit, bool), Pr
                     if u.kind != Uplink::INPUT || !world.up()[robot] {
                         continue;
                     }
-                    match gate.timing(&u, k, attempt, rate.is_some()) {
+                    match gate.timing(&u, k, attempt, args.sync == Sync::Realtime) {
                         Timing::Current => {}
                         Timing::Earlier => continue,
                         Timing::Invalid(reason) => {
@@ -410,6 +423,7 @@ fn run_until_done(args: &WorldArgs, run: &RunId) -> Result<(WorldExit, bool), Pr
                     .filter(|&i| gate.joining[i] && world.up()[i])
                     .collect();
                 if !restarted.is_empty() {
+                    run.sweep_nodes();
                     for &i in &restarted {
                         world.set_up(i, false, "process restarted before its death was seen");
                     }
@@ -577,6 +591,8 @@ enum Timing {
 struct Gate {
     hash: u64,
     pids: Vec<Option<u32>>,
+    /// The process of a robot taken down for lateness.
+    expelled: Vec<Option<u32>>,
     /// A process announced itself for a robot after start-up (a restart).
     joining: Vec<bool>,
     heard: Vec<Instant>,
@@ -588,6 +604,7 @@ impl Gate {
         Self {
             hash,
             pids: vec![None; n],
+            expelled: vec![None; n],
             joining: vec![false; n],
             heard: vec![Instant::now(); n],
             warned: Default::default(),
@@ -604,7 +621,7 @@ impl Gate {
 
     /// Forgets the process of a robot taken down, so that only a new hello brings it back.
     fn expel(&mut self, robot: usize) {
-        self.pids[robot] = None;
+        self.expelled[robot] = self.pids[robot].take();
     }
 
     /// Validates a message and its sender; the robot it speaks for, None when refused.
@@ -621,6 +638,20 @@ impl Gate {
         let robot = u.robot as usize;
         if robot >= n {
             self.reject(world, u, "robot id out of range");
+            return None;
+        }
+        let i = &u.input;
+        let finite =
+            i.u.iter()
+                .chain([
+                    &i.s_norm, &i.d_norm, &i.tank, &i.paid, &i.refused, &i.filled,
+                ])
+                .all(|x| x.is_finite());
+        let b = &u.broadcast;
+        let scale_ok = u.has_broadcast == 0
+            || (b.alpha.is_finite() && b.alpha > 0.0 && b.gamma.is_finite() && b.gamma > 0.0);
+        if !finite || !scale_ok {
+            self.reject(world, u, "non-finite or non-positive number");
             return None;
         }
         if u.kind == Uplink::HELLO {
@@ -645,7 +676,11 @@ impl Gate {
         }
         match self.pids[robot] {
             // A robot taken down for lateness: its process's inputs no longer count.
-            None => return None,
+            None if self.expelled[robot] == Some(u.pid) => return None,
+            None => {
+                self.reject(world, u, "not the robot's process");
+                return None;
+            }
             Some(p) if p != u.pid => {
                 self.reject(world, u, "not the robot's process");
                 return None;
@@ -654,20 +689,6 @@ impl Gate {
         }
         if u.input.robot != u.robot || (u.has_broadcast != 0 && u.broadcast.sender != u.robot) {
             self.reject(world, u, "robot id inconsistent");
-            return None;
-        }
-        let i = &u.input;
-        let finite =
-            i.u.iter()
-                .chain([
-                    &i.s_norm, &i.d_norm, &i.tank, &i.paid, &i.refused, &i.filled,
-                ])
-                .all(|x| x.is_finite());
-        let b = &u.broadcast;
-        let scale_ok = u.has_broadcast == 0
-            || (b.alpha.is_finite() && b.alpha > 0.0 && b.gamma.is_finite() && b.gamma > 0.0);
-        if !finite || !scale_ok {
-            self.reject(world, u, "non-finite or non-positive number");
             return None;
         }
         self.heard[robot] = Instant::now();

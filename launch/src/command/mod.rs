@@ -1,6 +1,7 @@
 //! The command line: one module per verb, each an [`Executable`].
 
 mod agent;
+mod clean;
 mod export;
 mod nodes;
 mod replay;
@@ -11,6 +12,7 @@ mod topics;
 mod world;
 
 pub use agent::Agent;
+pub use clean::{Clean, stale};
 pub use export::Export;
 pub use nodes::Nodes;
 pub use replay::Replay;
@@ -61,6 +63,8 @@ pub enum Command {
     Nodes(Nodes),
     /// Start a run paused before tick 0.
     Resume(Resume),
+    /// Remove the shared memory of crashed runs (runs with no live process); live runs are left alone.
+    Clean(Clean),
     /// Write the figures and report.md of a run directory.
     Report(Report),
     /// Export a run's recordings as an MCAP file for Foxglove.
@@ -83,6 +87,7 @@ impl Executable for Command {
             Command::Topics(c) => c.execute(),
             Command::Nodes(c) => c.execute(),
             Command::Resume(c) => c.execute(),
+            Command::Clean(c) => c.execute(),
             Command::World(c) => c.execute(),
             Command::Agent(c) => c.execute(),
         }

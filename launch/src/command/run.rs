@@ -71,10 +71,11 @@ pub struct Run {
     /// iceoryx2: wait before tick 0 until resumed (Enter, or `launch resume`), to attach inspectors.
     #[arg(long)]
     pub pause_at_start: bool,
-    /// iceoryx2: lockstep (as fast as possible) or realtime (paced on the wall clock).
+    /// iceoryx2: lockstep (as fast as possible), paced (lock-step, at most --rate) or realtime
+    /// (on the wall clock: late inputs are deadline misses, and held).
     #[arg(long, value_enum, default_value = "lockstep")]
     pub sync: world::process::Sync,
-    /// iceoryx2: ticks per wall-clock second with --sync realtime (default 1/dt).
+    /// iceoryx2: ticks per wall-clock second with --sync paced|realtime (default 1/dt).
     #[arg(long)]
     pub rate: Option<f64>,
     /// iceoryx2: what to do when an agent's process fails during a run.
@@ -105,7 +106,9 @@ fn parse_slow_agent(s: &str) -> Result<(usize, f64), String> {
         .parse()
         .map_err(|_| format!("'{ms}': the delay must be a number of ms"))?;
     if !(ms.is_finite() && ms >= 0.0) {
-        return Err(format!("'{ms}': the delay must be a non-negative number of ms"));
+        return Err(format!(
+            "'{ms}': the delay must be a non-negative number of ms"
+        ));
     }
     Ok((robot, ms))
 }
@@ -171,6 +174,10 @@ impl Executable for Run {
             Transport::Replay => anyhow::bail!("--transport replay: use `launch replay DIR`"),
             Transport::Iceoryx2 => {
                 multiprocess::install_signal_forwarding();
+                for (run, files) in super::stale() {
+                    tracing::info!(namespace = %run.tag(), files = files.len(), "removing the shared memory of a crashed run");
+                    run.remove_leftovers();
+                }
                 let opts = ProcessOptions {
                     exe: std::env::current_exe().context("locating the launch executable")?,
                     run_id,
@@ -179,9 +186,12 @@ impl Executable for Run {
                     startup_timeout: self.startup_timeout,
                     world_args: {
                         let mut a = Vec::new();
-                        if self.sync == world::process::Sync::Realtime {
-                            a.extend(["--sync".to_string(), "realtime".to_string()]);
-                        }
+                        let sync = match self.sync {
+                            world::process::Sync::Lockstep => "lockstep",
+                            world::process::Sync::Paced => "paced",
+                            world::process::Sync::Realtime => "realtime",
+                        };
+                        a.extend(["--sync".to_string(), sync.to_string()]);
                         if let Some(r) = self.rate {
                             a.extend(["--rate".to_string(), r.to_string()]);
                         }

@@ -1,0 +1,613 @@
+//! Faults: killed agents are detected, braked and restarted; a killed world takes its agents
+//! with it; real-time deadlines are counted and held; rogue messages are refused; Ctrl-C
+//! leaves a readable, incomplete result; nothing of a run stays in shared memory.
+//!
+//! The tests of this file kill processes on a schedule, so they run one at a time.
+
+use protocol::shm::{RunEntry, RunId};
+use serde_json::Value;
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// δ_s of the default scenario.
+const DELTA_S: f64 = 5.0;
+
+fn launch(out: &Path, id: &str, args: &[&str]) -> Child {
+    Command::new(tests::bin("launch"))
+        .arg("run")
+        .arg("--out")
+        .arg(out)
+        .args(["--run-id", id, "-q"])
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("launch starts")
+}
+
+/// Waits for the launcher, killing it after `limit`; returns its stderr.
+fn finish(mut child: Child, limit: Duration) -> (std::process::ExitStatus, String) {
+    let started = Instant::now();
+    loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            let mut err = String::new();
+            if let Some(mut e) = child.stderr.take() {
+                use std::io::Read;
+                let _ = e.read_to_string(&mut err);
+            }
+            return (status, err);
+        }
+        if started.elapsed() > limit {
+            let _ = child.kill();
+            panic!("launch did not finish within {limit:?}");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+fn wait_live(run: &str) {
+    let started = Instant::now();
+    while !RunEntry::live().iter().any(|e| e.run_id == run) {
+        assert!(
+            started.elapsed() < Duration::from_secs(30),
+            "{run} never went live"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn agent_pid(run: &str, robot: usize) -> u32 {
+    let needle = format!("--robot {robot} ");
+    let started = Instant::now();
+    loop {
+        if let Some(&p) = tests::processes_with(&["agent", run, &needle]).first() {
+            return p;
+        }
+        assert!(
+            started.elapsed() < Duration::from_secs(10),
+            "no agent {robot} of {run}"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// Kills with SIGKILL; returns the Unix time of the kill, ms.
+fn kill9(pid: u32) -> u64 {
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(pid as i32),
+        nix::sys::signal::Signal::SIGKILL,
+    )
+    .expect("kill");
+    world::unix_ms()
+}
+
+fn summary(out: &Path) -> Value {
+    serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap()
+}
+
+fn events<'a>(mode: &'a Value, kind: &str, robot: usize) -> Vec<&'a Value> {
+    mode["faults"]["events"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|e| e["kind"] == kind && e["robot"] == robot as u64)
+        .collect()
+}
+
+fn assert_clean(id: &str, modes: &[&str]) {
+    for m in modes {
+        let run = RunId::new(id).unwrap().child(m).unwrap();
+        let started = Instant::now();
+        while !run.leftovers().is_empty() && started.elapsed() < Duration::from_secs(5) {
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        assert!(
+            run.leftovers().is_empty(),
+            "{run} left {:?}",
+            run.leftovers()
+        );
+        assert!(
+            tests::processes_with(&[run.as_str()]).is_empty(),
+            "processes of {run} remain"
+        );
+    }
+}
+
+/// The stable figures of a faulted run: it completes, nobody crosses δ_s, the ledger closes.
+fn assert_stable(mode: &Value, baseline_residual: f64) {
+    assert_eq!(mode["complete"], true);
+    let min = mode["min_pair_distance"].as_f64().unwrap();
+    assert!(min > DELTA_S, "min pair distance {min}");
+    let e = &mode["energy"];
+    let residual = e["ledger_residual_max"].as_f64().unwrap();
+    assert!(
+        residual <= 1.5 * baseline_residual + 1e-3,
+        "ledger residual {residual} against {baseline_residual} without faults"
+    );
+    let mismatch = e["input_mismatch"].as_f64().unwrap();
+    assert!(mismatch.abs() < 1e-6, "lock-step input mismatch {mismatch}");
+}
+
+/// The ledger residual of the same scenario without faults, in process.
+fn baseline(args: &[&str], mode: &str) -> f64 {
+    let dir = tempfile::tempdir().unwrap();
+    let o = Command::new(tests::bin("launch"))
+        .args([
+            "run",
+            "--transport",
+            "in-process",
+            "-q",
+            "--mode",
+            mode,
+            "--out",
+        ])
+        .arg(dir.path())
+        .args(args)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    summary(dir.path())["modes"][mode]["energy"]["ledger_residual_max"]
+        .as_f64()
+        .unwrap()
+}
+
+const SIXTEEN: &[&str] = &[
+    "-n",
+    "16",
+    "--duration",
+    "60",
+    "--set",
+    "obstacle_offset=16",
+];
+
+/// Lock-step (paced, so that kills land mid-run): without restarts, the world finds the dead
+/// agent, brakes its robot and drops its edges, and the run completes.
+#[test]
+fn a_killed_agent_is_found_and_its_robot_braked() {
+    let _one = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let id = tests::run_id("kill-never");
+    let run = format!("{id}-tunable");
+    let args = [SIXTEEN, &["--sync", "paced", "--rate", "2000"]].concat();
+    let child = launch(
+        dir.path(),
+        &id,
+        &[
+            &args[..],
+            &["--mode", "tunable", "--restart-policy", "never"],
+        ]
+        .concat(),
+    );
+    wait_live(&run);
+    std::thread::sleep(Duration::from_millis(1500));
+    let killed = kill9(agent_pid(&run, 3));
+    let (status, err) = finish(child, Duration::from_secs(60));
+    assert!(status.success(), "{err}");
+    let s = summary(dir.path());
+    let m = &s["modes"]["tunable"];
+    assert_stable(m, baseline(SIXTEEN, "tunable"));
+    let down = events(m, "down", 3);
+    assert_eq!(down.len(), 1, "{:#}", m["faults"]);
+    assert!(down[0]["detail"].as_str().unwrap().contains("process dead"));
+    let detected = down[0]["unix_ms"].as_u64().unwrap() - killed;
+    println!("detected robot 3's death {detected} ms after kill -9");
+    assert!(detected < 2000, "detection took {detected} ms");
+    assert_eq!(events(m, "exited", 3).len(), 1);
+    assert!(events(m, "restarted", 3).is_empty());
+    let down_at = down[0]["tick"].as_u64().unwrap();
+    assert_eq!(
+        m["faults"]["down_robot_ticks"].as_u64().unwrap(),
+        m["ticks"].as_u64().unwrap() - down_at
+    );
+    assert!(m["energy"]["status_change"].as_f64().unwrap() != 0.0);
+    assert_clean(&id, &["tunable"]);
+}
+
+/// Guarded mode with restarts: one agent, then two at once, are killed; each is restarted,
+/// rejoins with an empty tank and is taken back by its neighbours.
+#[test]
+fn killed_agents_are_restarted_and_taken_back() {
+    let _one = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let id = tests::run_id("kill-restart");
+    let run = format!("{id}-guarded");
+    let args = [SIXTEEN, &["--sync", "paced", "--rate", "2000"]].concat();
+    let child = launch(
+        dir.path(),
+        &id,
+        &[&args[..], &["--mode", "guarded"]].concat(),
+    );
+    wait_live(&run);
+    std::thread::sleep(Duration::from_millis(1500));
+    kill9(agent_pid(&run, 3));
+    std::thread::sleep(Duration::from_millis(1000));
+    let (a, b) = (agent_pid(&run, 7), agent_pid(&run, 11));
+    kill9(a);
+    kill9(b);
+    let (status, err) = finish(child, Duration::from_secs(60));
+    assert!(status.success(), "{err}");
+    let s = summary(dir.path());
+    let m = &s["modes"]["guarded"];
+    assert_stable(m, baseline(SIXTEEN, "guarded"));
+    for robot in [3, 7, 11] {
+        for kind in ["exited", "restarted", "down", "up"] {
+            assert_eq!(
+                events(m, kind, robot).len(),
+                1,
+                "robot {robot} {kind}: {:#}",
+                m["faults"]
+            );
+        }
+        let down = events(m, "down", robot)[0]["tick"].as_u64().unwrap();
+        let up = events(m, "up", robot)[0]["tick"].as_u64().unwrap();
+        assert!(up > down, "robot {robot} up at {up}, down at {down}");
+    }
+    let tanks = &m["energy"]["tanks"];
+    assert!(tanks["unpaid_max"].as_f64().unwrap() < 1e-9, "{tanks:#}");
+    assert_clean(&id, &["guarded"]);
+}
+
+/// Real time: a killed agent is found within the same bound, its robot held until then.
+#[test]
+fn real_time_finds_a_killed_agent() {
+    let _one = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let id = tests::run_id("kill-rt");
+    let run = format!("{id}-tunable");
+    let short = [
+        "-n",
+        "16",
+        "--duration",
+        "20",
+        "--set",
+        "obstacle_offset=16",
+    ];
+    let child = launch(
+        dir.path(),
+        &id,
+        &[
+            &short[..],
+            &["--mode", "tunable", "--sync", "realtime", "--rate", "1000"],
+            &["--restart-policy", "never"],
+        ]
+        .concat(),
+    );
+    wait_live(&run);
+    std::thread::sleep(Duration::from_millis(1500));
+    let killed = kill9(agent_pid(&run, 5));
+    let (status, err) = finish(child, Duration::from_secs(60));
+    assert!(status.success(), "{err}");
+    let m = &summary(dir.path())["modes"]["tunable"];
+    assert_eq!(m["complete"], true);
+    assert!(m["min_pair_distance"].as_f64().unwrap() > DELTA_S);
+    let down = events(m, "down", 5);
+    assert_eq!(down.len(), 1, "{:#}", m["faults"]);
+    let detected = down[0]["unix_ms"].as_u64().unwrap() - killed;
+    println!("real time: detected robot 5's death {detected} ms after kill -9");
+    assert!(detected < 2000, "detection took {detected} ms");
+    let latency = &m["faults"]["input_latency"];
+    assert!(latency["samples"].as_u64().unwrap() > 0, "{latency:#}");
+    assert_clean(&id, &["tunable"]);
+}
+
+/// Killing the world: the agents notice and exit by themselves, and launch says what failed.
+#[test]
+fn a_killed_world_takes_its_agents_with_it() {
+    let _one = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let id = tests::run_id("kill-world");
+    let run = format!("{id}-tunable");
+    let args = [SIXTEEN, &["--sync", "paced", "--rate", "2000"]].concat();
+    let child = launch(
+        dir.path(),
+        &id,
+        &[&args[..], &["--mode", "tunable"]].concat(),
+    );
+    wait_live(&run);
+    std::thread::sleep(Duration::from_millis(1000));
+    let world = tests::processes_with(&["world", &run])
+        .into_iter()
+        .find(|&p| {
+            std::fs::read_to_string(format!("/proc/{p}/cmdline"))
+                .is_ok_and(|c| c.split('\0').nth(1) == Some("world"))
+        })
+        .expect("the world process");
+    let killed = Instant::now();
+    kill9(world);
+    let (status, err) = finish(child, Duration::from_secs(30));
+    assert!(!status.success());
+    assert!(err.contains("the world of tunable failed"), "{err}");
+    assert!(
+        err.contains("SIGKILL") || err.contains("signal: 9"),
+        "{err}"
+    );
+    println!(
+        "launch reported the dead world after {:?}",
+        killed.elapsed()
+    );
+    assert_clean(&id, &["tunable"]);
+}
+
+/// A deliberately slow agent misses its deadlines: its last input is held, it is taken down
+/// after --max-misses in a row, restarted, and the run stays stable. The others miss nothing
+/// at a rate this machine holds.
+#[test]
+fn deadline_misses_are_held_counted_and_survived() {
+    let _one = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let id = tests::run_id("slow");
+    let short = [
+        "-n",
+        "16",
+        "--duration",
+        "10",
+        "--set",
+        "obstacle_offset=16",
+    ];
+    let child = launch(
+        dir.path(),
+        &id,
+        &[
+            &short[..],
+            &["--mode", "tunable", "--sync", "realtime", "--rate", "200"],
+            &[
+                "--slow-agent",
+                "2:20",
+                "--max-misses",
+                "5",
+                "--max-restarts",
+                "2",
+            ],
+        ]
+        .concat(),
+    );
+    let (status, err) = finish(child, Duration::from_secs(60));
+    assert!(status.success(), "{err}");
+    let m = &summary(dir.path())["modes"]["tunable"];
+    assert_eq!(m["complete"], true);
+    assert!(m["min_pair_distance"].as_f64().unwrap() > DELTA_S);
+    let misses = &m["faults"]["deadline_misses"];
+    println!(
+        "deadline misses: {misses}, latency {}",
+        m["faults"]["input_latency"]
+    );
+    assert!(misses["2"].as_u64().unwrap_or(0) >= 5, "{misses}");
+    let down = events(m, "down", 2);
+    assert!(!down.is_empty(), "{:#}", m["faults"]);
+    assert!(
+        down[0]["detail"]
+            .as_str()
+            .unwrap()
+            .contains("deadlines missed")
+    );
+    assert!(events(m, "restarted", 2).len() <= 2);
+    assert_clean(&id, &["tunable"]);
+}
+
+/// paper-64 in real time at a rate this machine holds: no deadline is missed.
+#[test]
+fn paper_64_in_real_time_misses_no_deadline() {
+    let _one = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let id = tests::run_id("rt64");
+    let child = launch(
+        dir.path(),
+        &id,
+        &[
+            "--duration",
+            "2.5",
+            "--mode",
+            "tunable",
+            "--sync",
+            "realtime",
+            "--rate",
+            "100",
+        ],
+    );
+    let (status, err) = finish(child, Duration::from_secs(60));
+    assert!(status.success(), "{err}");
+    let m = &summary(dir.path())["modes"]["tunable"];
+    println!(
+        "paper-64 at 100 Hz: latency {}",
+        m["faults"]["input_latency"]
+    );
+    assert_eq!(m["faults"]["deadline_misses"], serde_json::json!({}));
+    assert!(m["faults"]["events"].as_array().unwrap().is_empty());
+    assert_clean(&id, &["tunable"]);
+}
+
+/// A rogue process on a run's input service sends NaN forces, ids out of range, inputs for a
+/// robot it does not run, another scenario, and a hello for a live robot: every one is refused
+/// and counted, and the trajectory is the in-process one.
+#[test]
+fn rogue_messages_are_refused_and_counted() {
+    use protocol::ControlInput;
+    use protocol::shm::{Services, Uplink};
+    let _one = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let id = tests::run_id("rogue");
+    let run_name = format!("{id}-tunable");
+    let scenario = ["-n", "8", "--duration", "10", "--set", "obstacle_offset=16"];
+    let child = launch(
+        &dir.path().join("multi"),
+        &id,
+        &[
+            &scenario[..],
+            &["--mode", "tunable", "--sync", "paced", "--rate", "1000"],
+        ]
+        .concat(),
+    );
+    wait_live(&run_name);
+    let entry = RunEntry::live()
+        .into_iter()
+        .find(|e| e.run_id == run_name)
+        .unwrap();
+    let run = entry.run().unwrap();
+    let node = run.node("rogue", false).unwrap();
+    let services = Services::open_existing(&node, &run, 8).unwrap();
+    let publisher = services.input.publisher_builder().create().unwrap();
+    let notifier = services.input_event.notifier_builder().create().unwrap();
+    let hash = entry.scenario_hash;
+    let input = |robot: u32, u: [f64; 3]| ControlInput {
+        tick: 5,
+        robot,
+        u,
+        ..ControlInput::default()
+    };
+    let rogues = [
+        Uplink::input(input(0, [f64::NAN, 0.0, 0.0]), None, hash),
+        Uplink::input(input(99, [1.0, 0.0, 0.0]), None, hash),
+        Uplink::input(input(1, [1e6, 0.0, 0.0]), None, hash),
+        Uplink::input(input(1, [1.0, 0.0, 0.0]), None, hash ^ 1),
+        Uplink::hello(2, hash),
+    ];
+    for _ in 0..5 {
+        for r in &rogues {
+            publisher.send_copy(*r).unwrap();
+            notifier.notify().unwrap();
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+    drop((publisher, notifier, services, node));
+    let (status, err) = finish(child, Duration::from_secs(60));
+    assert!(status.success(), "{err}");
+    let multi = summary(&dir.path().join("multi"));
+    let rejected = &multi["modes"]["tunable"]["faults"]["rejected"];
+    let count = |reason: &str| -> u64 {
+        rejected
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|r| r["reason"].as_str().unwrap().contains(reason))
+            .map(|r| r["count"].as_u64().unwrap())
+            .sum()
+    };
+    println!("rejected: {rejected}");
+    assert_eq!(count("non-finite"), 5, "{rejected:#}");
+    assert_eq!(count("out of range"), 5, "{rejected:#}");
+    assert_eq!(count("not the robot's process"), 5, "{rejected:#}");
+    assert_eq!(count("another scenario"), 5, "{rejected:#}");
+    assert_eq!(count("already run by a live process"), 5, "{rejected:#}");
+    assert!(
+        rejected
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|r| r["pid"] == std::process::id()),
+        "every reject names the rogue's pid: {rejected:#}"
+    );
+    let o = Command::new(tests::bin("launch"))
+        .args([
+            "run",
+            "--transport",
+            "in-process",
+            "-q",
+            "--mode",
+            "tunable",
+            "--out",
+        ])
+        .arg(dir.path().join("single"))
+        .args(scenario)
+        .output()
+        .unwrap();
+    assert!(o.status.success());
+    let single = summary(&dir.path().join("single"));
+    assert_eq!(
+        multi["modes"]["tunable"]["trajectory_hash"], single["modes"]["tunable"]["trajectory_hash"],
+        "the rogue changed the trajectory"
+    );
+    assert_clean(&id, &["tunable"]);
+}
+
+/// SIGINT on `launch run`: every process stops, summary.json says incomplete, the recording
+/// reads up to its last whole frame, and no shared memory remains.
+#[test]
+fn ctrl_c_writes_an_incomplete_summary_and_leaves_nothing() {
+    let _one = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let id = tests::run_id("sigint");
+    let run = format!("{id}-tunable");
+    let args = [SIXTEEN, &["--sync", "paced", "--rate", "2000"]].concat();
+    let child = launch(
+        dir.path(),
+        &id,
+        &[&args[..], &["--mode", "tunable"]].concat(),
+    );
+    wait_live(&run);
+    std::thread::sleep(Duration::from_millis(1500));
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(child.id() as i32),
+        nix::sys::signal::Signal::SIGINT,
+    )
+    .unwrap();
+    let (status, err) = finish(child, Duration::from_secs(20));
+    assert!(!status.success());
+    assert!(err.contains("stopped by a signal"), "{err}");
+    let m = &summary(dir.path())["modes"]["tunable"];
+    assert_eq!(m["complete"], false);
+    let ticks = m["ticks"].as_u64().unwrap();
+    assert!(ticks > 0 && ticks < 12_000, "stopped at tick {ticks}");
+    let mut log = world::runlog::RunLogReader::open(&dir.path().join("tunable/run.log")).unwrap();
+    let mut frames = 0;
+    while log.next_tick().unwrap().is_some() {
+        frames += 1;
+    }
+    assert_eq!(frames, ticks, "every tick up to the stop is recorded");
+    assert_clean(&id, &["tunable"]);
+}
+
+/// `launch clean` removes what a crashed run left (here: every process of it killed), and
+/// leaves a live run alone.
+#[test]
+fn clean_removes_crashed_runs_only() {
+    let _one = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let crashed = tests::run_id("crashed");
+    let live = tests::run_id("alive");
+    let short = ["-n", "4", "--mode", "tunable", "--pause-at-start"];
+    let a = launch(&dir.path().join("a"), &crashed, &short);
+    let b = launch(&dir.path().join("b"), &live, &short);
+    wait_live(&format!("{crashed}-tunable"));
+    wait_live(&format!("{live}-tunable"));
+    let crashed_run = RunId::new(&crashed).unwrap().child("tunable").unwrap();
+    let mut pids = tests::processes_with(&[crashed_run.as_str()]);
+    pids.push(a.id());
+    for p in pids {
+        let _ = nix::sys::signal::kill(
+            nix::unistd::Pid::from_raw(p as i32),
+            nix::sys::signal::Signal::SIGKILL,
+        );
+    }
+    let _ = finish(a, Duration::from_secs(10));
+    assert!(!crashed_run.leftovers().is_empty(), "a crash leaves files");
+    std::thread::sleep(Duration::from_millis(2100));
+    let o = Command::new(tests::bin("launch"))
+        .arg("clean")
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        crashed_run.leftovers().is_empty(),
+        "{:?}",
+        crashed_run.leftovers()
+    );
+    let live_run = RunId::new(&live).unwrap().child("tunable").unwrap();
+    assert!(!live_run.leftovers().is_empty(), "the live run was touched");
+    let o = Command::new(tests::bin("launch"))
+        .args(["resume", "--run", live_run.as_str()])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let (status, err) = finish(b, Duration::from_secs(60));
+    assert!(status.success(), "the live run still completes: {err}");
+    assert_clean(&live, &["tunable"]);
+}
