@@ -261,6 +261,16 @@ pub enum ScenarioError {
         distance: f64,
         delta_s: f64,
     },
+    #[error(
+        "obstacle = {obstacle:?} {reason}: robot {robot} starts {distance} from it (contact begins at delta_d = {delta_d}; move the obstacle or raise obstacle_offset)"
+    )]
+    ObstacleInside {
+        obstacle: [f64; 3],
+        robot: usize,
+        distance: f64,
+        delta_d: f64,
+        reason: &'static str,
+    },
 }
 
 /// The embedded presets: (name, TOML text).

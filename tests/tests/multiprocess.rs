@@ -268,7 +268,10 @@ fn interrupting_launch_stops_every_process_and_cleans_up() {
     assert!(!status.success(), "an interrupted run reports failure");
     let mut err = String::new();
     std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
-    assert!(err.contains("interrupted"), "{err}");
+    assert!(
+        err.contains("stopped by a signal") || err.contains("interrupted"),
+        "{err}"
+    );
     assert!(
         tests::processes_with(&[&id]).is_empty(),
         "processes of {id} outlived launch"

@@ -111,6 +111,7 @@ pub fn initial_conditions(s: &Scenario) -> Result<(Vec<RobotState>, [f64; 3]), S
         let front = xs.iter().map(|x| x.x).fold(f64::NEG_INFINITY, f64::max);
         [front + s.obstacle_offset, xs[0].y, xs[0].z]
     });
+    check_obstacle(s, &xs, obstacle)?;
     let states = xs
         .into_iter()
         .map(|x| RobotState {
@@ -119,6 +120,47 @@ pub fn initial_conditions(s: &Scenario) -> Result<(Vec<RobotState>, [f64; 3]), S
         })
         .collect();
     Ok((states, obstacle))
+}
+
+/// A point obstacle must start outside the group and out of contact; a wall, out of contact.
+fn check_obstacle(s: &Scenario, xs: &[Vector3<f64>], o: [f64; 3]) -> Result<(), ScenarioError> {
+    if s.k_o == 0.0 || !matches!(s.environment, Environment::Point | Environment::Wall) {
+        return Ok(());
+    }
+    let field = ObstacleField::new(s);
+    let nearest = xs
+        .iter()
+        .enumerate()
+        .map(|(i, x)| {
+            let se = match s.environment {
+                Environment::Wall => sense_wall(&(*x).into(), &o, &field),
+                _ => sense(&(*x).into(), &o, &field),
+            };
+            (i, se.obstacle_distance, se.contact())
+        })
+        .min_by(|a, b| a.1.total_cmp(&b.1))
+        .expect("at least two robots");
+    let err = |reason| ScenarioError::ObstacleInside {
+        obstacle: o,
+        robot: nearest.0,
+        distance: nearest.1,
+        delta_d: s.delta_d,
+        reason,
+    };
+    if nearest.2 {
+        return Err(err("touches the group at the start"));
+    }
+    if s.environment == Environment::Point {
+        let inside = (0..3).all(|c| {
+            let lo = xs.iter().map(|x| x[c]).fold(f64::INFINITY, f64::min);
+            let hi = xs.iter().map(|x| x[c]).fold(f64::NEG_INFINITY, f64::max);
+            lo < o[c] && o[c] < hi
+        });
+        if inside {
+            return Err(err("lies inside the group"));
+        }
+    }
+    Ok(())
 }
 
 /// The obstacle sensor: F^e_i = -(dV_o/dd)(x_i - x_o)/d_i, d_i, and the contact flag.
