@@ -59,8 +59,12 @@ pub enum AgentError {
         expected: u32,
         got: usize,
     },
-    #[error("no world appeared within {0:.1} s")]
-    WorldSilent(f64),
+    #[error("no world of run id {run} appeared within {waited:.1} s (live runs: {live})")]
+    WorldSilent {
+        run: String,
+        waited: f64,
+        live: String,
+    },
     #[error("the world took this robot down at tick {tick} (its inputs came too late)")]
     TakenDown { tick: u64 },
     #[error("the world's process is gone (silent for {0:.1} s)")]
@@ -96,10 +100,30 @@ pub fn run(args: &AgentArgs) -> Result<AgentExit, AgentError> {
     if !(args.world_timeout.is_finite() && args.world_timeout > 0.0) {
         return Err(AgentError::Timeout(args.world_timeout));
     }
-    let hash = scenario.hash();
     let run = RunId::new(&args.run_id)?;
+    let result = attach(args, &scenario, &run);
+    // The world owns a run's shared memory; with no world (never came, or died) the last
+    // process to leave removes it.
+    if matches!(
+        result,
+        Err(AgentError::WorldSilent { .. } | AgentError::WorldDead(_))
+    ) && run.live_nodes() == 0
+    {
+        run.remove_leftovers();
+    }
+    result
+}
+
+/// Runs the agent on its ports until the world ends the run.
+fn attach(
+    args: &AgentArgs,
+    scenario: &protocol::Scenario,
+    run: &RunId,
+) -> Result<AgentExit, AgentError> {
+    let (n, i) = (scenario.robots, args.robot);
+    let hash = scenario.hash();
     let node = run.node(&format!("agent-{i}"), false)?;
-    let services = Services::open(&node, &run, n)?;
+    let services = Services::open(&node, run, n)?;
     let state = services
         .state
         .subscriber_builder()
@@ -143,7 +167,7 @@ pub fn run(args: &AgentArgs) -> Result<AgentExit, AgentError> {
 
     let mut handle = Handler {
         agent: None,
-        scenario: &scenario,
+        scenario,
         mode: args.mode,
         id: i,
         robots: n,
@@ -209,7 +233,21 @@ pub fn run(args: &AgentArgs) -> Result<AgentExit, AgentError> {
                     return Err(AgentError::WorldDead(last_heard.elapsed().as_secs_f64()));
                 }
                 None if since_start.elapsed() < appear => last_heard = Instant::now(),
-                None => return Err(AgentError::WorldSilent(since_start.elapsed().as_secs_f64())),
+                None => {
+                    let live: Vec<String> = shm::RunEntry::live()
+                        .into_iter()
+                        .map(|e| e.run_id)
+                        .collect();
+                    return Err(AgentError::WorldSilent {
+                        run: run.to_string(),
+                        waited: since_start.elapsed().as_secs_f64(),
+                        live: if live.is_empty() {
+                            "none".into()
+                        } else {
+                            live.join(", ")
+                        },
+                    });
+                }
             }
         }
     }

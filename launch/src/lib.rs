@@ -5,6 +5,7 @@ pub mod export;
 pub mod figures;
 pub mod inprocess;
 pub mod inspect;
+pub mod limits;
 pub mod multiprocess;
 pub mod progress;
 pub mod report;

@@ -16,7 +16,7 @@ use iceoryx2::node::NodeView;
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::{event, publish_subscribe};
 use serde::{Deserialize, Serialize};
-use std::path::PathBuf;
+use std::path::{Path as FsPath, PathBuf};
 
 /// Bumped whenever a message layout or the meaning of a field changes.
 pub const PROTOCOL_VERSION: u32 = 3;
@@ -178,6 +178,29 @@ fn iox<E: std::fmt::Debug>(what: impl Into<String>) -> impl FnOnce(E) -> IpcErro
     }
 }
 
+/// The directory of this user's iceoryx2 roots, `/tmp/swp-<uid>`: one per user, so that users
+/// never share (or block) each other's directories.
+pub fn base_dir() -> PathBuf {
+    PathBuf::from(format!("/tmp/swp-{}", nix::unistd::getuid()))
+}
+
+/// Creates `dir` and its parent [`base_dir`] readable by this user only (mode 0700).
+fn private_dir(dir: &FsPath) -> std::io::Result<()> {
+    use std::os::unix::fs::{DirBuilderExt, PermissionsExt};
+    for d in [base_dir().as_path(), dir] {
+        match std::fs::DirBuilder::new().mode(0o700).create(d) {
+            Ok(()) => {}
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {}
+            Err(e) => return Err(e),
+        }
+        let meta = std::fs::metadata(d)?;
+        if meta.permissions().mode() & 0o077 != 0 {
+            std::fs::set_permissions(d, std::fs::Permissions::from_mode(0o700))?;
+        }
+    }
+    Ok(())
+}
+
 /// The namespace of one run: its services, its shared-memory prefix and its root directory.
 #[derive(Debug, Clone, PartialEq, Eq, Hash)]
 pub struct RunId {
@@ -224,10 +247,10 @@ impl RunId {
         self.tag.clone()
     }
 
-    /// Every namespace with files on this machine (in /dev/shm or under /tmp/swp), known by its
+    /// Every namespace with files on this machine (in /dev/shm or under [`base_dir`]), known by its
     /// tag only: enough to look for live nodes and to remove what is left.
     pub fn on_disk() -> Vec<RunId> {
-        let mut tags: Vec<String> = std::fs::read_dir("/tmp/swp")
+        let mut tags: Vec<String> = std::fs::read_dir(base_dir())
             .into_iter()
             .flatten()
             .flatten()
@@ -263,7 +286,7 @@ impl RunId {
 
     /// iceoryx2's root directory for this run.
     pub fn root(&self) -> PathBuf {
-        PathBuf::from("/tmp/swp").join(self.tag())
+        base_dir().join(self.tag())
     }
 
     /// `<run>/<suffix>`.
@@ -294,6 +317,7 @@ impl RunId {
         cleanup_dead_nodes: bool,
     ) -> Result<Node<ipc::Service>, IpcError> {
         let cfg = self.config(cleanup_dead_nodes)?;
+        private_dir(&self.root()).map_err(iox(format!("creating {}", self.root().display())))?;
         let node_name = NodeName::new(name).map_err(iox(format!("node name {name}")))?;
         NodeBuilder::new()
             .name(&node_name)
@@ -301,6 +325,25 @@ impl RunId {
             .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
             .create::<ipc::Service>()
             .map_err(iox(format!("creating node {name}")))
+            .inspect(|_| self.restrict_global_segment())
+    }
+
+    /// iceoryx2 creates its node counter (`<prefix>node.<version>.global_mgmt`) readable and
+    /// writable by everyone; a run's processes are all this user's, so it is made 0600.
+    fn restrict_global_segment(&self) {
+        use std::os::unix::fs::PermissionsExt;
+        let prefix = self.prefix();
+        for e in std::fs::read_dir("/dev/shm")
+            .into_iter()
+            .flatten()
+            .flatten()
+        {
+            let name = e.file_name();
+            let name = name.to_string_lossy();
+            if name.starts_with(&prefix) && name.ends_with(".global_mgmt") {
+                let _ = std::fs::set_permissions(e.path(), std::fs::Permissions::from_mode(0o600));
+            }
+        }
     }
 
     /// How many processes of this run are alive (nodes whose process still runs).
@@ -464,7 +507,7 @@ impl RunEntry {
 }
 
 /// The per-user directory of live runs: `$XDG_RUNTIME_DIR/swarm-passivity/runs`, else
-/// `~/.local/state/swarm-passivity/runs`, else `/tmp/swp/runs`.
+/// `~/.local/state/swarm-passivity/runs`, else `<base_dir>/runs`.
 pub fn registry_dir() -> PathBuf {
     if let Some(d) = std::env::var_os("XDG_RUNTIME_DIR").filter(|d| !d.is_empty()) {
         return PathBuf::from(d).join("swarm-passivity/runs");
@@ -472,7 +515,7 @@ pub fn registry_dir() -> PathBuf {
     if let Some(h) = std::env::var_os("HOME").filter(|h| !h.is_empty()) {
         return PathBuf::from(h).join(".local/state/swarm-passivity/runs");
     }
-    PathBuf::from("/tmp/swp/runs")
+    base_dir().join("runs")
 }
 
 impl RunEntry {

@@ -611,3 +611,134 @@ fn clean_removes_crashed_runs_only() {
     assert!(status.success(), "the live run still completes: {err}");
     assert_clean(&live, &["tunable"]);
 }
+
+/// A run's shared memory is its user's only: files 0600 or 0400, its root directory 0700. An
+/// agent of another scenario is refused (it says why, and the world names it); an agent of a
+/// run id nobody runs gives up with a message naming the run id.
+#[test]
+fn runs_are_private_and_strangers_are_refused() {
+    use std::os::unix::fs::PermissionsExt;
+    let _one = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let id = tests::run_id("private");
+    let run = format!("{id}-tunable");
+    let child = launch(
+        dir.path(),
+        &id,
+        &[
+            "-n",
+            "4",
+            "--mode",
+            "tunable",
+            "--pause-at-start",
+            "--duration",
+            "2",
+        ],
+    );
+    wait_live(&run);
+    let ns = RunId::new(&run).unwrap();
+    let mode = |p: &Path| std::fs::metadata(p).unwrap().permissions().mode() & 0o777;
+    let files = ns.leftovers();
+    assert!(files.len() > 4, "{files:?}");
+    for f in files.iter().filter(|f| f.is_file()) {
+        assert_eq!(mode(f) & 0o077, 0, "{} is {:o}", f.display(), mode(f));
+    }
+    assert_eq!(mode(&ns.root()), 0o700);
+    assert_eq!(mode(&protocol::shm::base_dir()), 0o700);
+    for entry in walk(&ns.root()) {
+        if !entry.is_dir() {
+            assert_eq!(
+                mode(&entry) & 0o077,
+                0,
+                "{} is {:o}",
+                entry.display(),
+                mode(&entry)
+            );
+        }
+    }
+
+    let stranger = Command::new(tests::bin("launch"))
+        .args([
+            "agent", "--run-id", &run, "--mode", "tunable", "--robot", "1",
+        ])
+        .args(["-n", "4", "--duration", "2", "--set", "seed=2"])
+        .args(["--startup-timeout", "20"])
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(500));
+    let o = Command::new(tests::bin("launch"))
+        .args(["resume", "--run", &run])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let (status, err) = finish(stranger, Duration::from_secs(30));
+    assert!(!status.success());
+    assert!(err.contains("another scenario"), "{err}");
+    let (status, err) = finish(child, Duration::from_secs(60));
+    assert!(status.success(), "{err}");
+    let log = std::fs::read_to_string(dir.path().join("tunable/world.log")).unwrap();
+    assert!(
+        log.lines()
+            .any(|l| l.contains("message refused") && l.contains("another scenario")),
+        "{log}"
+    );
+
+    let lost = Command::new(tests::bin("launch"))
+        .args(["agent", "--run-id", "nobody-runs-this", "--mode", "tunable"])
+        .args(["--robot", "0", "-n", "4", "--startup-timeout", "0.5"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&lost.stderr);
+    assert!(!lost.status.success());
+    assert!(err.contains("nobody-runs-this"), "{err}");
+    assert!(err.contains("no world"), "{err}");
+    assert_clean(&id, &["tunable"]);
+    assert!(
+        RunId::new("nobody-runs-this")
+            .unwrap()
+            .leftovers()
+            .is_empty()
+    );
+}
+
+fn walk(dir: &Path) -> Vec<std::path::PathBuf> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir(dir).into_iter().flatten().flatten() {
+        let p = e.path();
+        if p.is_dir() {
+            out.extend(walk(&p));
+        }
+        out.push(p);
+    }
+    out
+}
+
+/// Limits are checked before anything starts, and each names the limit.
+#[test]
+fn machine_limits_and_a_bad_output_directory_are_reported_up_front() {
+    let _one = serial();
+    let o = Command::new("sh")
+        .arg("-c")
+        .arg(format!(
+            "ulimit -n 150 && exec '{}' run -q -n 64 --out {}",
+            tests::bin("launch").display(),
+            tempfile::tempdir().unwrap().path().display()
+        ))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert!(
+        err.contains("open files") && err.contains("ulimit -n"),
+        "{err}"
+    );
+    assert!(tests::processes_with(&[" agent ", "--robot 63 "]).is_empty());
+    let o = Command::new(tests::bin("launch"))
+        .args(["run", "-q", "-n", "4", "--out", "/proc/version/out"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert!(err.contains("output directory /proc/version/out"), "{err}");
+}

@@ -91,26 +91,6 @@ pub enum ProcessError {
         waited: f64,
         missing: Vec<usize>,
     },
-    #[error("agent {robot} (pid {pid}) speaks protocol version {theirs}, this world {ours}")]
-    Version {
-        robot: u32,
-        pid: u32,
-        theirs: u32,
-        ours: u32,
-    },
-    #[error(
-        "agent {robot} (pid {pid}) runs another scenario (hash {theirs:016x}, this world {ours:016x})"
-    )]
-    ScenarioMismatch {
-        robot: u32,
-        pid: u32,
-        theirs: u64,
-        ours: u64,
-    },
-    #[error("an agent claims robot {robot}, but the run has {robots} robots")]
-    NoSuchRobot { robot: u32, robots: usize },
-    #[error("tick {tick}: robot {robot} sent an input for tick {got}")]
-    WrongTick { tick: u64, robot: u32, got: u64 },
     #[error("writing the outcome: {0}")]
     Io(#[from] std::io::Error),
 }
@@ -288,7 +268,10 @@ fn run_until_done(args: &WorldArgs, run: &RunId) -> Result<(WorldExit, bool), Pr
         if !wait(nap)? {
             return Ok((WorldExit::Stopped, false));
         }
-        while inputs.receive().map_err(port("draining"))?.is_some() {}
+        while let Some(u) = inputs.receive().map_err(port("draining"))? {
+            gate.admit(&u, &mut world);
+        }
+        gate.joining.iter_mut().for_each(|j| *j = false);
     }
     let rate = match (args.sync, args.rate) {
         (Sync::Lockstep, _) => None,

@@ -151,9 +151,11 @@ impl Executable for Run {
             None => RunId::generate(),
         };
         let out = self.out_dir(&scenario)?;
-        std::fs::create_dir_all(&out)
-            .with_context(|| format!("creating output directory {}", out.display()))?;
         let modes = modes_of(&self.mode);
+        crate::limits::check_output(&out, scenario.robots, scenario.ticks(), modes.len())?;
+        if self.transport == Transport::Iceoryx2 {
+            crate::limits::Machine::read().check(scenario.robots, modes.len())?;
+        }
         tracing::info!(
             robots = scenario.robots,
             ticks = scenario.ticks(),
