@@ -65,8 +65,10 @@ pub enum AgentError {
         waited: f64,
         live: String,
     },
-    #[error("the world took this robot down at tick {tick} (its inputs came too late)")]
-    TakenDown { tick: u64 },
+    #[error(
+        "the world took this robot down at tick {tick} (its inputs came too late, or process {owner} runs it now)"
+    )]
+    TakenDown { tick: u64, owner: u32 },
     #[error("the world's process is gone (silent for {0:.1} s)")]
     WorldDead(f64),
     #[error("invalid --world-timeout {0}: must be a positive number of seconds")]
@@ -336,11 +338,14 @@ impl Handler<'_> {
         let h: SnapshotHeader = *sample.user_header();
         let entries = sample.payload();
         let me = &entries[self.id];
-        if !me.up() {
+        if !me.up() || me.owner != std::process::id() {
             if self.started() {
-                return Err(AgentError::TakenDown { tick: h.tick });
+                return Err(AgentError::TakenDown {
+                    tick: h.tick,
+                    owner: me.owner,
+                });
             }
-            // Not taken back yet (a restarted process waits for its first tick).
+            // Not taken (back) yet: a restarted process waits until the world names it.
             return Ok(None);
         }
         let agent = match self.answered.take() {

@@ -43,7 +43,7 @@ class SnapshotEntry(ctypes.Structure):
         ("state", RobotState),
         ("sensed", Sensed),
         ("status", ctypes.c_uint32),
-        ("reserved", ctypes.c_uint32),
+        ("owner", ctypes.c_uint32),
     ]
 
     @staticmethod

@@ -29,6 +29,13 @@ pub enum LaunchError {
         status: ExitStatus,
         tail: Option<String>,
     },
+    #[error("the world of {mode} failed ({status}); {agents}{}", tail.as_ref().map(|t| format!(": {t}")).unwrap_or_default())]
+    WorldFailed {
+        mode: String,
+        status: ExitStatus,
+        tail: Option<String>,
+        agents: String,
+    },
     #[error("{what} did not exit within {secs} s after the run ended")]
     Hung { what: String, secs: u64 },
     #[error("run id {run} is in use by {live} live process(es); choose another --run-id")]
@@ -311,10 +318,28 @@ pub fn run_mode(
         };
     }
     if !status.success() {
-        return Err(LaunchError::Process {
-            what: format!("the world of {mode_name}"),
+        // Agents notice a dead world by themselves (after --world-timeout); see whether they do.
+        let lost = Instant::now();
+        let deadline = lost + Duration::from_secs(6);
+        let mut on_their_own = 0;
+        for (i, a) in procs.agents.iter_mut().enumerate() {
+            if !exited[i] && wait_until(a, deadline).ok().flatten().is_some() {
+                on_their_own += 1;
+            }
+        }
+        let alive = robots - on_their_own - exited.iter().filter(|&&e| e).count();
+        return Err(LaunchError::WorldFailed {
+            mode: mode_name.to_string(),
             status,
             tail: tail(&world_log),
+            agents: if alive == 0 {
+                format!(
+                    "its agents exited by themselves within {:.1} s",
+                    lost.elapsed().as_secs_f64()
+                )
+            } else {
+                format!("{alive} agent(s) did not exit within 6 s and were killed")
+            },
         });
     }
     let grace = Duration::from_secs(10);

@@ -279,6 +279,15 @@ impl RunSummary {
                 }),
             ),
             (
+                "faults: stale-scale edge-ticks, late α",
+                Box::new(|m| {
+                    format!(
+                        "{}, {}",
+                        m.faults.scale_mismatch_edge_ticks, m.faults.late_broadcasts
+                    )
+                }),
+            ),
+            (
                 "faults: rejected messages",
                 Box::new(|m| m.faults.rejected_total().to_string()),
             ),

@@ -9,7 +9,7 @@
 //! | --- | --- | --- |
 //! | `swarm::RobotState` | 48 | x [f64; 3] (0), v [f64; 3] (24) |
 //! | `swarm::Sensed` | 40 | fe [f64; 3] (0), obstacle_distance f64 (24), in_contact u32 (32), reserved u32 (36) |
-//! | `swarm::SnapshotEntry` | 96 | state (0), sensed (48), status u32 (88), reserved u32 (92) |
+//! | `swarm::SnapshotEntry` | 96 | state (0), sensed (48), status u32 (88), owner u32 (92) |
 //! | `swarm::SnapshotHeader` | 48 | protocol_version u32 (0), flags u32 (4), tick u64 (8), t f64 (16), scenario_hash u64 (24), robots u32 (32), broadcasts u32 (36), attempt u32 (40), down u32 (44) |
 //! | `swarm::ControlInput` | 88 | tick u64 (0), robot u32 (8), limited u32 (12), u [f64; 3] (16), s_norm f64 (40), d_norm f64 (48), tank f64 (56), paid f64 (64), refused f64 (72), filled f64 (80) |
 //! | `swarm::ScaleBroadcast` | 32 | effective_tick u64 (0), sender u32 (8), reserved u32 (12), alpha f64 (16), gamma f64 (24) |

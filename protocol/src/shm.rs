@@ -64,7 +64,9 @@ pub struct SnapshotEntry {
     pub sensed: Sensed,
     /// [`SnapshotEntry::UP`] or [`SnapshotEntry::DOWN`].
     pub status: u32,
-    pub reserved: u32,
+    /// The process whose inputs the world takes for this robot (0 when none, or in process):
+    /// a restarted agent waits until it is its own.
+    pub owner: u32,
 }
 
 impl SnapshotEntry {

@@ -27,7 +27,7 @@ fn message_layouts_are_fixed() {
         protocol_version @ 0, flags @ 4, tick @ 8, t @ 16, scenario_hash @ 24, robots @ 32, broadcasts @ 36,
         attempt @ 40, down @ 44,
     });
-    layout!(SnapshotEntry, size 96, align 8, { state @ 0, sensed @ 48, status @ 88, reserved @ 92 });
+    layout!(SnapshotEntry, size 96, align 8, { state @ 0, sensed @ 48, status @ 88, owner @ 92 });
     layout!(AlphaHeader, size 16, align 8, { effective_tick @ 0, count @ 8, reserved @ 12 });
     layout!(Uplink, size 152, align 8, {
         kind @ 0, protocol_version @ 4, scenario_hash @ 8, robot @ 16, pid @ 20, has_broadcast @ 24,

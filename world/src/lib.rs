@@ -424,6 +424,13 @@ pub struct FaultSummary {
     pub down_robot_ticks: u64,
     /// Real-time mode: ticks whose input came too late, by robot (their last input was held).
     pub deadline_misses: std::collections::BTreeMap<usize, u64>,
+    /// Real-time mode: edge-ticks on which a held input acted on another scale than its
+    /// neighbour (the energy this injects is part of `energy.input_mismatch`).
+    #[serde(default)]
+    pub scale_mismatch_edge_ticks: u64,
+    /// Real-time mode: broadcasts that came late, relayed when they arrived.
+    #[serde(default)]
+    pub late_broadcasts: u64,
     /// Real-time mode: ticks the world itself issued more than a period after they were due.
     #[serde(default)]
     pub world_overruns: u64,
@@ -578,6 +585,8 @@ pub struct World {
     returning: Vec<Option<u64>>,
     /// up[i] is false while robot i's controller is gone.
     up: Vec<bool>,
+    /// The pid of each robot's accepted agent process (0 in process).
+    owner: Vec<u32>,
     faults: FaultSummary,
     /// Each robot's tank figures (level, paid, refused, filled) from its last input.
     tank_last: Vec<[f64; 4]>,
@@ -643,6 +652,7 @@ impl World {
             tanks,
             returning: Vec::new(),
             tank_last: vec![[scenario.tank_initial, 0.0, 0.0, 0.0]; up.len()],
+            owner: vec![0; up.len()],
             up,
             faults: FaultSummary::default(),
             tank_retired: [0.0; 3],
@@ -692,6 +702,10 @@ impl World {
     pub fn time(&self) -> f64 {
         self.tick as f64 * self.scenario.dt
     }
+    /// The coupled pairs at the current tick.
+    pub fn edges(&self) -> &[Edge] {
+        &self.edges
+    }
     /// Whether robot i's controller takes part (false while it is down).
     pub fn up(&self) -> &[bool] {
         &self.up
@@ -709,7 +723,8 @@ impl World {
             .iter()
             .zip(&self.sensed)
             .zip(&self.up)
-            .map(|((&state, &sensed), &up)| SnapshotEntry {
+            .zip(&self.owner)
+            .map(|(((&state, &sensed), &up), &owner)| SnapshotEntry {
                 state,
                 sensed,
                 status: if up {
@@ -717,8 +732,13 @@ impl World {
                 } else {
                     SnapshotEntry::DOWN
                 },
-                reserved: 0,
+                owner,
             })
+    }
+
+    /// Names the process whose inputs the world takes for robot i (agents read it in the snapshot).
+    pub fn set_owner(&mut self, robot: usize, pid: u32) {
+        self.owner[robot] = pid;
     }
 
     /// Marks robot i down (its controller is gone) or up again from the current tick on. The

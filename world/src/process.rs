@@ -258,6 +258,9 @@ fn run_until_done(args: &WorldArgs, run: &RunId) -> Result<(WorldExit, bool), Pr
         }
     }
     gate.joining.iter_mut().for_each(|j| *j = false);
+    for (i, pid) in gate.pids.iter().enumerate() {
+        world.set_owner(i, pid.unwrap_or(0));
+    }
     tracing::info!(robots = n, run = %run, secs = started.elapsed().as_secs_f64(), "all agents connected");
     let held = Instant::now();
     while held.elapsed() < hold || (args.pause_at_start && !resumed.get()) {
@@ -292,6 +295,8 @@ fn run_until_done(args: &WorldArgs, run: &RunId) -> Result<(WorldExit, bool), Pr
     let mut held_input: Vec<Option<ControlInput>> = vec![None; n];
     let mut misses_in_row = vec![0u32; n];
     let mut late = vec![false; n];
+    let mut late_broadcast: Vec<Option<ScaleBroadcast>> = vec![None; n];
+    let mut history: std::collections::VecDeque<(u64, protocol::Scales)> = Default::default();
     let mut latency = LatencyHistogram::default();
     let mut received: Vec<ControlInput> = Vec::with_capacity(n);
     let mut relay: Vec<ScaleBroadcast> = Vec::new();
@@ -304,6 +309,7 @@ fn run_until_done(args: &WorldArgs, run: &RunId) -> Result<(WorldExit, bool), Pr
             if std::mem::take(&mut gate.joining[i]) {
                 let pid = gate.pids[i].unwrap_or(0);
                 tracing::warn!(robot = i, pid, tick = k, "robot back up");
+                world.set_owner(i, pid);
                 world.set_up(i, true, format!("process pid {pid} rejoined"));
                 held_input[i] = None;
                 misses_in_row[i] = 0;
@@ -386,7 +392,13 @@ fn run_until_done(args: &WorldArgs, run: &RunId) -> Result<(WorldExit, bool), Pr
                     }
                     match gate.timing(&u, k, attempt, args.sync == Sync::Realtime) {
                         Timing::Current => {}
-                        Timing::Earlier => continue,
+                        Timing::Earlier => {
+                            // Real time: a late robot's broadcast is applied when it arrives.
+                            if args.sync == Sync::Realtime && u.input.tick < k {
+                                late_broadcast[robot] = u.broadcast();
+                            }
+                            continue;
+                        }
                         Timing::Invalid(reason) => {
                             gate.reject(&mut world, &u, reason);
                             continue;
@@ -484,9 +496,16 @@ fn run_until_done(args: &WorldArgs, run: &RunId) -> Result<(WorldExit, bool), Pr
             break;
         }
         received.clear();
+        if args.sync == Sync::Realtime {
+            history.push_back((k, world.scales().clone()));
+            while history.len() > args.max_misses as usize + 2 {
+                history.pop_front();
+            }
+        }
         for i in 0..n {
             let input = match slots[i] {
                 Some(input) => {
+                    late_broadcast[i] = None;
                     misses_in_row[i] = 0;
                     held_input[i] = Some(input);
                     input
@@ -494,6 +513,16 @@ fn run_until_done(args: &WorldArgs, run: &RunId) -> Result<(WorldExit, bool), Pr
                 None if late[i] => {
                     *world.faults_mut().deadline_misses.entry(i).or_default() += 1;
                     misses_in_row[i] += 1;
+                    let computed_at = held_input[i].map_or(k, |h| h.tick);
+                    let mismatched = scale_mismatch(&world, &history, i, computed_at);
+                    world.faults_mut().scale_mismatch_edge_ticks += mismatched;
+                    if let Some(b) = late_broadcast[i].take() {
+                        world.faults_mut().late_broadcasts += 1;
+                        next_relay.push(ScaleBroadcast {
+                            effective_tick: k + 1,
+                            ..b
+                        });
+                    }
                     ControlInput {
                         tick: k,
                         robot: i as u32,
@@ -557,6 +586,28 @@ fn run_until_done(args: &WorldArgs, run: &RunId) -> Result<(WorldExit, bool), Pr
         run.sweep_nodes();
     }
     Ok((WorldExit::Finished(Box::new(outcome)), others() == 0))
+}
+
+/// Edges of robot i whose scale at tick `then` (when its held input was computed) differs from
+/// the scale in effect now: on these, the two ends act on different scales this tick.
+fn scale_mismatch(
+    world: &World,
+    history: &std::collections::VecDeque<(u64, protocol::Scales)>,
+    i: usize,
+    then: u64,
+) -> u64 {
+    let a0 = world.scenario().alpha_0;
+    let old = history.iter().find(|(t, _)| *t == then).map(|(_, s)| s);
+    world
+        .edges()
+        .iter()
+        .filter(|e| e.i as usize == i || e.j as usize == i)
+        .filter(|e| {
+            let (a, b) = (e.i as usize, e.j as usize);
+            let now = world.scales().edge(a, b, a0);
+            old.is_none_or(|o| o.edge(a, b, a0) != now)
+        })
+        .count() as u64
 }
 
 /// How often the world looks for dead agents while an input is missing.
