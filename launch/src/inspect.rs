@@ -7,6 +7,7 @@ use iceoryx2::node::NodeView;
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::PortFactory;
 use iceoryx2::waitset::WaitSetRunResult;
+use protocol::Member;
 use protocol::shm::{self, IpcError, RunEntry, RunId, Services};
 use serde_json::{Value, json};
 use std::time::{Duration, Instant};
@@ -260,7 +261,15 @@ impl<'a> Tap<'a> {
                     .iter()
                     .enumerate()
                     .filter(|(i, _)| self.robot.is_none_or(|r| r == *i))
-                    .map(|(i, e)| json!({"robot": i, "state": e.state, "sensed": e.sensed}))
+                    .map(|(i, e)| {
+                        json!({
+                            "robot": i,
+                            "state": e.state,
+                            "sensed": e.sensed,
+                            "status": if e.up() { "up" } else { "down" },
+                            "owner": e.owner,
+                        })
+                    })
                     .collect();
                 let mut m = self.base();
                 m.insert("header".into(), json!(*s.user_header()));

@@ -5,6 +5,7 @@
 //! The tests of this file kill processes on a schedule, so they run one at a time.
 
 use protocol::shm::{RunEntry, RunId};
+
 use serde_json::Value;
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
@@ -20,7 +21,41 @@ fn serial() -> std::sync::MutexGuard<'static, ()> {
 /// δ_s of the default scenario.
 const DELTA_S: f64 = 5.0;
 
-fn launch(out: &Path, id: &str, args: &[&str]) -> Child {
+/// A launcher that is stopped (SIGINT, then SIGKILL) if the test fails before it ends, so that
+/// a failing test never leaves a run behind.
+struct Launched(Option<Child>);
+
+impl Launched {
+    fn id(&self) -> u32 {
+        self.0.as_ref().expect("running").id()
+    }
+}
+
+impl Drop for Launched {
+    fn drop(&mut self) {
+        let Some(mut c) = self.0.take() else {
+            return;
+        };
+        if matches!(c.try_wait(), Ok(None)) {
+            let _ = nix::sys::signal::kill(
+                nix::unistd::Pid::from_raw(c.id() as i32),
+                nix::sys::signal::Signal::SIGINT,
+            );
+            let until = Instant::now() + Duration::from_secs(10);
+            while matches!(c.try_wait(), Ok(None)) && Instant::now() < until {
+                std::thread::sleep(Duration::from_millis(50));
+            }
+            let _ = c.kill();
+        }
+        let _ = c.wait();
+    }
+}
+
+fn launch(out: &Path, id: &str, args: &[&str]) -> Launched {
+    Launched(Some(spawn_launch(out, id, args)))
+}
+
+fn spawn_launch(out: &Path, id: &str, args: &[&str]) -> Child {
     Command::new(tests::bin("launch"))
         .arg("run")
         .arg("--out")
@@ -34,8 +69,9 @@ fn launch(out: &Path, id: &str, args: &[&str]) -> Child {
         .expect("launch starts")
 }
 
-/// Waits for the launcher, killing it after `limit`; returns its stderr.
-fn finish(mut child: Child, limit: Duration) -> (std::process::ExitStatus, String) {
+/// Waits for the launcher, stopping it after `limit`; returns its stderr.
+fn finish(mut launched: Launched, limit: Duration) -> (std::process::ExitStatus, String) {
+    let mut child = launched.0.take().expect("running");
     let started = Instant::now();
     loop {
         if let Some(status) = child.try_wait().unwrap() {
@@ -47,7 +83,7 @@ fn finish(mut child: Child, limit: Duration) -> (std::process::ExitStatus, Strin
             return (status, err);
         }
         if started.elapsed() > limit {
-            let _ = child.kill();
+            launched.0 = Some(child);
             panic!("launch did not finish within {limit:?}");
         }
         std::thread::sleep(Duration::from_millis(50));
@@ -428,7 +464,8 @@ fn paper_64_in_real_time_misses_no_deadline() {
 }
 
 /// A rogue process on a run's input service sends NaN forces, ids out of range, inputs for a
-/// robot it does not run, another scenario, and a hello for a live robot: every one is refused
+/// robot it does not run, another scenario, a hello for a live robot and another protocol
+/// version: every one is refused
 /// and counted, and the trajectory is the in-process one.
 #[test]
 fn rogue_messages_are_refused_and_counted() {
@@ -471,6 +508,10 @@ fn rogue_messages_are_refused_and_counted() {
         Uplink::input(input(1, [1e6, 0.0, 0.0]), None, hash),
         Uplink::input(input(1, [1.0, 0.0, 0.0]), None, hash ^ 1),
         Uplink::hello(2, hash),
+        Uplink {
+            protocol_version: 99,
+            ..Uplink::hello(3, hash)
+        },
     ];
     for _ in 0..5 {
         for r in &rogues {
@@ -499,6 +540,7 @@ fn rogue_messages_are_refused_and_counted() {
     assert_eq!(count("not the robot's process"), 5, "{rejected:#}");
     assert_eq!(count("another scenario"), 5, "{rejected:#}");
     assert_eq!(count("already run by a live process"), 5, "{rejected:#}");
+    assert_eq!(count("another protocol version"), 5, "{rejected:#}");
     assert!(
         rejected
             .as_array()
@@ -567,8 +609,8 @@ fn ctrl_c_writes_an_incomplete_summary_and_leaves_nothing() {
     assert_clean(&id, &["tunable"]);
 }
 
-/// `launch clean` removes what a crashed run left (here: every process of it killed), and
-/// leaves a live run alone.
+/// `launch clean --dry-run` lists what a crashed run left (here: every process of it killed);
+/// `launch run` removes it at start-up (as `launch clean` does), and leaves a live run alone.
 #[test]
 fn clean_removes_crashed_runs_only() {
     let _one = serial();
@@ -593,7 +635,30 @@ fn clean_removes_crashed_runs_only() {
     assert!(!crashed_run.leftovers().is_empty(), "a crash leaves files");
     std::thread::sleep(Duration::from_millis(2100));
     let o = Command::new(tests::bin("launch"))
-        .arg("clean")
+        .args(["clean", "--dry-run"])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let listed = String::from_utf8_lossy(&o.stdout);
+    assert!(listed.contains(&crashed_run.tag()), "{listed}");
+    assert!(
+        !crashed_run.leftovers().is_empty(),
+        "--dry-run removed files"
+    );
+    // A new run cleans crashed runs up at start-up.
+    let o = Command::new(tests::bin("launch"))
+        .args([
+            "run",
+            "-q",
+            "-n",
+            "2",
+            "--duration",
+            "0.05",
+            "--mode",
+            "tunable",
+        ])
+        .arg("--out")
+        .arg(dir.path().join("c"))
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
@@ -601,6 +666,15 @@ fn clean_removes_crashed_runs_only() {
         crashed_run.leftovers().is_empty(),
         "{:?}",
         crashed_run.leftovers()
+    );
+    let o = Command::new(tests::bin("launch"))
+        .arg("clean")
+        .output()
+        .unwrap();
+    let said = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success() && said.contains("0 stale file(s) removed"),
+        "{said}"
     );
     let live_run = RunId::new(&live).unwrap().child("tunable").unwrap();
     assert!(!live_run.leftovers().is_empty(), "the live run was touched");
@@ -674,7 +748,7 @@ fn runs_are_private_and_strangers_are_refused() {
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let (status, err) = finish(stranger, Duration::from_secs(30));
+    let (status, err) = finish(Launched(Some(stranger)), Duration::from_secs(30));
     assert!(!status.success());
     assert!(err.contains("another scenario"), "{err}");
     let (status, err) = finish(child, Duration::from_secs(60));
