@@ -177,6 +177,8 @@ fn attach(
         answered: None,
         relay: BTreeMap::new(),
         delay: Duration::from_secs_f64(args.delay_ms.max(0.0) / 1e3),
+        world: None,
+        refused: Default::default(),
         state: &state,
         alpha: &alpha,
         input: &input,
@@ -274,6 +276,9 @@ struct Handler<'a> {
     relay: BTreeMap<u64, Vec<ScaleBroadcast>>,
     /// Test-only: sleep this long before answering each tick.
     delay: Duration,
+    /// The world's snapshot publisher, once known.
+    world: Option<iceoryx2::identifiers::UniquePublisherId>,
+    refused: std::collections::HashSet<&'static str>,
     state: &'a Sub<[shm::SnapshotEntry], SnapshotHeader>,
     alpha: &'a Sub<[ScaleBroadcast], shm::AlphaHeader>,
     input: &'a iceoryx2::port::publisher::Publisher<ipc::Service, Uplink, ()>,
@@ -295,12 +300,32 @@ impl Handler<'_> {
     fn receive_relays(&mut self) -> Result<(), AgentError> {
         while let Some(batch) = self.alpha.receive().map_err(port("receiving α relay"))? {
             let h = *batch.user_header();
+            let n = self.robots as u32;
+            let valid = batch.payload().iter().all(|b| {
+                b.sender < n
+                    && b.effective_tick == h.effective_tick
+                    && b.alpha.is_finite()
+                    && b.alpha > 0.0
+                    && b.gamma.is_finite()
+                    && b.gamma > 0.0
+            }) && h.count as usize == batch.payload().len();
+            if !valid {
+                self.refuse("α relay with an invalid broadcast");
+                continue;
+            }
             if h.effective_tick + 1 >= self.expected() {
                 self.relay
                     .insert(h.effective_tick, batch.payload().to_vec());
             }
         }
         Ok(())
+    }
+
+    /// Drops an invalid message from the world's services: logged once per reason.
+    fn refuse(&mut self, reason: &'static str) {
+        if self.refused.insert(reason) {
+            tracing::warn!(robot = self.id, reason, "message refused");
+        }
     }
 
     /// Answers the newest snapshot visible now; Some(ticks) once the world ends the run.
@@ -326,6 +351,25 @@ impl Handler<'_> {
                     world: h.robots,
                     ours: self.robots,
                 });
+            }
+            // Only the world publishes snapshots: the first one fixes its publisher.
+            let origin = sample.origin();
+            if *self.world.get_or_insert(origin) != origin {
+                self.refuse("snapshot from another publisher than the world");
+                continue;
+            }
+            let entries_ok = sample.payload().iter().all(|e| {
+                e.state
+                    .x
+                    .iter()
+                    .chain(&e.state.v)
+                    .chain(&e.sensed.fe)
+                    .all(|c| c.is_finite())
+                    && e.status <= shm::SnapshotEntry::DOWN
+            });
+            if !entries_ok {
+                self.refuse("snapshot with non-finite numbers or an unknown status");
+                continue;
             }
             if h.done() {
                 return Ok(Some(h.tick));

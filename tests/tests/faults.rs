@@ -465,8 +465,8 @@ fn paper_64_in_real_time_misses_no_deadline() {
 
 /// A rogue process on a run's input service sends NaN forces, ids out of range, inputs for a
 /// robot it does not run, another scenario, a hello for a live robot and another protocol
-/// version: every one is refused
-/// and counted, and the trajectory is the in-process one.
+/// version: every one is refused and counted. A fake world's snapshot and a relay with NaN are
+/// refused by the agents. The trajectory is the in-process one.
 #[test]
 fn rogue_messages_are_refused_and_counted() {
     use protocol::ControlInput;
@@ -496,6 +496,18 @@ fn rogue_messages_are_refused_and_counted() {
     let publisher = services.input.publisher_builder().create().unwrap();
     let notifier = services.input_event.notifier_builder().create().unwrap();
     let hash = entry.scenario_hash;
+    // Once the run ticks: a hello for robot 2 before its agent's own would take the robot
+    // (see the README's Security section).
+    let watch = services.state.subscriber_builder().create().unwrap();
+    let started = Instant::now();
+    while watch.receive().unwrap().is_none() {
+        assert!(
+            started.elapsed() < Duration::from_secs(30),
+            "the run never ticked"
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    drop(watch);
     let input = |robot: u32, u: [f64; 3]| ControlInput {
         tick: 5,
         robot,
@@ -520,6 +532,51 @@ fn rogue_messages_are_refused_and_counted() {
             std::thread::sleep(Duration::from_millis(10));
         }
     }
+    // A fake world: a well-formed snapshot from another publisher, and an α relay with NaN.
+    let fake = services
+        .state
+        .publisher_builder()
+        .initial_max_slice_len(8)
+        .create()
+        .unwrap();
+    let fake_alpha = services
+        .alpha
+        .publisher_builder()
+        .initial_max_slice_len(8)
+        .create()
+        .unwrap();
+    let wake = services.state_event.notifier_builder().create().unwrap();
+    for _ in 0..3 {
+        let mut s = fake.loan_slice_uninit(8).unwrap();
+        *s.user_header_mut() = protocol::shm::SnapshotHeader {
+            protocol_version: protocol::shm::PROTOCOL_VERSION,
+            tick: 1_000_000,
+            scenario_hash: hash,
+            robots: 8,
+            ..Default::default()
+        };
+        s.write_from_fn(|_| protocol::shm::SnapshotEntry::default())
+            .send()
+            .unwrap();
+        let mut a = fake_alpha.loan_slice_uninit(1).unwrap();
+        *a.user_header_mut() = protocol::shm::AlphaHeader {
+            effective_tick: 1_000_000,
+            count: 1,
+            reserved: 0,
+        };
+        a.write_from_fn(|_| protocol::ScaleBroadcast {
+            effective_tick: 1_000_000,
+            sender: 0,
+            reserved: 0,
+            alpha: f64::NAN,
+            gamma: 1.0,
+        })
+        .send()
+        .unwrap();
+        wake.notify().unwrap();
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    drop((fake, fake_alpha, wake));
     drop((publisher, notifier, services, node));
     let (status, err) = finish(child, Duration::from_secs(60));
     assert!(status.success(), "{err}");
@@ -549,6 +606,16 @@ fn rogue_messages_are_refused_and_counted() {
             .all(|r| r["pid"] == std::process::id()),
         "every reject names the rogue's pid: {rejected:#}"
     );
+    let agents = std::fs::read_to_string(dir.path().join("multi/tunable/agents.log")).unwrap();
+    for reason in [
+        "snapshot from another publisher than the world",
+        "α relay with an invalid broadcast",
+    ] {
+        assert!(
+            agents.contains(reason),
+            "agents did not refuse: {reason}\n{agents}"
+        );
+    }
     let o = Command::new(tests::bin("launch"))
         .args([
             "run",
