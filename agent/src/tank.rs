@@ -85,9 +85,10 @@ impl Tank {
         let v_range = p.coupling.v(p.coupling.range);
         let published = |s: &Scales, k: usize| s.own(k).is_some();
         for j in 0..states.len() {
-            // A pair with a robot down at either tick is no edge: its coupling was cut or made
-            // by the world, which books that apart from the scale changes a tank pays for.
-            if j == i || !prev.up[j] || !states[j].up() {
+            // The step settled is the world's step from the previous tick, over which a pair
+            // with a robot down was no edge; a robot going down or coming back since cuts or
+            // makes edges at this tick, which the world books apart from scale changes.
+            if j == i || !prev.up[j] {
                 continue;
             }
             let r = pair(i, j, states);

@@ -288,9 +288,13 @@ fn killed_agents_are_restarted_and_taken_back() {
         assert!(up > down, "robot {robot} up at {up}, down at {down}");
     }
     let tanks = &m["energy"]["tanks"];
-    // A robot that dies leaves its share of its last tick's scale change unreported: its tank
-    // paid it, but its input never reached the world.
-    assert!(tanks["unpaid_max"].as_f64().unwrap() < 1e-2, "{tanks:#}");
+    // A robot that dies while it publishes leaves its share of the last step's scale change
+    // unreported; its tank, lost with it, held that energy.
+    let lost = m["faults"]["tank_lost"].as_f64().unwrap();
+    assert!(
+        tanks["unpaid_max"].as_f64().unwrap() <= lost + 1e-9,
+        "{tanks:#}"
+    );
     assert_clean(&id, &["guarded"]);
 }
 
