@@ -101,6 +101,15 @@ fn wait_live(run: &str) {
     }
 }
 
+/// `launch resume --run RUN`: starts a run paused before tick 0.
+fn resume(run: &str) {
+    let o = Command::new(tests::bin("launch"))
+        .args(["resume", "--run", run])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
 fn agent_pid(run: &str, robot: usize) -> u32 {
     let needle = format!("--robot {robot} ");
     let started = Instant::now();
@@ -205,26 +214,40 @@ const SIXTEEN: &[&str] = &[
     "obstacle_offset=16",
 ];
 
+/// A started lock-step run of 16 robots paced at 2000 ticks/s (12,000 ticks, about 6 s), once it
+/// has run for `warm` ms: its directory, run id, the mode's namespace and the launcher.
+fn paced16(
+    name: &str,
+    mode: &str,
+    extra: &[&str],
+    warm: u64,
+) -> (tempfile::TempDir, String, String, Launched) {
+    let dir = tempfile::tempdir().unwrap();
+    let id = tests::run_id(name);
+    let run = format!("{id}-{mode}");
+    let args = [
+        SIXTEEN,
+        &["--sync", "paced", "--rate", "2000", "--mode", mode],
+        extra,
+    ]
+    .concat();
+    let child = launch(dir.path(), &id, &args);
+    wait_live(&run);
+    std::thread::sleep(Duration::from_millis(warm));
+    (dir, id, run, child)
+}
+
 /// Lock-step (paced, so that kills land mid-run): without restarts, the world finds the dead
 /// agent, brakes its robot and drops its edges, and the run completes.
 #[test]
 fn a_killed_agent_is_found_and_its_robot_braked() {
     let _one = serial();
-    let dir = tempfile::tempdir().unwrap();
-    let id = tests::run_id("kill-never");
-    let run = format!("{id}-tunable");
-    let args = [SIXTEEN, &["--sync", "paced", "--rate", "2000"]].concat();
-    let child = launch(
-        dir.path(),
-        &id,
-        &[
-            &args[..],
-            &["--mode", "tunable", "--restart-policy", "never"],
-        ]
-        .concat(),
+    let (dir, id, run, child) = paced16(
+        "kill-never",
+        "tunable",
+        &["--restart-policy", "never"],
+        1500,
     );
-    wait_live(&run);
-    std::thread::sleep(Duration::from_millis(1500));
     let killed = kill9(agent_pid(&run, 3));
     let (status, err) = finish(child, Duration::from_secs(60));
     assert!(status.success(), "{err}");
@@ -253,17 +276,7 @@ fn a_killed_agent_is_found_and_its_robot_braked() {
 #[test]
 fn killed_agents_are_restarted_and_taken_back() {
     let _one = serial();
-    let dir = tempfile::tempdir().unwrap();
-    let id = tests::run_id("kill-restart");
-    let run = format!("{id}-guarded");
-    let args = [SIXTEEN, &["--sync", "paced", "--rate", "2000"]].concat();
-    let child = launch(
-        dir.path(),
-        &id,
-        &[&args[..], &["--mode", "guarded"]].concat(),
-    );
-    wait_live(&run);
-    std::thread::sleep(Duration::from_millis(1500));
+    let (dir, id, run, child) = paced16("kill-restart", "guarded", &[], 1500);
     kill9(agent_pid(&run, 3));
     std::thread::sleep(Duration::from_millis(1000));
     let (a, b) = (agent_pid(&run, 7), agent_pid(&run, 11));
@@ -345,17 +358,7 @@ fn real_time_finds_a_killed_agent() {
 #[test]
 fn a_killed_world_takes_its_agents_with_it() {
     let _one = serial();
-    let dir = tempfile::tempdir().unwrap();
-    let id = tests::run_id("kill-world");
-    let run = format!("{id}-tunable");
-    let args = [SIXTEEN, &["--sync", "paced", "--rate", "2000"]].concat();
-    let child = launch(
-        dir.path(),
-        &id,
-        &[&args[..], &["--mode", "tunable"]].concat(),
-    );
-    wait_live(&run);
-    std::thread::sleep(Duration::from_millis(1000));
+    let (_dir, id, run, child) = paced16("kill-world", "tunable", &[], 1000);
     let world = tests::processes_with(&["world", &run])
         .into_iter()
         .find(|&p| {
@@ -648,17 +651,7 @@ fn rogue_messages_are_refused_and_counted() {
 #[test]
 fn ctrl_c_writes_an_incomplete_summary_and_leaves_nothing() {
     let _one = serial();
-    let dir = tempfile::tempdir().unwrap();
-    let id = tests::run_id("sigint");
-    let run = format!("{id}-tunable");
-    let args = [SIXTEEN, &["--sync", "paced", "--rate", "2000"]].concat();
-    let child = launch(
-        dir.path(),
-        &id,
-        &[&args[..], &["--mode", "tunable"]].concat(),
-    );
-    wait_live(&run);
-    std::thread::sleep(Duration::from_millis(1500));
+    let (dir, id, _run, child) = paced16("sigint", "tunable", &[], 1500);
     nix::sys::signal::kill(
         nix::unistd::Pid::from_raw(child.id() as i32),
         nix::sys::signal::Signal::SIGINT,
@@ -749,11 +742,7 @@ fn clean_removes_crashed_runs_only() {
     );
     let live_run = RunId::new(&live).unwrap().child("tunable").unwrap();
     assert!(!live_run.leftovers().is_empty(), "the live run was touched");
-    let o = Command::new(tests::bin("launch"))
-        .args(["resume", "--run", live_run.as_str()])
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    resume(live_run.as_str());
     let (status, err) = finish(b, Duration::from_secs(60));
     assert!(status.success(), "the live run still completes: {err}");
     assert_clean(&live, &["tunable"]);
@@ -814,11 +803,7 @@ fn runs_are_private_and_strangers_are_refused() {
         .spawn()
         .unwrap();
     std::thread::sleep(Duration::from_millis(500));
-    let o = Command::new(tests::bin("launch"))
-        .args(["resume", "--run", &run])
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    resume(&run);
     let (status, err) = finish(Launched(Some(stranger)), Duration::from_secs(30));
     assert!(!status.success());
     assert!(err.contains("another scenario"), "{err}");
