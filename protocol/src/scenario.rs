@@ -629,6 +629,23 @@ impl Scenario {
                 return Err(fail(field, value, "must not be negative"));
             }
         }
+        if self.jitter >= self.lattice_spacing() {
+            return Err(fail(
+                "jitter",
+                self.jitter,
+                format!(
+                    "must be smaller than the lattice spacing {}",
+                    self.lattice_spacing()
+                ),
+            ));
+        }
+        if self.lattice_spacing() > 1e6 {
+            return Err(fail(
+                "spacing",
+                self.lattice_spacing(),
+                "must be at most 1e6 m",
+            ));
+        }
         if self.delta_d <= self.delta_s {
             return Err(fail(
                 "delta_d",

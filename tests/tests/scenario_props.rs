@@ -47,7 +47,7 @@ fn check(built: Result<Scenario, ScenarioError>) {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 2000, failure_persistence: None, ..ProptestConfig::default() })]
+    #![proptest_config(ProptestConfig { cases: std::env::var("PROPTEST_CASES").ok().and_then(|c| c.parse().ok()).unwrap_or(2000), failure_persistence: None, ..ProptestConfig::default() })]
 
     #[test]
     fn set_assignments_never_panic(assignments in proptest::collection::vec((key(), value()), 1..6)) {
