@@ -39,8 +39,9 @@ pub struct AgentArgs {
 /// Why an agent stopped before the run's end.
 #[derive(Debug, thiserror::Error)]
 pub enum AgentError {
+    /// Not `#[from]`: that would make the scenario error the source too, and `{:#}` would print it twice.
     #[error("invalid scenario: {0}")]
-    Scenario(#[from] ScenarioError),
+    Scenario(ScenarioError),
     #[error(transparent)]
     Ipc(#[from] IpcError),
     #[error("robot {robot} does not exist in a run of {robots} robots")]
@@ -73,6 +74,12 @@ pub enum AgentError {
     WorldDead(f64),
     #[error("invalid --world-timeout {0}: must be a positive number of seconds")]
     Timeout(f64),
+}
+
+impl From<ScenarioError> for AgentError {
+    fn from(e: ScenarioError) -> Self {
+        Self::Scenario(e)
+    }
 }
 
 /// How an agent ended.

@@ -629,6 +629,20 @@ impl Scenario {
                 return Err(fail(field, value, "must not be negative"));
             }
         }
+        if self.delta_d <= self.delta_s {
+            return Err(fail(
+                "delta_d",
+                self.delta_d,
+                format!("must be greater than delta_s = {}", self.delta_s),
+            ));
+        }
+        if self.range <= self.delta_d {
+            return Err(fail(
+                "range",
+                self.range,
+                format!("must be greater than delta_d = {}", self.delta_d),
+            ));
+        }
         if self.jitter >= self.lattice_spacing() {
             return Err(fail(
                 "jitter",
@@ -644,20 +658,6 @@ impl Scenario {
                 "spacing",
                 self.lattice_spacing(),
                 "must be at most 1e6 m",
-            ));
-        }
-        if self.delta_d <= self.delta_s {
-            return Err(fail(
-                "delta_d",
-                self.delta_d,
-                format!("must be greater than delta_s = {}", self.delta_s),
-            ));
-        }
-        if self.range <= self.delta_d {
-            return Err(fail(
-                "range",
-                self.range,
-                format!("must be greater than delta_d = {}", self.delta_d),
             ));
         }
         if self.alpha_max <= self.alpha_min {

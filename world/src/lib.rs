@@ -22,8 +22,9 @@ use std::time::Instant;
 /// Why the world cannot go on.
 #[derive(Debug, thiserror::Error)]
 pub enum WorldError {
+    /// Not `#[from]`: that would make the scenario error the source too, and `{:#}` would print it twice.
     #[error("invalid scenario: {0}")]
-    Scenario(#[from] ScenarioError),
+    Scenario(ScenarioError),
     #[error("tick {tick}: expected {expected} control inputs, got {got}")]
     InputCount {
         tick: u64,
@@ -54,6 +55,12 @@ pub enum WorldError {
     Finished(u64),
     #[error("writing results: {0}")]
     Io(#[from] std::io::Error),
+}
+
+impl From<ScenarioError> for WorldError {
+    fn from(e: ScenarioError) -> Self {
+        Self::Scenario(e)
+    }
 }
 
 /// The lattice dimensions for N robots: the smallest near-cubic (c, c-1, c-1), (c, c, c-1), (c, c, c).
@@ -240,8 +247,85 @@ pub struct Edge {
     pub v: f64,
 }
 
-/// Every pair within R of two robots that are up, and the minimum distance over all pairs.
+/// Every pair within R of two robots that are up, in (i, j) order, and the minimum distance
+/// over all pairs. A uniform grid of cell size R keeps the search linear in N for a group of
+/// bounded density; the result is the same, bit for bit, as comparing every pair.
 pub fn edges(
+    states: &[RobotState],
+    coupling: &Coupling,
+    up: &[bool],
+) -> (Vec<Edge>, (f64, usize, usize)) {
+    let n = states.len();
+    if n < 64 {
+        return edges_all_pairs(states, coupling, up);
+    }
+    let cell = coupling.range;
+    let key = |x: &[f64; 3]| {
+        [
+            (x[0] / cell).floor() as i64,
+            (x[1] / cell).floor() as i64,
+            (x[2] / cell).floor() as i64,
+        ]
+    };
+    let keys: Vec<[i64; 3]> = states.iter().map(|s| key(&s.x)).collect();
+    if keys.iter().flatten().any(|k| k.unsigned_abs() > 1 << 40) {
+        return edges_all_pairs(states, coupling, up);
+    }
+    let mut order: Vec<u32> = (0..n as u32).collect();
+    order.sort_unstable_by_key(|&i| (keys[i as usize], i));
+    let mut cells: std::collections::HashMap<[i64; 3], (usize, usize)> =
+        std::collections::HashMap::with_capacity(n);
+    let mut start = 0;
+    for k in 1..=n {
+        if k == n || keys[order[k] as usize] != keys[order[start] as usize] {
+            cells.insert(keys[order[start] as usize], (start, k));
+            start = k;
+        }
+    }
+    let mut out = Vec::new();
+    let mut min = (f64::INFINITY, 0, 0);
+    for i in 0..n {
+        let xi = Vector3::from(states[i].x);
+        let c = keys[i];
+        for dx in -1..=1 {
+            for dy in -1..=1 {
+                for dz in -1..=1 {
+                    let Some(&(a, b)) = cells.get(&[c[0] + dx, c[1] + dy, c[2] + dz]) else {
+                        continue;
+                    };
+                    for &j in &order[a..b] {
+                        let j = j as usize;
+                        if j <= i {
+                            continue;
+                        }
+                        let r = (xi - Vector3::from(states[j].x)).norm();
+                        if r < min.0 || (r == min.0 && (i, j) < (min.1, min.2)) {
+                            min = (r, i, j);
+                        }
+                        if up[i] && up[j] && coupling.in_range(r) {
+                            out.push(Edge {
+                                i: i as u32,
+                                j: j as u32,
+                                r,
+                                v: coupling.v(r),
+                            });
+                        }
+                    }
+                }
+            }
+        }
+    }
+    // Pairs beyond the neighbouring cells are farther than R: when no pair is within R, the
+    // closest pair may be one of them.
+    if min.0 > cell {
+        min = edges_all_pairs(states, coupling, up).1;
+    }
+    out.sort_unstable_by_key(|e| (e.i, e.j));
+    (out, min)
+}
+
+/// [`edges`] by comparing every pair, O(N²).
+pub fn edges_all_pairs(
     states: &[RobotState],
     coupling: &Coupling,
     up: &[bool],
@@ -496,6 +580,9 @@ pub struct ModeSummary {
     /// Robot deaths, restarts, deadline misses and rejected messages.
     #[serde(default)]
     pub faults: FaultSummary,
+    /// From the world process's start to tick 0, with every agent connected, s (None in process).
+    #[serde(default)]
+    pub startup_s: Option<f64>,
     /// False when the run was stopped before its last tick (SIGINT/SIGTERM).
     #[serde(default = "yes")]
     pub complete: bool,
@@ -592,6 +679,7 @@ pub struct World {
     tank_last: Vec<[f64; 4]>,
     /// Paid, refused and filled by robots before they went down.
     tank_retired: [f64; 3],
+    startup_s: Option<f64>,
 }
 
 impl World {
@@ -656,6 +744,7 @@ impl World {
             up,
             faults: FaultSummary::default(),
             tank_retired: [0.0; 3],
+            startup_s: None,
         };
         w.returning = vec![None; w.states.len()];
         w.observe_state();
@@ -734,6 +823,12 @@ impl World {
                 },
                 owner,
             })
+    }
+
+    /// Records how long the processes took to reach tick 0; the timing clock restarts here.
+    pub fn set_startup(&mut self, secs: f64) {
+        self.startup_s = Some(secs);
+        self.started = Instant::now();
     }
 
     /// Names the process whose inputs the world takes for robot i (agents read it in the snapshot).
@@ -1085,6 +1180,7 @@ impl World {
             wall_s,
             ticks_per_s: ticks as f64 / wall_s.max(1e-9),
             faults: self.faults,
+            startup_s: self.startup_s,
             complete: ticks >= self.ticks,
         };
         Ok(ModeOutcome {
@@ -1135,6 +1231,30 @@ mod tests {
         };
         let e = initial_conditions(&s).unwrap_err();
         assert!(matches!(e, ScenarioError::TooClose { .. }), "{e}");
+    }
+
+    #[test]
+    fn the_grid_finds_exactly_the_pairs_of_the_all_pairs_search() {
+        for (robots, jitter, seed) in [(64, 0.0, 1), (125, 3.0, 2), (512, 4.0, 3), (1000, 2.0, 4)] {
+            let s = Scenario {
+                robots,
+                jitter,
+                seed,
+                ..Default::default()
+            };
+            let (mut states, _) = initial_conditions(&s).unwrap();
+            // Spread some robots out, so that cells are uneven and some are empty.
+            for (k, st) in states.iter_mut().enumerate().step_by(7) {
+                st.x[0] += 37.0 * (k % 5) as f64;
+            }
+            let c = Coupling::new(&s);
+            let mut up = vec![true; robots];
+            up[3] = false;
+            let (grid, gmin) = edges(&states, &c, &up);
+            let (all, amin) = edges_all_pairs(&states, &c, &up);
+            assert_eq!(grid, all, "N = {robots}");
+            assert_eq!(gmin.0.to_bits(), amin.0.to_bits(), "N = {robots}");
+        }
     }
 
     #[test]

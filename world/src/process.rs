@@ -49,6 +49,9 @@ pub struct WorldArgs {
     /// Ticks per wall-clock second with --sync paced|realtime (default 1/dt: real speed).
     #[arg(long)]
     pub rate: Option<f64>,
+    /// Write no run.log (the CSVs and outcome.bin only): for benchmarks.
+    #[arg(long)]
+    pub no_run_log: bool,
     /// With --sync realtime, a robot whose input misses this many deadlines in a row is taken down.
     #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u32).range(1..))]
     pub max_misses: u32,
@@ -151,6 +154,7 @@ pub fn run(args: &WorldArgs) -> Result<WorldExit, ProcessError> {
 
 /// The run; true when every agent had disconnected at the end.
 fn run_until_done(args: &WorldArgs, run: &RunId) -> Result<(WorldExit, bool), ProcessError> {
+    let began = Instant::now();
     let startup_timeout = seconds("startup-timeout", args.startup_timeout)?;
     let tick_timeout = seconds("tick-timeout", args.tick_timeout)?;
     let hold = seconds("hold-start", args.hold_start)?;
@@ -159,12 +163,12 @@ fn run_until_done(args: &WorldArgs, run: &RunId) -> Result<(WorldExit, bool), Pr
     let hash = scenario.hash();
     let mut world = World::new(&scenario, args.mode)?;
     if let Some(dir) = &args.out {
-        world = world.with_recorder(Recorder::create(
-            dir,
-            args.record_every,
-            &scenario,
-            args.mode,
-        )?);
+        let recorder = Recorder::create(dir, args.record_every, &scenario, args.mode)?;
+        world = world.with_recorder(if args.no_run_log {
+            recorder.without_run_log()
+        } else {
+            recorder
+        });
     }
 
     let node = run.node("world", true)?;
@@ -290,6 +294,7 @@ fn run_until_done(args: &WorldArgs, run: &RunId) -> Result<(WorldExit, bool), Pr
     let due = |k: u64| rate.map(|r| Duration::from_secs_f64(k as f64 / r));
     let period = rate.map_or(Duration::ZERO, |r| Duration::from_secs_f64(1.0 / r));
     let clock = Instant::now();
+    world.set_startup(began.elapsed().as_secs_f64());
 
     let mut slots: Vec<Option<ControlInput>> = vec![None; n];
     let mut held_input: Vec<Option<ControlInput>> = vec![None; n];

@@ -10,7 +10,8 @@ use std::path::Path;
 /// Writes `<dir>/trajectory.csv`, `contacts.csv`, `energy.csv` and `run.log`.
 pub struct Recorder {
     every: u64,
-    log: RunLogWriter,
+    dir: std::path::PathBuf,
+    log: Option<RunLogWriter>,
     trajectory: BufWriter<File>,
     contacts: BufWriter<File>,
     energy: BufWriter<File>,
@@ -30,7 +31,7 @@ impl Recorder {
         mode: Mode,
     ) -> std::io::Result<Self> {
         std::fs::create_dir_all(dir)?;
-        let log = RunLogWriter::create(
+        let log = Some(RunLogWriter::create(
             &dir.join("run.log"),
             runlog::Header {
                 format_version: runlog::FORMAT_VERSION,
@@ -38,7 +39,7 @@ impl Recorder {
                 mode,
                 scenario: scenario.clone(),
             },
-        )?;
+        )?);
         let open = |name: &str, header: &str| -> std::io::Result<BufWriter<File>> {
             let mut w = BufWriter::new(File::create(dir.join(name))?);
             writeln!(w, "{header}")?;
@@ -46,6 +47,7 @@ impl Recorder {
         };
         Ok(Self {
             every: every.max(1),
+            dir: dir.to_path_buf(),
             log,
             trajectory: open(
                 "trajectory.csv",
@@ -54,6 +56,15 @@ impl Recorder {
             contacts: open("contacts.csv", "tick,t,robot,s_norm,alpha,cost")?,
             energy: open("energy.csv", "tick,t,h_s,supplied,dissipated,injected")?,
         })
+    }
+
+    /// No run.log (benchmarks: the CSVs only).
+    pub fn without_run_log(mut self) -> Self {
+        if let Some(log) = self.log.take() {
+            drop(log);
+            let _ = std::fs::remove_file(self.dir.join("run.log"));
+        }
+        self
     }
 
     /// Tick 0, every K ticks and the last tick.
@@ -129,11 +140,16 @@ impl Recorder {
         broadcasts: &[ScaleBroadcast],
         up: &[bool],
     ) -> std::io::Result<()> {
-        self.log.tick(tick, states, inputs, broadcasts, up)
+        match &mut self.log {
+            Some(log) => log.tick(tick, states, inputs, broadcasts, up),
+            None => Ok(()),
+        }
     }
 
     pub fn finish(mut self) -> std::io::Result<()> {
-        self.log.finish()?;
+        if let Some(log) = self.log {
+            log.finish()?;
+        }
         self.trajectory.flush()?;
         self.contacts.flush()?;
         self.energy.flush()

@@ -1,6 +1,7 @@
 //! The command line: one module per verb, each an [`Executable`].
 
 mod agent;
+mod bench;
 mod clean;
 mod export;
 mod nodes;
@@ -12,6 +13,7 @@ mod topics;
 mod world;
 
 pub use agent::Agent;
+pub use bench::{BenchCmd, BenchPeer};
 pub use clean::{Clean, stale};
 pub use export::Export;
 pub use nodes::Nodes;
@@ -63,6 +65,11 @@ pub enum Command {
     Nodes(Nodes),
     /// Start a run paused before tick 0.
     Resume(Resume),
+    /// Measure ticks per second against the in-process run and the wake-up floor, for several N.
+    Bench(BenchCmd),
+    /// The ping-pong peer of `launch bench` (internal).
+    #[command(hide = true)]
+    BenchPeer(BenchPeer),
     /// Remove the shared memory of crashed runs (runs with no live process); live runs are left alone.
     Clean(Clean),
     /// Write the figures and report.md of a run directory.
@@ -88,6 +95,8 @@ impl Executable for Command {
             Command::Nodes(c) => c.execute(),
             Command::Resume(c) => c.execute(),
             Command::Clean(c) => c.execute(),
+            Command::Bench(c) => c.execute(),
+            Command::BenchPeer(c) => c.execute(),
             Command::World(c) => c.execute(),
             Command::Agent(c) => c.execute(),
         }

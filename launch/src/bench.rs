@@ -1,0 +1,454 @@
+//! `launch bench`: the runtime against the compute floor (the in-process run) and the wake-up
+//! floor (two processes ping-ponging over a pipe and over an iceoryx2 event), measured in the
+//! same invocation on the same machine.
+
+use crate::multiprocess::{self, ProcessOptions, RestartPolicy};
+use iceoryx2::prelude::*;
+use protocol::shm::RunId;
+use protocol::{Mode, Scenario};
+use serde::{Deserialize, Serialize};
+use std::io::{Read, Write};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// What the figures were measured on.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct MachineInfo {
+    pub cpu: String,
+    pub cores: usize,
+    pub kernel: String,
+    pub memory_gib: f64,
+    pub date_utc: String,
+}
+
+impl MachineInfo {
+    pub fn read() -> Self {
+        let cpuinfo = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+        let cpu = cpuinfo
+            .lines()
+            .find(|l| l.starts_with("model name"))
+            .and_then(|l| l.split(':').nth(1))
+            .map_or_else(|| "unknown".into(), |s| s.trim().to_string());
+        let memory_gib = std::fs::read_to_string("/proc/meminfo")
+            .ok()
+            .and_then(|m| {
+                let kb: f64 = m
+                    .lines()
+                    .find(|l| l.starts_with("MemTotal:"))?
+                    .split_whitespace()
+                    .nth(1)?
+                    .parse()
+                    .ok()?;
+                Some(kb / (1024.0 * 1024.0))
+            })
+            .unwrap_or(0.0);
+        let date_utc = time::OffsetDateTime::now_utc()
+            .format(time::macros::format_description!(
+                "[year]-[month]-[day] [hour]:[minute]Z"
+            ))
+            .unwrap_or_default();
+        Self {
+            cpu,
+            cores: std::thread::available_parallelism().map_or(1, |n| n.get()),
+            kernel: std::fs::read_to_string("/proc/sys/kernel/osrelease")
+                .map_or_else(|_| "unknown".into(), |s| s.trim().to_string()),
+            memory_gib,
+            date_utc,
+        }
+    }
+}
+
+/// The cost of waking another process, measured here.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
+pub struct Floor {
+    pub round_trips: u64,
+    /// One round trip between two processes over a pipe, µs (two wake-ups).
+    pub pipe_round_trip_us: f64,
+    /// One round trip over two iceoryx2 events, µs (two wake-ups).
+    pub iceoryx2_event_round_trip_us: f64,
+}
+
+/// One N of the benchmark.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Row {
+    pub robots: usize,
+    pub ticks: u64,
+    pub ticks_per_s_multi_process: f64,
+    pub ticks_per_s_in_process: f64,
+    pub us_per_tick: f64,
+    pub us_per_agent_tick: f64,
+    /// µs per agent-tick over one iceoryx2 event round trip.
+    pub floor_ratio: f64,
+    /// From spawning the world to tick 0 with every agent connected, s.
+    pub startup_s: f64,
+    /// From the last tick to every process gone, s.
+    pub shutdown_s: f64,
+    /// Proportional set size per agent process, MiB (mean over agents, at its peak sample).
+    pub pss_per_agent_mib: f64,
+    /// Peak resident set of the world process, MiB.
+    pub world_peak_rss_mib: f64,
+}
+
+/// The whole benchmark, as written to bench.json.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Bench {
+    pub machine: MachineInfo,
+    pub mode: Mode,
+    pub floor: Floor,
+    pub rows: Vec<Row>,
+}
+
+/// `launch bench-peer pipe`: echo every byte from stdin to stdout until EOF.
+pub fn pipe_peer() -> std::io::Result<()> {
+    let (mut input, mut output) = (std::io::stdin().lock(), std::io::stdout().lock());
+    let mut b = [0u8; 1];
+    while input.read(&mut b)? == 1 {
+        output.write_all(&b)?;
+        output.flush()?;
+    }
+    Ok(())
+}
+
+/// Round trips over a pipe to a child process echoing each byte; µs per round trip.
+pub fn pipe_round_trip(exe: &Path, n: u64) -> anyhow::Result<f64> {
+    let mut child = Command::new(exe)
+        .args(["bench-peer", "pipe"])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .spawn()?;
+    let (mut to, mut from) = (
+        child.stdin.take().expect("piped"),
+        child.stdout.take().expect("piped"),
+    );
+    let mut b = [7u8; 1];
+    let mut once = || -> std::io::Result<()> {
+        to.write_all(&b)?;
+        to.flush()?;
+        from.read_exact(&mut b)
+    };
+    for _ in 0..n / 10 {
+        once()?;
+    }
+    let t = Instant::now();
+    for _ in 0..n {
+        once()?;
+    }
+    let us = t.elapsed().as_secs_f64() * 1e6 / n as f64;
+    drop(to);
+    child.wait()?;
+    Ok(us)
+}
+
+fn events(run: &RunId) -> anyhow::Result<(Node<ipc::Service>, [EventService; 2])> {
+    let node = run.node(&format!("bench-{}", std::process::id()), true)?;
+    let open = |name: &str| -> anyhow::Result<EventService> {
+        node.service_builder(&run.service_name(name)?)
+            .event()
+            .open_or_create()
+            .map_err(|e| anyhow::anyhow!("event service {name}: {e:?}"))
+    };
+    let ping = open("ping")?;
+    let pong = open("pong")?;
+    Ok((node, [ping, pong]))
+}
+
+type EventService = iceoryx2::service::port_factory::event::PortFactory<ipc::Service>;
+
+/// `launch bench-peer event RUN`: answer every notification on `ping` with one on `pong`.
+pub fn event_peer(run: &str, n: u64) -> anyhow::Result<()> {
+    let run = RunId::new(run)?;
+    let (_node, [ping, pong]) = events(&run)?;
+    let listener = ping
+        .listener_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let notifier = pong
+        .notifier_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let mut answered = 0;
+    while answered < n {
+        match listener.timed_wait(|_| {}, Duration::from_secs(10)) {
+            Ok(0) => anyhow::bail!("no ping for 10 s"),
+            Ok(_) => {
+                notifier.notify().map_err(|e| anyhow::anyhow!("{e:?}"))?;
+                answered += 1;
+            }
+            Err(e) => anyhow::bail!("{e:?}"),
+        }
+    }
+    Ok(())
+}
+
+/// Round trips over two iceoryx2 events to a child process; µs per round trip.
+pub fn event_round_trip(exe: &Path, n: u64) -> anyhow::Result<f64> {
+    let run = RunId::new(&format!("bench-event-{}", std::process::id()))?;
+    let warm = n / 10;
+    let result = (|| -> anyhow::Result<f64> {
+        let (_node, [ping, pong]) = events(&run)?;
+        let listener = pong
+            .listener_builder()
+            .create()
+            .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+        let notifier = ping
+            .notifier_builder()
+            .create()
+            .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+        let mut child = Command::new(exe)
+            .args(["bench-peer", "event", "--run", run.as_str()])
+            .args(["--round-trips", &(n + warm).to_string()])
+            .spawn()?;
+        // The peer's listener exists once a notification reaches it; until then, ping again.
+        let started = Instant::now();
+        loop {
+            notifier.notify().map_err(|e| anyhow::anyhow!("{e:?}"))?;
+            if listener
+                .timed_wait(|_| {}, Duration::from_millis(20))
+                .map_err(|e| anyhow::anyhow!("{e:?}"))?
+                > 0
+            {
+                break;
+            }
+            anyhow::ensure!(started.elapsed() < Duration::from_secs(10), "no pong");
+        }
+        let once = || -> anyhow::Result<()> {
+            notifier.notify().map_err(|e| anyhow::anyhow!("{e:?}"))?;
+            let got = listener
+                .timed_wait(|_| {}, Duration::from_secs(10))
+                .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+            anyhow::ensure!(got > 0, "no pong for 10 s");
+            Ok(())
+        };
+        for _ in 1..warm {
+            once()?;
+        }
+        let t = Instant::now();
+        for _ in 0..n {
+            once()?;
+        }
+        let us = t.elapsed().as_secs_f64() * 1e6 / n as f64;
+        child.wait()?;
+        Ok(us)
+    })();
+    run.remove_leftovers();
+    result
+}
+
+/// Proportional set size of a process, bytes (0 once it is gone).
+fn pss(pid: u32) -> u64 {
+    std::fs::read_to_string(format!("/proc/{pid}/smaps_rollup"))
+        .ok()
+        .and_then(|t| {
+            let kb: u64 = t
+                .lines()
+                .find(|l| l.starts_with("Pss:"))?
+                .split_whitespace()
+                .nth(1)?
+                .parse()
+                .ok()?;
+            Some(kb * 1024)
+        })
+        .unwrap_or(0)
+}
+
+/// Peak resident set of a process (VmHWM), bytes.
+fn peak_rss(pid: u32) -> u64 {
+    std::fs::read_to_string(format!("/proc/{pid}/status"))
+        .ok()
+        .and_then(|t| {
+            let kb: u64 = t
+                .lines()
+                .find(|l| l.starts_with("VmHWM:"))?
+                .split_whitespace()
+                .nth(1)?
+                .parse()
+                .ok()?;
+            Some(kb * 1024)
+        })
+        .unwrap_or(0)
+}
+
+/// The pids of the world and the agents of a run, from /proc.
+fn processes(run: &str) -> (Option<u32>, Vec<u32>) {
+    let mut world = None;
+    let mut agents = Vec::new();
+    for e in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
+        let Some(pid) = e.file_name().to_str().and_then(|s| s.parse::<u32>().ok()) else {
+            continue;
+        };
+        let Ok(raw) = std::fs::read(format!("/proc/{pid}/cmdline")) else {
+            continue;
+        };
+        let args: Vec<&[u8]> = raw.split(|&b| b == 0).collect();
+        let has = |s: &str| args.contains(&s.as_bytes());
+        if !has(run) {
+            continue;
+        }
+        match args.get(1) {
+            Some(v) if *v == b"world" => world = Some(pid),
+            Some(v) if *v == b"agent" => agents.push(pid),
+            _ => {}
+        }
+    }
+    (world, agents)
+}
+
+/// Samples the memory of a run's processes every 250 ms until `stop` is set.
+fn sample_memory(run: String, stop: &std::sync::atomic::AtomicBool) -> (f64, f64) {
+    use std::collections::HashMap;
+    let mut agent_peak: HashMap<u32, u64> = HashMap::new();
+    let mut world_peak = 0u64;
+    while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+        let (world, agents) = processes(&run);
+        if let Some(w) = world {
+            world_peak = world_peak.max(peak_rss(w));
+        }
+        // Sampling every agent's smaps costs the run CPU: a sample of 32 of them.
+        let step = (agents.len() / 32).max(1);
+        for &a in agents.iter().step_by(step) {
+            let p = pss(a);
+            let e = agent_peak.entry(a).or_default();
+            *e = (*e).max(p);
+        }
+        std::thread::sleep(Duration::from_millis(250));
+    }
+    let mib = |b: f64| b / (1024.0 * 1024.0);
+    let mean = if agent_peak.is_empty() {
+        0.0
+    } else {
+        agent_peak.values().sum::<u64>() as f64 / agent_peak.len() as f64
+    };
+    (mib(mean), mib(world_peak as f64))
+}
+
+/// One N: the in-process floor, then the multi-process run with memory sampling.
+pub fn row(
+    exe: &Path,
+    base: &Scenario,
+    mode: Mode,
+    robots: usize,
+    ticks: u64,
+    dir: &Path,
+    floor: &Floor,
+) -> anyhow::Result<Row> {
+    let mut s = base.clone();
+    s.robots = robots;
+    s.duration = ticks as f64 * s.dt;
+    s.spacing = None;
+    s.obstacle = None;
+    s.validate()?;
+    let inproc = crate::inprocess::run_mode(&s, mode, None, 1)?;
+    let ticks_per_s_in_process = inproc.summary.ticks_per_s;
+
+    let out = dir.join(format!("n{robots}"));
+    std::fs::create_dir_all(&out)?;
+    let file = out.join("scenario.toml");
+    std::fs::write(&file, toml::to_string(&s)?)?;
+    let run_id = RunId::new(&format!("bench{robots}-{}", std::process::id()))?;
+    let opts = ProcessOptions {
+        exe: exe.to_path_buf(),
+        run_id: run_id.clone(),
+        record_every: ticks.max(1),
+        hold_start: 0.0,
+        startup_timeout: 600.0,
+        world_args: vec!["--no-run-log".into()],
+        pause_at_start: false,
+        restart: RestartPolicy::Never,
+        max_restarts: 0,
+        agent_args: Vec::new(),
+    };
+    let stop = std::sync::atomic::AtomicBool::new(false);
+    let run_name = run_id.child(mode.as_str())?.to_string();
+    let began = Instant::now();
+    let (outcome, (pss_mib, world_mib)) = std::thread::scope(|scope| {
+        let sampler = scope.spawn(|| sample_memory(run_name, &stop));
+        let o = multiprocess::run_mode(&file, robots, mode, &out, &opts);
+        stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        (o, sampler.join().expect("sampler"))
+    });
+    let total = began.elapsed().as_secs_f64();
+    let outcome = outcome?;
+    let m = &outcome.summary;
+    anyhow::ensure!(
+        m.trajectory_hash == inproc.summary.trajectory_hash,
+        "N = {robots}: the multi-process trajectory differs from the in-process one"
+    );
+    let startup_s = m.startup_s.unwrap_or(0.0);
+    let us_per_tick = 1e6 / m.ticks_per_s;
+    let us_per_agent_tick = us_per_tick / robots as f64;
+    Ok(Row {
+        robots,
+        ticks,
+        ticks_per_s_multi_process: m.ticks_per_s,
+        ticks_per_s_in_process,
+        us_per_tick,
+        us_per_agent_tick,
+        floor_ratio: us_per_agent_tick / floor.iceoryx2_event_round_trip_us,
+        startup_s,
+        shutdown_s: (total - startup_s - m.wall_s).max(0.0),
+        pss_per_agent_mib: pss_mib,
+        world_peak_rss_mib: world_mib,
+    })
+}
+
+/// The table `launch bench` prints.
+pub fn table(b: &Bench) -> String {
+    use std::fmt::Write as _;
+    let mut out = String::new();
+    let m = &b.machine;
+    let _ = writeln!(
+        out,
+        "machine: {} ({} cores, {:.0} GiB, Linux {}), {}",
+        m.cpu, m.cores, m.memory_gib, m.kernel, m.date_utc
+    );
+    let _ = writeln!(
+        out,
+        "wake-up floor ({} round trips): pipe {:.1} µs, iceoryx2 event {:.1} µs per round trip",
+        b.floor.round_trips, b.floor.pipe_round_trip_us, b.floor.iceoryx2_event_round_trip_us
+    );
+    let _ = writeln!(out, "mode {}, lock-step, paper-64 physics", b.mode.as_str());
+    let _ = writeln!(
+        out,
+        "{:>6} {:>7} {:>12} {:>12} {:>10} {:>12} {:>7} {:>9} {:>10} {:>11} {:>10}",
+        "N",
+        "ticks",
+        "ticks/s mp",
+        "ticks/s ip",
+        "µs/tick",
+        "µs/agent-tick",
+        "/floor",
+        "start s",
+        "shutdown s",
+        "PSS/agent",
+        "world RSS"
+    );
+    for r in &b.rows {
+        let _ = writeln!(
+            out,
+            "{:>6} {:>7} {:>12.0} {:>12.0} {:>10.1} {:>12.2} {:>7.2} {:>9.2} {:>10.2} {:>7.2} MiB {:>6.1} MiB",
+            r.robots,
+            r.ticks,
+            r.ticks_per_s_multi_process,
+            r.ticks_per_s_in_process,
+            r.us_per_tick,
+            r.us_per_agent_tick,
+            r.floor_ratio,
+            r.startup_s,
+            r.shutdown_s,
+            r.pss_per_agent_mib,
+            r.world_peak_rss_mib
+        );
+    }
+    out
+}
+
+/// Where `launch bench` writes by default: runs/bench-<UTC timestamp>.
+pub fn default_dir() -> PathBuf {
+    let stamp = time::OffsetDateTime::now_utc()
+        .format(time::macros::format_description!(
+            "[year][month][day]T[hour][minute][second]Z"
+        ))
+        .unwrap_or_default();
+    PathBuf::from("runs").join(format!("bench-{stamp}"))
+}

@@ -1,0 +1,101 @@
+//! `launch bench`: ticks per second of the multi-process runtime against the in-process run and
+//! the machine's wake-up floor, for several N; prints a table and writes bench.json.
+
+use super::Executable;
+use crate::bench::{self, Bench, Floor};
+use anyhow::Context;
+use protocol::{Mode, ScenarioArgs};
+use std::path::PathBuf;
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct BenchCmd {
+    /// Numbers of robots to run.
+    #[arg(long, value_delimiter = ',', default_value = "16,64,256,1024")]
+    pub robots: Vec<usize>,
+    /// Ticks per run (paper-64 physics, dt = 5 ms).
+    #[arg(long, default_value_t = 2000, value_parser = clap::value_parser!(u64).range(1..))]
+    pub ticks: u64,
+    /// The mode every run uses.
+    #[arg(long, value_enum, default_value = "tunable")]
+    pub mode: Mode,
+    /// Round trips of each wake-up floor measurement.
+    #[arg(long, default_value_t = 20_000, value_parser = clap::value_parser!(u64).range(100..))]
+    pub round_trips: u64,
+    /// Output directory for bench.json and the runs' logs (default runs/bench-<UTC timestamp>).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    #[command(flatten)]
+    pub scenario: ScenarioArgs,
+}
+
+impl Executable for BenchCmd {
+    fn execute(self) -> anyhow::Result<()> {
+        let exe = std::env::current_exe().context("locating the launch executable")?;
+        let base = self.scenario.build()?;
+        let out = self.out.clone().unwrap_or_else(bench::default_dir);
+        crate::limits::check_output(&out, 0, 0, 1)?;
+        let max = self.robots.iter().copied().max().unwrap_or(0);
+        crate::limits::Machine::read().check(max, 1)?;
+        crate::multiprocess::install_signal_forwarding();
+        let machine = bench::MachineInfo::read();
+        eprintln!(
+            "measuring the wake-up floor ({} round trips)...",
+            self.round_trips
+        );
+        let floor = Floor {
+            round_trips: self.round_trips,
+            pipe_round_trip_us: bench::pipe_round_trip(&exe, self.round_trips)
+                .context("pipe ping-pong")?,
+            iceoryx2_event_round_trip_us: bench::event_round_trip(&exe, self.round_trips)
+                .context("iceoryx2 event ping-pong")?,
+        };
+        let mut rows = Vec::new();
+        for &n in &self.robots {
+            eprintln!("N = {n}: in process, then {} processes...", n + 1);
+            rows.push(
+                bench::row(&exe, &base, self.mode, n, self.ticks, &out, &floor)
+                    .with_context(|| format!("benchmark at N = {n}"))?,
+            );
+        }
+        let b = Bench {
+            machine,
+            mode: self.mode,
+            floor,
+            rows,
+        };
+        print!("{}", bench::table(&b));
+        let path = out.join("bench.json");
+        std::fs::write(&path, serde_json::to_string_pretty(&b)? + "\n")
+            .with_context(|| format!("writing {}", path.display()))?;
+        println!("wrote {}", path.display());
+        Ok(())
+    }
+}
+
+/// What `launch bench` starts as its ping-pong peer.
+#[derive(Debug, Clone, clap::Args)]
+pub struct BenchPeer {
+    #[arg(value_enum)]
+    pub kind: PeerKind,
+    /// The namespace of the event services (event).
+    #[arg(long, default_value = "bench")]
+    pub run: String,
+    /// Notifications to answer (event).
+    #[arg(long, default_value_t = 1000)]
+    pub round_trips: u64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum PeerKind {
+    Pipe,
+    Event,
+}
+
+impl Executable for BenchPeer {
+    fn execute(self) -> anyhow::Result<()> {
+        match self.kind {
+            PeerKind::Pipe => Ok(bench::pipe_peer()?),
+            PeerKind::Event => bench::event_peer(&self.run, self.round_trips),
+        }
+    }
+}
