@@ -294,7 +294,7 @@ fn processes(run: &str) -> (Option<u32>, Vec<u32>) {
     (world, agents)
 }
 
-/// Samples the memory of a run's processes every 250 ms until `stop` is set.
+/// Samples the memory of a run's processes until `stop` is set.
 fn sample_memory(run: String, stop: &std::sync::atomic::AtomicBool) -> (f64, f64) {
     use std::collections::HashMap;
     let mut agent_peak: HashMap<u32, u64> = HashMap::new();
@@ -311,7 +311,13 @@ fn sample_memory(run: String, stop: &std::sync::atomic::AtomicBool) -> (f64, f64
             let e = agent_peak.entry(a).or_default();
             *e = (*e).max(p);
         }
-        std::thread::sleep(Duration::from_millis(250));
+        // Often while nothing is sampled yet (short runs), then every 250 ms.
+        let nap = if agent_peak.values().any(|&p| p > 0) {
+            250
+        } else {
+            20
+        };
+        std::thread::sleep(Duration::from_millis(nap));
     }
     let mib = |b: f64| b / (1024.0 * 1024.0);
     let mean = if agent_peak.is_empty() {

@@ -269,12 +269,13 @@ impl RunSummary {
                 }),
             ),
             (
-                "faults: deadline misses, overruns",
+                "faults: misses, overruns, stalls",
                 Box::new(|m| {
                     format!(
-                        "{}, {}",
+                        "{}, {}, {}",
                         m.faults.deadline_misses.values().sum::<u64>(),
-                        m.faults.world_overruns
+                        m.faults.world_overruns,
+                        m.faults.world_stalls
                     )
                 }),
             ),

@@ -518,6 +518,10 @@ pub struct FaultSummary {
     /// Real-time mode: ticks the world itself issued more than a period after they were due.
     #[serde(default)]
     pub world_overruns: u64,
+    /// Real-time mode: ticks on which the machine stalled the world itself (it overslept a
+    /// wait by more than 2 ms); their deadline moved by the stall, since the agents shared it.
+    #[serde(default)]
+    pub world_stalls: u64,
     /// From sending a snapshot to receiving each input, µs.
     pub input_latency: Option<LatencySummary>,
     pub rejected: Vec<Reject>,

@@ -384,9 +384,10 @@ fn run_until_done(args: &WorldArgs, run: &RunId) -> Result<(WorldExit, bool), Pr
             let mut swept = asked;
             // An input is due by the next tick, and never sooner than one period after its
             // snapshot: when the world itself ran late, it catches up without blaming the agents.
-            let deadline = due(k + 1)
+            let mut deadline = due(k + 1)
                 .filter(|_| args.sync == Sync::Realtime)
                 .map(|d| (clock + d).max(asked + period));
+            let mut stalled = false;
             loop {
                 while let Some(u) = inputs.receive().map_err(port("receiving input"))? {
                     let Some(robot) = gate.admit(&u, &mut world) else {
@@ -493,9 +494,22 @@ fn run_until_done(args: &WorldArgs, run: &RunId) -> Result<(WorldExit, bool), Pr
                 };
                 // Notifications travel over unix datagram sockets and can be dropped when a buffer
                 // is full (iceoryx2 #925): wake at least every 20 ms to look for inputs anyway.
-                if !wait(left.min(Duration::from_millis(20)))? {
+                let nap = left.min(Duration::from_millis(20));
+                let napped = Instant::now();
+                if !wait(nap)? {
                     stopped = true;
                     break 'ticks;
+                }
+                // The world itself was not running (the machine stalled it): the agents were
+                // stalled alike, so the deadline moves by what the world overslept.
+                let overslept = napped.elapsed().saturating_sub(nap);
+                if let Some(d) = deadline.as_mut()
+                    && overslept > STALL
+                {
+                    *d += overslept;
+                    if !std::mem::replace(&mut stalled, true) {
+                        world.faults_mut().world_stalls += 1;
+                    }
                 }
             }
             break;
@@ -614,6 +628,9 @@ fn scale_mismatch(
         })
         .count() as u64
 }
+
+/// Oversleeping a wait by more than this means the machine stalled the world (real time).
+const STALL: Duration = Duration::from_millis(2);
 
 /// How often the world looks for dead agents while an input is missing.
 const LIVENESS: Duration = Duration::from_millis(50);

@@ -1,0 +1,57 @@
+//! `launch bench` on a small N: it prints its table and writes bench.json with every field the
+//! issue names. Figures, never timings: nothing here asserts a speed.
+
+use serde_json::Value;
+use std::process::Command;
+
+#[test]
+fn bench_prints_its_table_and_writes_bench_json() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = Command::new(tests::bin("launch"))
+        .args([
+            "bench",
+            "--robots",
+            "4,8",
+            "--ticks",
+            "100",
+            "--round-trips",
+            "200",
+        ])
+        .arg("--out")
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    for needle in [
+        "wake-up floor",
+        "pipe",
+        "iceoryx2 event",
+        "ticks/s mp",
+        "PSS/agent",
+    ] {
+        assert!(out.contains(needle), "{needle} missing from:\n{out}");
+    }
+    let b: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("bench.json")).unwrap())
+            .unwrap();
+    assert!(b["machine"]["cores"].as_u64().unwrap() >= 1);
+    for f in ["pipe_round_trip_us", "iceoryx2_event_round_trip_us"] {
+        assert!(b["floor"][f].as_f64().unwrap() > 0.0, "{f}: {b:#}");
+    }
+    let rows = b["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 2);
+    for (row, n) in rows.iter().zip([4, 8]) {
+        assert_eq!(row["robots"], n);
+        for f in [
+            "ticks_per_s_multi_process",
+            "ticks_per_s_in_process",
+            "us_per_agent_tick",
+            "floor_ratio",
+            "startup_s",
+            "pss_per_agent_mib",
+        ] {
+            assert!(row[f].as_f64().unwrap() > 0.0, "N = {n}, {f}: {row:#}");
+        }
+    }
+}
