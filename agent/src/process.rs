@@ -238,7 +238,10 @@ fn attach(
             hello_every = (hello_every * 2).min(Duration::from_secs(2));
         }
         if last_heard.elapsed() > silence {
-            match run.node_alive("world") {
+            // The world's registry entry names its pid: one system call, where listing the
+            // run's nodes would read a file per agent (from every agent: N² at start-up).
+            let world = shm::RunEntry::find(run.as_str()).map(|e| e.world_process_alive());
+            match world {
                 Some(true) => last_heard = Instant::now(),
                 Some(false) => {
                     return Err(AgentError::WorldDead(last_heard.elapsed().as_secs_f64()));

@@ -539,6 +539,19 @@ impl RunEntry {
         let _ = std::fs::remove_file(Self::path(run_id));
     }
 
+    /// The registry entry of one run id, if its world registered it.
+    pub fn find(run_id: &str) -> Option<RunEntry> {
+        toml::from_str(&std::fs::read_to_string(Self::path(run_id)).ok()?).ok()
+    }
+
+    /// Whether the world process of this entry still exists (one system call; on this host).
+    pub fn world_process_alive(&self) -> bool {
+        match nix::sys::signal::kill(nix::unistd::Pid::from_raw(self.world_pid as i32), None) {
+            Ok(()) => true,
+            Err(e) => e == nix::errno::Errno::EPERM,
+        }
+    }
+
     /// Every registered run (alive or not), oldest first.
     pub fn all() -> Vec<RunEntry> {
         let mut out: Vec<RunEntry> = std::fs::read_dir(registry_dir())
