@@ -541,6 +541,20 @@ pub fn resume(entry: &RunEntry) -> Result<(), InspectError> {
         .notifier_builder()
         .create()
         .map_err(port("control notifier"))?;
-    notifier.notify().map_err(port("notifying the world"))?;
-    Ok(())
+    // Notifications can be lost under load (iceoryx2 #925): notify until the first snapshot
+    // shows that the world started, for up to 5 s.
+    let state = insp
+        .services
+        .state
+        .subscriber_builder()
+        .create()
+        .map_err(port("state subscriber"))?;
+    let until = Instant::now() + Duration::from_secs(5);
+    loop {
+        notifier.notify().map_err(port("notifying the world"))?;
+        std::thread::sleep(Duration::from_millis(50));
+        if state.receive().map_err(port("receiving"))?.is_some() || Instant::now() > until {
+            return Ok(());
+        }
+    }
 }

@@ -13,17 +13,24 @@ pub struct Clean {
 /// Files younger than this may belong to a run that is starting: they are never stale.
 const SETTLE: std::time::Duration = std::time::Duration::from_secs(2);
 
-/// The namespaces on this machine with no live process and no file touched in the last 2 s,
-/// and their files.
+/// The namespaces on this machine with no live node, no running registered world and no file
+/// touched in the last 2 s, and their files.
 pub fn stale() -> Vec<(RunId, Vec<std::path::PathBuf>)> {
     let young = |p: &std::path::PathBuf| {
         std::fs::metadata(p)
             .and_then(|m| m.modified())
             .is_ok_and(|t| t.elapsed().is_ok_and(|age| age < SETTLE))
     };
+    // A registered world that still runs protects its namespace even if listing its nodes
+    // comes back empty.
+    let registered: Vec<String> = RunEntry::all()
+        .into_iter()
+        .filter(RunEntry::world_process_alive)
+        .map(|e| e.prefix)
+        .collect();
     RunId::on_disk()
         .into_iter()
-        .filter(|r| r.live_nodes() == 0)
+        .filter(|r| !registered.contains(&r.prefix()) && r.live_nodes() == 0)
         .map(|r| {
             let files = r.leftovers();
             (r, files)
