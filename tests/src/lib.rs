@@ -70,12 +70,14 @@ pub fn cpu_seconds(pid: u32) -> f64 {
     ticks / hz
 }
 
-/// The figures of a mode's summary that must not depend on the transport (all but timings).
+/// The figures of a mode's summary that must not depend on the transport (all but timings:
+/// wall time, ticks per second, start-up, input latency).
 pub fn physics(mode: &serde_json::Value) -> serde_json::Value {
     let mut m = mode.clone();
     if let Some(o) = m.as_object_mut() {
         o.remove("wall_s");
         o.remove("ticks_per_s");
+        o.remove("startup_s");
         if let Some(f) = o.get_mut("faults").and_then(|f| f.as_object_mut()) {
             f.remove("input_latency");
         }

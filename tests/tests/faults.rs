@@ -23,7 +23,7 @@ const DELTA_S: f64 = 5.0;
 
 /// A launcher that is stopped (SIGINT, then SIGKILL) if the test fails before it ends, so that
 /// a failing test never leaves a run behind.
-struct Launched(Option<Child>);
+struct Launched(Option<Child>, std::path::PathBuf);
 
 impl Launched {
     fn id(&self) -> u32 {
@@ -52,7 +52,7 @@ impl Drop for Launched {
 }
 
 fn launch(out: &Path, id: &str, args: &[&str]) -> Launched {
-    Launched(Some(spawn_launch(out, id, args)))
+    Launched(Some(spawn_launch(out, id, args)), out.to_path_buf())
 }
 
 fn spawn_launch(out: &Path, id: &str, args: &[&str]) -> Child {
@@ -84,7 +84,19 @@ fn finish(mut launched: Launched, limit: Duration) -> (std::process::ExitStatus,
         }
         if started.elapsed() > limit {
             launched.0 = Some(child);
-            panic!("launch did not finish within {limit:?}");
+            let mut logs = String::new();
+            for mode in ["nominal", "tunable", "guarded"] {
+                for log in ["world.log", "agents.log"] {
+                    let text = std::fs::read_to_string(launched.1.join(mode).join(log))
+                        .unwrap_or_default();
+                    let lines: Vec<&str> = text.lines().collect();
+                    let tail = lines[lines.len().saturating_sub(15)..].join("\n");
+                    if !tail.is_empty() {
+                        logs.push_str(&format!("--- {mode}/{log}\n{tail}\n"));
+                    }
+                }
+            }
+            panic!("launch did not finish within {limit:?}\n{logs}");
         }
         std::thread::sleep(Duration::from_millis(50));
     }
@@ -834,7 +846,10 @@ fn runs_are_private_and_strangers_are_refused() {
         .unwrap();
     std::thread::sleep(Duration::from_millis(500));
     resume(&run);
-    let (status, err) = finish(Launched(Some(stranger)), Duration::from_secs(30));
+    let (status, err) = finish(
+        Launched(Some(stranger), dir.path().to_path_buf()),
+        Duration::from_secs(30),
+    );
     assert!(!status.success());
     assert!(err.contains("another scenario"), "{err}");
     let (status, err) = finish(child, Duration::from_secs(60));
