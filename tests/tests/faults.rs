@@ -62,6 +62,7 @@ fn spawn_launch(out: &Path, id: &str, args: &[&str]) -> Child {
         .arg(out)
         .args(["--run-id", id, "-q"])
         .args(args)
+        .env("RUST_LOG", "info")
         .stdin(Stdio::null())
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
@@ -69,17 +70,24 @@ fn spawn_launch(out: &Path, id: &str, args: &[&str]) -> Child {
         .expect("launch starts")
 }
 
-/// Waits for the launcher, stopping it after `limit`; returns its stderr.
+/// Waits for the launcher, stopping it after `limit`; returns its stderr (read as it comes, so
+/// that a full pipe never blocks the launcher).
 fn finish(mut launched: Launched, limit: Duration) -> (std::process::ExitStatus, String) {
     let mut child = launched.0.take().expect("running");
+    let reader = child.stderr.take().map(|mut e| {
+        std::thread::spawn(move || {
+            use std::io::Read;
+            let mut err = String::new();
+            let _ = e.read_to_string(&mut err);
+            err
+        })
+    });
     let started = Instant::now();
     loop {
         if let Some(status) = child.try_wait().unwrap() {
-            let mut err = String::new();
-            if let Some(mut e) = child.stderr.take() {
-                use std::io::Read;
-                let _ = e.read_to_string(&mut err);
-            }
+            let err = reader
+                .map(|r| r.join().unwrap_or_default())
+                .unwrap_or_default();
             return (status, err);
         }
         if started.elapsed() > limit {
