@@ -235,14 +235,14 @@ pub fn event_round_trip(exe: &Path, n: u64) -> anyhow::Result<f64> {
     result
 }
 
-/// Proportional set size of a process, bytes (0 once it is gone).
-fn pss(pid: u32) -> u64 {
-    std::fs::read_to_string(format!("/proc/{pid}/smaps_rollup"))
+/// A `Key:   N kB` figure of a /proc file, bytes (0 when the process is gone).
+fn proc_kb(path: String, key: &str) -> u64 {
+    std::fs::read_to_string(path)
         .ok()
         .and_then(|t| {
             let kb: u64 = t
                 .lines()
-                .find(|l| l.starts_with("Pss:"))?
+                .find(|l| l.starts_with(key))?
                 .split_whitespace()
                 .nth(1)?
                 .parse()
@@ -252,21 +252,14 @@ fn pss(pid: u32) -> u64 {
         .unwrap_or(0)
 }
 
+/// Proportional set size of a process, bytes.
+fn pss(pid: u32) -> u64 {
+    proc_kb(format!("/proc/{pid}/smaps_rollup"), "Pss:")
+}
+
 /// Peak resident set of a process (VmHWM), bytes.
 fn peak_rss(pid: u32) -> u64 {
-    std::fs::read_to_string(format!("/proc/{pid}/status"))
-        .ok()
-        .and_then(|t| {
-            let kb: u64 = t
-                .lines()
-                .find(|l| l.starts_with("VmHWM:"))?
-                .split_whitespace()
-                .nth(1)?
-                .parse()
-                .ok()?;
-            Some(kb * 1024)
-        })
-        .unwrap_or(0)
+    proc_kb(format!("/proc/{pid}/status"), "VmHWM:")
 }
 
 /// The pids of the world and the agents of a run, from /proc.
