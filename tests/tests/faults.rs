@@ -202,25 +202,23 @@ fn assert_stable(mode: &Value, baseline_residual: f64) {
     assert!(mismatch.abs() < 1e-6, "lock-step input mismatch {mismatch}");
 }
 
-/// The ledger residual of the same scenario without faults, in process.
-fn baseline(args: &[&str], mode: &str) -> f64 {
-    let dir = tempfile::tempdir().unwrap();
+/// One mode of a scenario run in process; its summary.json.
+fn in_process(out: &Path, mode: &str, args: &[&str]) -> Value {
     let o = Command::new(tests::bin("launch"))
-        .args([
-            "run",
-            "--transport",
-            "in-process",
-            "-q",
-            "--mode",
-            mode,
-            "--out",
-        ])
-        .arg(dir.path())
+        .args(["run", "--transport", "in-process", "-q", "--mode", mode])
+        .arg("--out")
+        .arg(out)
         .args(args)
         .output()
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    summary(dir.path())["modes"][mode]["energy"]["ledger_residual_max"]
+    summary(out)
+}
+
+/// The ledger residual of the same scenario without faults, in process.
+fn baseline(args: &[&str], mode: &str) -> f64 {
+    let dir = tempfile::tempdir().unwrap();
+    in_process(dir.path(), mode, args)["modes"][mode]["energy"]["ledger_residual_max"]
         .as_f64()
         .unwrap()
 }
@@ -403,8 +401,7 @@ fn a_killed_world_takes_its_agents_with_it() {
 }
 
 /// A deliberately slow agent misses its deadlines: its last input is held, it is taken down
-/// after --max-misses in a row, restarted, and the run stays stable. The others miss nothing
-/// at a rate this machine holds.
+/// after --max-misses in a row, restarted, and the run stays stable.
 #[test]
 fn deadline_misses_are_held_counted_and_survived() {
     let _one = serial();
@@ -673,22 +670,7 @@ fn rogue_messages_are_refused_and_counted() {
             "agents did not refuse: {reason}\n{agents}"
         );
     }
-    let o = Command::new(tests::bin("launch"))
-        .args([
-            "run",
-            "--transport",
-            "in-process",
-            "-q",
-            "--mode",
-            "tunable",
-            "--out",
-        ])
-        .arg(dir.path().join("single"))
-        .args(scenario)
-        .output()
-        .unwrap();
-    assert!(o.status.success());
-    let single = summary(&dir.path().join("single"));
+    let single = in_process(&dir.path().join("single"), "tunable", &scenario);
     assert_eq!(
         multi["modes"]["tunable"]["trajectory_hash"], single["modes"]["tunable"]["trajectory_hash"],
         "the rogue changed the trajectory"

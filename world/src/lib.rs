@@ -299,17 +299,7 @@ pub fn edges(
                             continue;
                         }
                         let r = (xi - Vector3::from(states[j].x)).norm();
-                        if r < min.0 || (r == min.0 && (i, j) < (min.1, min.2)) {
-                            min = (r, i, j);
-                        }
-                        if up[i] && up[j] && coupling.in_range(r) {
-                            out.push(Edge {
-                                i: i as u32,
-                                j: j as u32,
-                                r,
-                                v: coupling.v(r),
-                            });
-                        }
+                        visit_pair((i, j, r), coupling, up, &mut out, &mut min);
                     }
                 }
             }
@@ -324,6 +314,28 @@ pub fn edges(
     (out, min)
 }
 
+/// Books pair (i < j) at distance r: an edge when both are up and within R, and the closest
+/// pair so far (ties go to the smaller (i, j), so that any visiting order gives the same).
+fn visit_pair(
+    (i, j, r): (usize, usize, f64),
+    coupling: &Coupling,
+    up: &[bool],
+    out: &mut Vec<Edge>,
+    min: &mut (f64, usize, usize),
+) {
+    if r < min.0 || (r == min.0 && (i, j) < (min.1, min.2)) {
+        *min = (r, i, j);
+    }
+    if up[i] && up[j] && coupling.in_range(r) {
+        out.push(Edge {
+            i: i as u32,
+            j: j as u32,
+            r,
+            v: coupling.v(r),
+        });
+    }
+}
+
 /// [`edges`] by comparing every pair, O(N²).
 pub fn edges_all_pairs(
     states: &[RobotState],
@@ -336,17 +348,7 @@ pub fn edges_all_pairs(
         let xi = Vector3::from(states[i].x);
         for (j, sj) in states.iter().enumerate().skip(i + 1) {
             let r = (xi - Vector3::from(sj.x)).norm();
-            if r < min.0 {
-                min = (r, i, j);
-            }
-            if up[i] && up[j] && coupling.in_range(r) {
-                out.push(Edge {
-                    i: i as u32,
-                    j: j as u32,
-                    r,
-                    v: coupling.v(r),
-                });
-            }
+            visit_pair((i, j, r), coupling, up, &mut out, &mut min);
         }
     }
     (out, min)
