@@ -9,8 +9,8 @@ use tank::{Tank, TankParams};
 
 use nalgebra::Vector3;
 use protocol::{
-    AlphaSchedule, ControlInput, Coupling, Member, Mode, Scale, ScaleBroadcast, Scales, Scenario,
-    Sensed,
+    AlphaSchedule, ControlInput, Coupling, Group, Member, Mode, Scale, ScaleBroadcast, Scales,
+    Scenario, Sensed,
 };
 
 /// The parameters of the control law, resolved from a scenario.
@@ -84,15 +84,18 @@ pub struct ControlOutput {
     pub vdot: f64,
 }
 
-/// The neighbours j of robot i, N_i = { j != i, j up : r_ij <= R }, with r_ij and x_i - x_j, in index order.
+/// The neighbours j of robot i, N_i = { j != i, j up : r_ij <= R }, with r_ij and x_i - x_j, in
+/// index order. Only the robots within the group's reach of i are visited.
 pub fn neighbours<'a, T: Member>(
     i: usize,
-    states: &'a [T],
+    group: Group<'a, T>,
     coupling: &'a Coupling,
 ) -> impl Iterator<Item = (usize, f64, Vector3<f64>)> + 'a {
+    let states = group.states;
     let xi = Vector3::from(states[i].state().x);
-    states.iter().enumerate().filter_map(move |(j, sj)| {
-        if j == i || !sj.up() {
+    group.near(i).filter_map(move |j| {
+        let sj = &states[j];
+        if !sj.up() {
             return None;
         }
         let d = xi - Vector3::from(sj.state().x);
@@ -104,10 +107,11 @@ pub fn neighbours<'a, T: Member>(
 /// Robot i's control input at one tick, from the snapshot and the scales in effect (issue 2, u_i).
 pub fn control_input<T: Member>(
     i: usize,
-    states: &[T],
+    group: Group<'_, T>,
     scales: &Scales,
     p: &ControlParams,
 ) -> ControlOutput {
+    let states = group.states;
     let vi = Vector3::from(states[i].state().v);
     let mut coupling = Vector3::zeros();
     let mut damping = Vector3::zeros();
@@ -115,7 +119,7 @@ pub fn control_input<T: Member>(
     let mut d = Vector3::zeros();
     let mut count = 0;
     let mut vdot = 0.0;
-    for (j, r, dx) in neighbours(i, states, &p.coupling) {
+    for (j, r, dx) in neighbours(i, group, &p.coupling) {
         let kappa = p.coupling.kappa(r);
         let e = scales.edge(i, j, p.alpha_0);
         let dv = vi - Vector3::from(states[j].state().v);
@@ -278,11 +282,11 @@ impl Agent {
     pub fn step<T: Member>(
         &mut self,
         tick: u64,
-        states: &[T],
+        group: Group<'_, T>,
         sensed: &Sensed,
         scales: &Scales,
     ) -> AgentStep {
-        let out = control_input(self.id, states, scales, &self.params);
+        let out = control_input(self.id, group, scales, &self.params);
         let (s_norm, d_norm) = (out.s.norm(), out.d.norm());
         let guarded = self.mode == Mode::Guarded;
         let schedule_mode = if guarded { Mode::Tunable } else { self.mode };
@@ -291,13 +295,13 @@ impl Agent {
                 .publish(tick, schedule_mode, sensed.contact(), &out, &self.params);
         let mut limited = false;
         let published = if guarded {
-            self.tank.settle(self.id, states, scales, &self.params);
+            self.tank.settle(self.id, group, scales, &self.params);
             // Out of contact, a robot brings its edges back to α_0 and publishes until it has;
             // it goes on publishing α_0 while a neighbour publishes more, since letting go would
             // raise their shared edge with nothing paid for it.
             let a0 = self.params.alpha_0;
             let holds_down = || {
-                neighbours(self.id, states, &self.params.coupling)
+                neighbours(self.id, group, &self.params.coupling)
                     .any(|(j, _, _)| scales.own(j).is_some_and(|s| s.alpha > a0))
             };
             let wanted = wanted.or_else(|| {
@@ -310,11 +314,11 @@ impl Agent {
                     })
             });
             let afforded = wanted.map(|w| {
-                let (s, l) = self.tank.afford(self.id, states, scales, w, &self.params);
+                let (s, l) = self.tank.afford(self.id, group, scales, w, &self.params);
                 limited = l;
                 s
             });
-            self.tank.remember(self.id, states, scales, &self.params);
+            self.tank.remember(self.id, group, scales, &self.params);
             afforded
         } else {
             wanted
@@ -500,7 +504,8 @@ mod tests {
             },
         ];
         let scales = Scales::none(3);
-        let out = control_input(0, &states, &scales, &p);
+        let near = protocol::Near::build(&states, protocol::near::reach(p.coupling.range));
+        let out = control_input(0, Group::new(&states, near.view()), &scales, &p);
         assert_eq!(out.neighbours, 1, "robot 2 is beyond R");
         // r = 10, u = 5, a = 10: dV/dr = (5 - 10)/25 = -0.2, κ = -0.02.
         let kappa = -0.02;
@@ -511,5 +516,75 @@ mod tests {
             out.u.x
         );
         assert!((out.s.x - kappa * -10.0).abs() < 1e-15);
+    }
+
+    /// Two ticks of robot 5 in guarded mode (its tank settles the first in the second), with
+    /// lists at the controllers' reach, its own list only, and every robot listed.
+    #[test]
+    fn a_controller_reading_only_its_list_steps_as_one_reading_every_robot() {
+        let s = Scenario::default();
+        let p = params();
+        let at = |k: f64| -> Vec<RobotState> {
+            (0..40)
+                .map(|j| {
+                    let j = j as f64;
+                    RobotState {
+                        x: [
+                            (j % 4.0) * 9.0 + k,
+                            ((j / 4.0).floor() % 5.0) * 9.5,
+                            (j / 20.0).floor() * 10.0 + 0.3 * k * (j % 3.0),
+                        ],
+                        v: [0.1 * (j % 5.0), -0.05 * k, 0.02 * j],
+                    }
+                })
+                .collect()
+        };
+        let scales = Scales::from_broadcasts(
+            40,
+            1,
+            &[ScaleBroadcast {
+                effective_tick: 1,
+                sender: 6,
+                reserved: 0,
+                alpha: 45.0,
+                gamma: 1.5,
+            }],
+        );
+        let reach = protocol::near::reach(p.coupling.range);
+        #[derive(Clone, Copy)]
+        enum Lists {
+            AtReach,
+            Own,
+            Every,
+        }
+        let run = |lists: Lists| {
+            let mut a = Agent::new(5, &s, Mode::Guarded);
+            [0.0, 0.4]
+                .iter()
+                .enumerate()
+                .map(|(k, &dx)| {
+                    let states = at(dx);
+                    let near = protocol::Near::build(&states, reach);
+                    let every = protocol::Near::build(&states, f64::INFINITY);
+                    let view = match lists {
+                        Lists::AtReach => near.view(),
+                        Lists::Own => protocol::NearView::one(5, near.view().of(5), &[]),
+                        Lists::Every => every.view(),
+                    };
+                    a.step(
+                        k as u64,
+                        Group::new(&states, view),
+                        &Sensed::default(),
+                        &scales,
+                    )
+                })
+                .collect::<Vec<_>>()
+        };
+        let at_reach = run(Lists::AtReach);
+        let own = run(Lists::Own);
+        let every = run(Lists::Every);
+        assert!(at_reach[0].output.neighbours > 2);
+        assert_eq!(at_reach, own);
+        assert_eq!(at_reach, every);
     }
 }

@@ -60,6 +60,8 @@ pub enum AgentError {
         expected: u32,
         got: usize,
     },
+    #[error("the neighbour lists of the newest snapshots never arrived")]
+    MissingLists,
     #[error("no world of run id {run} appeared within {waited:.1} s (live runs: {live})")]
     WorldSilent {
         run: String,
@@ -138,6 +140,11 @@ fn attach(
         .subscriber_builder()
         .create()
         .map_err(port("state subscriber"))?;
+    let near = services
+        .near
+        .subscriber_builder()
+        .create()
+        .map_err(port("near subscriber"))?;
     let alpha = services
         .alpha
         .subscriber_builder()
@@ -185,8 +192,11 @@ fn attach(
         relay: BTreeMap::new(),
         delay: Duration::from_secs_f64(args.delay_ms.max(0.0) / 1e3),
         world: None,
+        world_near: None,
+        lists: Default::default(),
         refused: Default::default(),
         state: &state,
+        near: &near,
         alpha: &alpha,
         input: &input,
         notifier: &notifier,
@@ -217,10 +227,8 @@ fn attach(
                 },
             )
             .map_err(port("waiting for the world"))?;
-        if matches!(
-            result,
-            WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
-        ) {
+        // Other signals (a stop and continue, a debugger attaching) only cut a wait short.
+        if matches!(result, WaitSetRunResult::TerminationRequest) {
             return Ok(AgentExit::Stopped);
         }
         let before = handle.expected();
@@ -269,6 +277,29 @@ fn attach(
 
 type Sub<P, H> = iceoryx2::port::subscriber::Subscriber<ipc::Service, P, H>;
 
+/// What an agent keeps of one tick's neighbour lists: its own list and the robots down.
+#[derive(Debug, Default)]
+struct OwnLists {
+    tick: u64,
+    attempt: u32,
+    list: Vec<u32>,
+    down: Vec<u32>,
+}
+
+/// What handling the newest snapshot came to.
+enum Handled {
+    /// Answered, or nothing to answer yet.
+    Waiting,
+    /// The world ended the run after this many ticks.
+    Done(u64),
+    /// The snapshot's lists were already gone: look again for a newer one.
+    Overtaken,
+}
+
+/// How many ticks' lists an agent keeps: the lists of a tick arrive before its snapshot, and
+/// the world may issue further ticks (or attempts) before the agent reads them.
+const KEPT_LISTS: usize = 4;
+
 /// One agent's state across ticks, with the ports it reads and writes.
 struct Handler<'a> {
     /// None until the first snapshot in which this robot is up: a robot that joins late (a
@@ -288,8 +319,13 @@ struct Handler<'a> {
     delay: Duration,
     /// The world's snapshot publisher, once known.
     world: Option<iceoryx2::identifiers::UniquePublisherId>,
+    /// The world's neighbour-list publisher, once known.
+    world_near: Option<iceoryx2::identifiers::UniquePublisherId>,
+    /// This robot's own neighbour list and the robots down, for the last few (tick, attempt).
+    lists: std::collections::VecDeque<OwnLists>,
     refused: std::collections::HashSet<&'static str>,
     state: &'a Sub<[shm::SnapshotEntry], SnapshotHeader>,
+    near: &'a Sub<[u32], shm::NearHeader>,
     alpha: &'a Sub<[ScaleBroadcast], shm::AlphaHeader>,
     input: &'a iceoryx2::port::publisher::Publisher<ipc::Service, Uplink, ()>,
     notifier: &'a iceoryx2::port::notifier::Notifier<ipc::Service>,
@@ -331,6 +367,52 @@ impl Handler<'_> {
         Ok(())
     }
 
+    /// Keeps this robot's part of every neighbour list visible now.
+    fn receive_lists(&mut self) -> Result<(), AgentError> {
+        while let Some(sample) = self
+            .near
+            .receive()
+            .map_err(port("receiving neighbour lists"))?
+        {
+            let origin = sample.origin();
+            if *self.world_near.get_or_insert(origin) != origin {
+                self.refuse("neighbour lists from another publisher than the world");
+                continue;
+            }
+            let h = *sample.user_header();
+            if h.robots as usize != self.robots {
+                self.refuse("neighbour lists for another number of robots");
+                continue;
+            }
+            let view = match protocol::NearView::from_words(
+                sample.payload(),
+                self.robots,
+                h.entries as usize,
+                h.down as usize,
+                self.id,
+            ) {
+                Ok(v) => v,
+                Err(_) => {
+                    self.refuse("malformed neighbour lists");
+                    continue;
+                }
+            };
+            let mut kept = if self.lists.len() >= KEPT_LISTS {
+                self.lists.pop_front().unwrap_or_default()
+            } else {
+                OwnLists::default()
+            };
+            kept.tick = h.tick;
+            kept.attempt = h.attempt;
+            kept.list.clear();
+            kept.list.extend_from_slice(view.of(self.id));
+            kept.down.clear();
+            kept.down.extend_from_slice(view.down());
+            self.lists.push_back(kept);
+        }
+        Ok(())
+    }
+
     /// Drops an invalid message from the world's services: logged once per reason.
     fn refuse(&mut self, reason: &'static str) {
         if self.refused.insert(reason) {
@@ -340,7 +422,21 @@ impl Handler<'_> {
 
     /// Answers the newest snapshot visible now; Some(ticks) once the world ends the run.
     fn handle(&mut self) -> Result<Option<u64>, AgentError> {
-        self.receive_relays()?;
+        // A tick's lists come before its snapshot. They are missing only when the world has
+        // published more than the subscriber holds since: then a newer snapshot is waiting.
+        for _ in 0..KEPT_LISTS {
+            match self.handle_newest()? {
+                Handled::Overtaken => continue,
+                Handled::Done(ticks) => return Ok(Some(ticks)),
+                Handled::Waiting => return Ok(None),
+            }
+        }
+        Err(AgentError::MissingLists)
+    }
+
+    fn handle_newest(&mut self) -> Result<Handled, AgentError> {
+        // The α relay is read when a snapshot announces broadcasts: its queue keeps the newest.
+        self.receive_lists()?;
         let mut newest = None;
         while let Some(sample) = self.state.receive().map_err(port("receiving snapshot"))? {
             let h: SnapshotHeader = *sample.user_header();
@@ -382,12 +478,12 @@ impl Handler<'_> {
                 continue;
             }
             if h.done() {
-                return Ok(Some(h.tick));
+                return Ok(Handled::Done(h.tick));
             }
             newest = Some(sample);
         }
         let Some(sample) = newest else {
-            return Ok(None);
+            return Ok(Handled::Waiting);
         };
         let h: SnapshotHeader = *sample.user_header();
         let entries = sample.payload();
@@ -400,14 +496,23 @@ impl Handler<'_> {
                 });
             }
             // Not taken (back) yet: a restarted process waits until the world names it.
-            return Ok(None);
+            return Ok(Handled::Waiting);
         }
+        if let Some((t, a, _)) = &self.answered
+            && (*t > h.tick || (*t == h.tick && h.attempt <= *a))
+        {
+            return Ok(Handled::Waiting);
+        }
+        self.receive_lists()?;
+        let Some(at) = self
+            .lists
+            .iter()
+            .rposition(|l| l.tick == h.tick && l.attempt == h.attempt)
+        else {
+            return Ok(Handled::Overtaken);
+        };
         let agent = match self.answered.take() {
-            Some((t, a, before)) if t == h.tick && h.attempt > a => before,
-            Some((t, a, before)) if t > h.tick || (t == h.tick && h.attempt <= a) => {
-                self.answered = Some((t, a, before));
-                return Ok(None);
-            }
+            Some((t, _, before)) if t == h.tick => before,
             _ => match self.agent.take() {
                 Some(agent) => agent,
                 None if h.tick == 0 => Agent::new(self.id, self.scenario, self.mode),
@@ -431,8 +536,13 @@ impl Handler<'_> {
             }
             Scales::from_broadcasts(self.robots, h.tick, batch)
         };
+        let lists = &self.lists[at];
+        let group = protocol::Group::new(
+            entries,
+            protocol::NearView::one(self.id, &lists.list, &lists.down),
+        );
         let mut next = agent.clone();
-        let step = next.step(h.tick, entries, &me.sensed, &scales);
+        let step = next.step(h.tick, group, &me.sensed, &scales);
         if !self.delay.is_zero() {
             std::thread::sleep(self.delay);
         }
@@ -445,6 +555,6 @@ impl Handler<'_> {
         self.agent = Some(next);
         self.answered = Some((h.tick, h.attempt, agent));
         self.relay.retain(|&t, _| t >= h.tick);
-        Ok(None)
+        Ok(Handled::Waiting)
     }
 }

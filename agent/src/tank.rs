@@ -5,18 +5,19 @@
 
 use crate::ControlParams;
 use nalgebra::Vector3;
-use protocol::{Member, Scale, Scales};
+use protocol::{Group, Member, Scale, Scales};
 
-/// How far beyond R a robot counts as about to enter robot i's range, m.
-pub const ENTRY_MARGIN: f64 = 0.5;
+pub use protocol::near::ENTRY_MARGIN;
 
 /// What robot i remembers of the previous tick to settle the change to this one.
 #[derive(Debug, Clone)]
 struct Previous {
     v: Vector3<f64>,
     scales: Scales,
-    in_range: Vec<bool>,
-    up: Vec<bool>,
+    /// Every j != i within R, ascending.
+    in_range: Vec<u32>,
+    /// Every robot down, ascending.
+    down: Vec<u32>,
 }
 
 /// Tank parameters.
@@ -45,8 +46,24 @@ pub struct Tank {
     prev: Option<Previous>,
 }
 
-fn pair<T: Member>(i: usize, j: usize, states: &[T]) -> f64 {
-    (Vector3::from(states[i].state().x) - Vector3::from(states[j].state().x)).norm()
+/// The robots in both ascending lists, ascending, each with whether it is in the first.
+fn merged<'a>(
+    a: &'a [u32],
+    b: impl Iterator<Item = u32> + 'a,
+) -> impl Iterator<Item = (u32, bool)> + 'a {
+    let mut a = a.iter().copied().peekable();
+    let mut b = b.peekable();
+    std::iter::from_fn(move || match (a.peek().copied(), b.peek().copied()) {
+        (Some(x), Some(y)) if x == y => {
+            a.next();
+            b.next();
+            Some((x, true))
+        }
+        (Some(x), Some(y)) if x < y => a.next().map(|x| (x, true)),
+        (Some(_), Some(_)) | (None, Some(_)) => b.next().map(|y| (y, false)),
+        (Some(_), None) => a.next().map(|x| (x, true)),
+        (None, None) => None,
+    })
 }
 
 impl Tank {
@@ -69,10 +86,11 @@ impl Tank {
     pub fn settle<T: Member>(
         &mut self,
         i: usize,
-        states: &[T],
+        group: Group<'_, T>,
         scales: &Scales,
         p: &ControlParams,
     ) {
+        let states = group.states;
         let Some(prev) = self.prev.take() else {
             return;
         };
@@ -84,15 +102,18 @@ impl Tank {
         self.filled += banked;
         let v_range = p.coupling.v(p.coupling.range);
         let published = |s: &Scales, k: usize| s.own(k).is_some();
-        for j in 0..states.len() {
+        // Only a pair within R before or now can change: those within R before, and those within
+        // reach now (a superset of those within R).
+        for (j, was) in merged(&prev.in_range, group.near(i).map(|j| j as u32)) {
+            let j = j as usize;
             // The step settled is the world's step from the previous tick, over which a pair
             // with a robot down was no edge; a robot going down or coming back since cuts or
             // makes edges at this tick, which the world books apart from scale changes.
-            if j == i || !prev.up[j] {
+            if prev.down.binary_search(&(j as u32)).is_ok() {
                 continue;
             }
-            let r = pair(i, j, states);
-            let (was, is) = (prev.in_range[j], p.coupling.in_range(r));
+            let r = group.distance(i, j);
+            let is = p.coupling.in_range(r);
             if !was && !is {
                 continue;
             }
@@ -128,18 +149,28 @@ impl Tank {
     pub fn remember<T: Member>(
         &mut self,
         i: usize,
-        states: &[T],
+        group: Group<'_, T>,
         scales: &Scales,
         p: &ControlParams,
     ) {
-        self.prev = Some(Previous {
-            v: Vector3::from(states[i].state().v),
-            scales: scales.clone(),
-            in_range: (0..states.len())
-                .map(|j| j != i && p.coupling.in_range(pair(i, j, states)))
-                .collect(),
-            up: states.iter().map(Member::up).collect(),
+        let mut prev = self.prev.take().unwrap_or_else(|| Previous {
+            v: Vector3::zeros(),
+            scales: Scales::none(0),
+            in_range: Vec::new(),
+            down: Vec::new(),
         });
+        prev.v = Vector3::from(group.states[i].state().v);
+        prev.scales.clone_from(scales);
+        prev.in_range.clear();
+        prev.in_range.extend(
+            group
+                .near(i)
+                .filter(|&j| p.coupling.in_range(group.distance(i, j)))
+                .map(|j| j as u32),
+        );
+        prev.down.clear();
+        prev.down.extend_from_slice(group.near.down());
+        self.prev = Some(prev);
     }
 
     /// The largest scale up to `wanted` that the tank can cover now. Raising robot i's scale to α
@@ -149,16 +180,17 @@ impl Tank {
     pub fn afford<T: Member>(
         &mut self,
         i: usize,
-        states: &[T],
+        group: Group<'_, T>,
         scales: &Scales,
         wanted: Scale,
         p: &ControlParams,
     ) -> (Scale, bool) {
+        let states = group.states;
         // V is settled at the next positions: reserve the largest V the pair can reach in a tick,
         // r ± 2 dt |ṙ| (V has one minimum, at δ_d, so the largest is at an end).
         let vi = Vector3::from(states[i].state().v);
         let dt = self.params.dt;
-        let edges: Vec<(f64, f64)> = crate::neighbours(i, states, &p.coupling)
+        let edges: Vec<(f64, f64)> = crate::neighbours(i, group, &p.coupling)
             .map(|(j, r, dx)| {
                 let rdot = dx.dot(&(vi - Vector3::from(states[j].state().v))) / r;
                 let h = 2.0 * dt * rdot.abs();
@@ -171,9 +203,10 @@ impl Tank {
             })
             .collect();
         let range = p.coupling.range;
-        let near = (0..states.len())
-            .filter(|&j| j != i && states[j].up())
-            .map(|j| pair(i, j, states))
+        let near = group
+            .near(i)
+            .filter(|&j| states[j].up())
+            .map(|j| group.distance(i, j))
             .filter(|&r| r > range && r <= range + ENTRY_MARGIN)
             .count() as f64;
         let entry = near * p.coupling.v(range);

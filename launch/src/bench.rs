@@ -80,6 +80,8 @@ pub struct Row {
     pub us_per_agent_tick: f64,
     /// µs per agent-tick over one iceoryx2 event round trip.
     pub floor_ratio: f64,
+    /// Ticks per second of the fan-out floor at this N ([`fanout`]).
+    pub fanout_floor_ticks_per_s: f64,
     /// From spawning the world to tick 0 with every agent connected, s.
     pub startup_s: f64,
     /// From the last tick to every process gone, s.
@@ -235,6 +237,54 @@ pub fn event_round_trip(exe: &Path, n: u64) -> anyhow::Result<f64> {
     result
 }
 
+/// The fan-out floor: N child processes, each blocked on its own pipe, woken once per tick by
+/// a byte from this process and answering with a byte on one shared pipe, which this process
+/// reads until all N have answered. The least a process per robot costs per tick on this
+/// machine, with no work done and the cheapest kernel wake-up; µs per tick.
+pub fn fanout(exe: &Path, children: usize, ticks: u64) -> anyhow::Result<f64> {
+    let (answers, answer_end) = nix::unistd::pipe()?;
+    let mut answers = std::fs::File::from(answers);
+    let mut kids = Vec::with_capacity(children);
+    let mut wakes = Vec::with_capacity(children);
+    for _ in 0..children {
+        let mut child = Command::new(exe)
+            .args(["bench-peer", "pipe"])
+            .stdin(Stdio::piped())
+            .stdout(Stdio::from(answer_end.try_clone()?))
+            .spawn()?;
+        wakes.push(child.stdin.take().expect("piped"));
+        kids.push(child);
+    }
+    drop(answer_end);
+    let mut buf = vec![0u8; children];
+    let mut tick = || -> std::io::Result<()> {
+        for w in &mut wakes {
+            w.write_all(&[1])?;
+        }
+        let mut got = 0;
+        while got < children {
+            match answers.read(&mut buf[..children - got])? {
+                0 => return Err(std::io::ErrorKind::UnexpectedEof.into()),
+                k => got += k,
+            }
+        }
+        Ok(())
+    };
+    for _ in 0..ticks / 10 {
+        tick()?;
+    }
+    let t = Instant::now();
+    for _ in 0..ticks {
+        tick()?;
+    }
+    let us = t.elapsed().as_secs_f64() * 1e6 / ticks as f64;
+    drop(wakes);
+    for mut k in kids {
+        k.wait()?;
+    }
+    Ok(us)
+}
+
 /// A `Key:   N kB` figure of a /proc file, bytes (0 when the process is gone).
 fn proc_kb(path: String, key: &str) -> u64 {
     std::fs::read_to_string(path)
@@ -331,6 +381,7 @@ pub fn row(
     dir: &Path,
     floor: &Floor,
 ) -> anyhow::Result<Row> {
+    let fanout_floor_ticks_per_s = 1e6 / fanout(exe, robots, ticks.min(1000))?;
     let mut s = base.clone();
     s.robots = robots;
     s.duration = ticks as f64 * s.dt;
@@ -384,6 +435,7 @@ pub fn row(
         us_per_tick,
         us_per_agent_tick,
         floor_ratio: us_per_agent_tick / floor.iceoryx2_event_round_trip_us,
+        fanout_floor_ticks_per_s,
         startup_s,
         shutdown_s: (total - startup_s - m.wall_s).max(0.0),
         pss_per_agent_mib: pss_mib,
@@ -409,11 +461,16 @@ pub fn table(b: &Bench) -> String {
     let _ = writeln!(out, "mode {}, lock-step, paper-64 physics", b.mode.as_str());
     let _ = writeln!(
         out,
-        "{:>6} {:>7} {:>12} {:>12} {:>10} {:>12} {:>7} {:>9} {:>10} {:>11} {:>10}",
+        "fan-out floor: ticks/s of N idle processes woken over pipes and answering, no work"
+    );
+    let _ = writeln!(
+        out,
+        "{:>6} {:>7} {:>12} {:>12} {:>13} {:>10} {:>12} {:>7} {:>9} {:>10} {:>11} {:>10}",
         "N",
         "ticks",
         "ticks/s mp",
         "ticks/s ip",
+        "fan-out floor",
         "µs/tick",
         "µs/agent-tick",
         "/floor",
@@ -425,11 +482,12 @@ pub fn table(b: &Bench) -> String {
     for r in &b.rows {
         let _ = writeln!(
             out,
-            "{:>6} {:>7} {:>12.0} {:>12.0} {:>10.1} {:>12.2} {:>7.2} {:>9.2} {:>10.2} {:>7.2} MiB {:>6.1} MiB",
+            "{:>6} {:>7} {:>12.0} {:>12.0} {:>13.0} {:>10.1} {:>12.2} {:>7.2} {:>9.2} {:>10.2} {:>7.2} MiB {:>6.1} MiB",
             r.robots,
             r.ticks,
             r.ticks_per_s_multi_process,
             r.ticks_per_s_in_process,
+            r.fanout_floor_ticks_per_s,
             r.us_per_tick,
             r.us_per_agent_tick,
             r.floor_ratio,

@@ -61,8 +61,9 @@ pub fn run_mode_observed(
         steps.clear();
         entries.clear();
         entries.extend(world.entries());
+        let group = protocol::Group::new(&entries, world.near().view());
         for a in &mut agents {
-            steps.push(a.step(tick, &entries, &entries[a.id].sensed, &scales));
+            steps.push(a.step(tick, group, &entries[a.id].sensed, &scales));
         }
         observe(&world, &steps);
         inputs.clear();

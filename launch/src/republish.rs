@@ -48,11 +48,8 @@ pub fn republish(
     let published = {
         let node = run.node("world", true)?;
         let services = Services::open(&node, run, n)?;
-        let shm::WorldPorts {
-            state,
-            alpha,
-            notifier: state_note,
-        } = services.world_ports(n)?;
+        let ports = services.world_ports(n, 64 * n)?;
+        let (state, alpha, state_note) = (&ports.state, &ports.alpha, &ports.notifier);
         let input = services
             .input
             .publisher_builder()
@@ -92,6 +89,7 @@ pub fn republish(
                     };
                     b.write_from_slice(&relay).send().map_err(port("send"))?;
                 }
+                ports.send_near(w.near(), frame.tick, 0)?;
                 let mut snap = state.loan_slice_uninit(n).map_err(port("loan"))?;
                 *snap.user_header_mut() = SnapshotHeader {
                     protocol_version: shm::PROTOCOL_VERSION,

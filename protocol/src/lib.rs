@@ -13,16 +13,19 @@
 //! | `swarm::SnapshotHeader` | 48 | protocol_version u32 (0), flags u32 (4), tick u64 (8), t f64 (16), scenario_hash u64 (24), robots u32 (32), broadcasts u32 (36), attempt u32 (40), down u32 (44) |
 //! | `swarm::ControlInput` | 88 | tick u64 (0), robot u32 (8), limited u32 (12), u [f64; 3] (16), s_norm f64 (40), d_norm f64 (48), tank f64 (56), paid f64 (64), refused f64 (72), filled f64 (80) |
 //! | `swarm::ScaleBroadcast` | 32 | effective_tick u64 (0), sender u32 (8), reserved u32 (12), alpha f64 (16), gamma f64 (24) |
+//! | `swarm::NearHeader` | 32 | tick u64 (0), attempt u32 (8), robots u32 (12), entries u32 (16), down u32 (20), reach f64 (24) |
 //! | `swarm::AlphaHeader` | 16 | effective_tick u64 (0), count u32 (8), reserved u32 (12) |
 //! | `swarm::Uplink` | 152 | kind u32 (0), protocol_version u32 (4), scenario_hash u64 (8), robot u32 (16), pid u32 (20), has_broadcast u32 (24), attempt u32 (28), input (32), broadcast (120) |
 
 pub mod message;
 pub mod model;
+pub mod near;
 pub mod scenario;
 pub mod shm;
 
 pub use message::{ControlInput, Member, RobotState, Scale, ScaleBroadcast, Sensed};
 pub use model::{Coupling, ObstacleField, Scales, edge_scale};
+pub use near::{Group, Near, NearView};
 pub use scenario::{
     AlphaSchedule, DEFAULT_PRESET, Environment, Mode, PRESETS, Potential, Scenario, ScenarioArgs,
     ScenarioBuilder, ScenarioError,

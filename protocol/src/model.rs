@@ -133,29 +133,38 @@ impl ObstacleField {
     }
 }
 
-/// The scales every robot has in effect at one tick: `None` where it publishes none.
+/// The scales every robot has in effect at one tick: `None` where it publishes none. Only the
+/// few robots that publish are stored, by robot, so that a tick costs nothing per robot.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct Scales {
-    own: Vec<Option<Scale>>,
+    robots: usize,
+    own: Vec<(u32, Scale)>,
 }
 
 impl Scales {
     /// No robot has a published scale in effect.
     pub fn none(robots: usize) -> Self {
         Self {
-            own: vec![None; robots],
+            robots,
+            own: Vec::new(),
         }
     }
 
-    /// The scales in effect at `tick`: exactly the broadcasts that take effect then.
+    /// The scales in effect at `tick`: exactly the broadcasts that take effect then (the last
+    /// one of a robot that sent several).
     pub fn from_broadcasts(robots: usize, tick: u64, broadcasts: &[ScaleBroadcast]) -> Self {
         let mut s = Self::none(robots);
-        for b in broadcasts.iter().filter(|b| b.effective_tick == tick) {
-            if let Some(slot) = s.own.get_mut(b.sender as usize) {
-                *slot = Some(Scale {
-                    alpha: b.alpha,
-                    gamma: b.gamma,
-                });
+        for b in broadcasts
+            .iter()
+            .filter(|b| b.effective_tick == tick && (b.sender as usize) < robots)
+        {
+            let scale = Scale {
+                alpha: b.alpha,
+                gamma: b.gamma,
+            };
+            match s.own.binary_search_by_key(&b.sender, |e| e.0) {
+                Ok(at) => s.own[at].1 = scale,
+                Err(at) => s.own.insert(at, (b.sender, scale)),
             }
         }
         s
@@ -163,25 +172,34 @@ impl Scales {
 
     /// Robot i's own published scale in effect, if any.
     pub fn own(&self, i: usize) -> Option<Scale> {
-        self.own[i]
+        let i = u32::try_from(i).ok()?;
+        self.own
+            .binary_search_by_key(&i, |e| e.0)
+            .ok()
+            .map(|at| self.own[at].1)
     }
 
     /// Whether any robot has a published scale in effect.
     pub fn any(&self) -> bool {
-        self.own.iter().any(Option::is_some)
+        !self.own.is_empty()
     }
 
-    /// Robots with a published scale in effect.
+    /// Robots with a published scale in effect, ascending.
     pub fn published(&self) -> impl Iterator<Item = usize> + '_ {
-        self.own
-            .iter()
-            .enumerate()
-            .filter_map(|(i, s)| s.map(|_| i))
+        self.own.iter().map(|e| e.0 as usize)
+    }
+
+    /// The number of robots.
+    pub fn robots(&self) -> usize {
+        self.robots
     }
 
     /// α_ij, γ_ij: the nominal (α_0, 1) unless i or j publishes; then that scale, the minimum of two.
     pub fn edge(&self, i: usize, j: usize, alpha_0: f64) -> Scale {
-        edge_scale(self.own[i], self.own[j], alpha_0)
+        if self.own.is_empty() {
+            return edge_scale(None, None, alpha_0);
+        }
+        edge_scale(self.own(i), self.own(j), alpha_0)
     }
 }
 

@@ -5,6 +5,9 @@
 //! Topology (connections grow linearly in N):
 //! - `<run>/world/state`: the world publishes one snapshot per tick ([`SnapshotHeader`] +
 //!   `[SnapshotEntry; N]`) and notifies the event service of the same name; every agent listens.
+//! - `<run>/world/near`: just before each snapshot, the world publishes who is near whom at that
+//!   tick ([`NearHeader`] + `[u32]`: N + 1 offsets, the neighbour lists, the robots down; see
+//!   [`crate::near`]), so that each agent visits only the robots that can matter to it.
 //! - `<run>/swarm/alpha`: the world relays the α broadcasts made at tick k, in effect from k+1
 //!   ([`AlphaHeader`] + `[ScaleBroadcast]`), published just before the snapshot of tick k+1.
 //! - `<run>/agent/input`: every agent publishes its [`Uplink`] (hello, then one input per tick,
@@ -19,7 +22,10 @@ use serde::{Deserialize, Serialize};
 use std::path::{Path as FsPath, PathBuf};
 
 /// Bumped whenever a message layout or the meaning of a field changes.
-pub const PROTOCOL_VERSION: u32 = 3;
+pub const PROTOCOL_VERSION: u32 = 4;
+
+/// The largest event id of the run's event services (only 0 is notified).
+pub const EVENT_ID_MAX: usize = 1;
 
 /// Extra subscriber, publisher, listener and node slots for inspectors beyond the run's own ports.
 pub const SPARE_PORTS: usize = 4;
@@ -94,6 +100,21 @@ pub struct AlphaHeader {
     pub effective_tick: u64,
     pub count: u32,
     pub reserved: u32,
+}
+
+/// Header of the neighbour lists of one tick (and attempt): the payload is `robots + 1` offsets,
+/// `entries` neighbour indices and `down` robot indices, as [`crate::Near::words`] lays them out.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize, Deserialize)]
+#[type_name("swarm::NearHeader")]
+pub struct NearHeader {
+    pub tick: u64,
+    pub attempt: u32,
+    pub robots: u32,
+    pub entries: u32,
+    pub down: u32,
+    /// The lists hold every robot within this distance, m.
+    pub reach: f64,
 }
 
 /// What an agent sends to the world.
@@ -579,6 +600,7 @@ impl std::fmt::Display for RunId {
 pub type StateService =
     publish_subscribe::PortFactory<ipc::Service, [SnapshotEntry], SnapshotHeader>;
 pub type AlphaService = publish_subscribe::PortFactory<ipc::Service, [ScaleBroadcast], AlphaHeader>;
+pub type NearService = publish_subscribe::PortFactory<ipc::Service, [u32], NearHeader>;
 pub type InputService = publish_subscribe::PortFactory<ipc::Service, Uplink, ()>;
 pub type EventService = event::PortFactory<ipc::Service>;
 
@@ -586,6 +608,7 @@ pub type EventService = event::PortFactory<ipc::Service>;
 pub struct Services {
     pub state: StateService,
     pub state_event: EventService,
+    pub near: NearService,
     pub alpha: AlphaService,
     pub input: InputService,
     pub input_event: EventService,
@@ -595,6 +618,7 @@ pub struct Services {
 
 /// Service names under the run namespace.
 pub const STATE: &str = "world/state";
+pub const NEAR: &str = "world/near";
 pub const ALPHA: &str = "swarm/alpha";
 pub const INPUT: &str = "agent/input";
 pub const CONTROL: &str = "world/control";
@@ -602,6 +626,7 @@ pub const CONTROL: &str = "world/control";
 /// The run's publish-subscribe services: name, iceoryx2 type name of the payload and header.
 pub const PUBSUB: &[(&str, &str, &str)] = &[
     (STATE, "[swarm::SnapshotEntry]", "swarm::SnapshotHeader"),
+    (NEAR, "[u32]", "swarm::NearHeader"),
     (ALPHA, "[swarm::ScaleBroadcast]", "swarm::AlphaHeader"),
     (INPUT, "swarm::Uplink", "()"),
 ];
@@ -650,6 +675,22 @@ impl Services {
                 .open()
                 .map_err(iox(format!("service {run}/{STATE}")))?
         };
+        let near = node
+            .service_builder(&run.service_name(NEAR)?)
+            .publish_subscribe::<[u32]>()
+            .user_header::<NearHeader>()
+            .max_publishers(1 + SPARE_PORTS)
+            .max_subscribers(robots + SPARE_PORTS)
+            .max_nodes(nodes)
+            .history_size(0)
+            .subscriber_max_buffer_size(2)
+            .subscriber_max_borrowed_samples(2);
+        let near = if create {
+            near.open_or_create()
+                .map_err(iox(format!("service {run}/{NEAR}")))?
+        } else {
+            near.open().map_err(iox(format!("service {run}/{NEAR}")))?
+        };
         let alpha = node
             .service_builder(&run.service_name(ALPHA)?)
             .publish_subscribe::<[ScaleBroadcast]>()
@@ -690,6 +731,9 @@ impl Services {
             let b = node
                 .service_builder(&run.service_name(suffix)?)
                 .event()
+                // Only event id 0 is used; a listener drains one counter per id on every wake-up
+                // (255 by default).
+                .event_id_max_value(EVENT_ID_MAX)
                 .max_listeners(robots + 1 + SPARE_PORTS)
                 .max_notifiers(robots + 1 + SPARE_PORTS)
                 .max_nodes(nodes);
@@ -703,6 +747,7 @@ impl Services {
         Ok(Self {
             state,
             state_event: event(STATE)?,
+            near,
             alpha,
             input,
             input_event: event(INPUT)?,
@@ -721,19 +766,22 @@ pub fn waitset() -> Result<WaitSet<ipc::Service>, IpcError> {
 
 pub type StatePublisher =
     iceoryx2::port::publisher::Publisher<ipc::Service, [SnapshotEntry], SnapshotHeader>;
+pub type NearPublisher = iceoryx2::port::publisher::Publisher<ipc::Service, [u32], NearHeader>;
 pub type AlphaPublisher =
     iceoryx2::port::publisher::Publisher<ipc::Service, [ScaleBroadcast], AlphaHeader>;
 
 /// The ports a world publishes with: snapshots, the α relay, and the notifier that wakes agents.
 pub struct WorldPorts {
     pub state: StatePublisher,
+    pub near: NearPublisher,
     pub alpha: AlphaPublisher,
     pub notifier: iceoryx2::port::notifier::Notifier<ipc::Service>,
 }
 
 impl Services {
-    /// A world's publishing ports, sized for N robots.
-    pub fn world_ports(&self, robots: usize) -> Result<WorldPorts, IpcError> {
+    /// A world's publishing ports, sized for N robots and, at first, `near_words` words of
+    /// neighbour lists.
+    pub fn world_ports(&self, robots: usize, near_words: usize) -> Result<WorldPorts, IpcError> {
         Ok(WorldPorts {
             state: self
                 .state
@@ -741,6 +789,14 @@ impl Services {
                 .initial_max_slice_len(robots)
                 .create()
                 .map_err(iox("state publisher"))?,
+            // The lists' length varies with the group's shape: the memory grows when needed.
+            near: self
+                .near
+                .publisher_builder()
+                .initial_max_slice_len(near_words.max(robots + 1))
+                .allocation_strategy(AllocationStrategy::PowerOfTwo)
+                .create()
+                .map_err(iox("near publisher"))?,
             alpha: self
                 .alpha
                 .publisher_builder()
@@ -753,6 +809,30 @@ impl Services {
                 .create()
                 .map_err(iox("state notifier"))?,
         })
+    }
+}
+
+impl WorldPorts {
+    /// Publishes the neighbour lists of tick `tick` (attempt `attempt`).
+    pub fn send_near(&self, near: &crate::Near, tick: u64, attempt: u32) -> Result<(), IpcError> {
+        let mut batch = self
+            .near
+            .loan_slice_uninit(near.word_count())
+            .map_err(iox("loaning neighbour lists"))?;
+        *batch.user_header_mut() = NearHeader {
+            tick,
+            attempt,
+            robots: near.robots() as u32,
+            entries: near.entries() as u32,
+            down: near.down_count() as u32,
+            reach: near.reach(),
+        };
+        let mut words = near.words();
+        batch
+            .write_from_fn(|_| words.next().unwrap_or(0))
+            .send()
+            .map_err(iox("sending neighbour lists"))?;
+        Ok(())
     }
 }
 

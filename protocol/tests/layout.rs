@@ -1,7 +1,7 @@
 //! The wire layout of every message, as documented in the protocol crate and the README. Other
 //! programs (the Python example, iceoryx2's tools) rely on it: a change here is a protocol change.
 
-use protocol::shm::{AlphaHeader, SnapshotEntry, SnapshotHeader, Uplink};
+use protocol::shm::{AlphaHeader, NearHeader, SnapshotEntry, SnapshotHeader, Uplink};
 use protocol::{ControlInput, RobotState, Scale, ScaleBroadcast, Sensed};
 use std::mem::{align_of, offset_of, size_of};
 
@@ -28,6 +28,7 @@ fn message_layouts_are_fixed() {
         attempt @ 40, down @ 44,
     });
     layout!(SnapshotEntry, size 96, align 8, { state @ 0, sensed @ 48, status @ 88, owner @ 92 });
+    layout!(NearHeader, size 32, align 8, { tick @ 0, attempt @ 8, robots @ 12, entries @ 16, down @ 20, reach @ 24 });
     layout!(AlphaHeader, size 16, align 8, { effective_tick @ 0, count @ 8, reserved @ 12 });
     layout!(Uplink, size 152, align 8, {
         kind @ 0, protocol_version @ 4, scenario_hash @ 8, robot @ 16, pid @ 20, has_broadcast @ 24,
@@ -62,6 +63,8 @@ fn services_advertise_the_documented_type_names() {
             name(al),
             ("swarm::ScaleBroadcast".into(), "swarm::AlphaHeader".into())
         );
+        let near = s.near.static_config().message_type_details();
+        assert_eq!(name(near), ("u32".into(), "swarm::NearHeader".into()));
         let inp = s.input.static_config().message_type_details();
         assert_eq!(name(inp).0, "swarm::Uplink");
     }

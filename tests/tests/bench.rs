@@ -48,6 +48,7 @@ fn bench_prints_its_table_and_writes_bench_json() {
             "ticks_per_s_in_process",
             "us_per_agent_tick",
             "floor_ratio",
+            "fanout_floor_ticks_per_s",
             "startup_s",
             "pss_per_agent_mib",
         ] {

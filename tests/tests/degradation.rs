@@ -41,7 +41,8 @@ fn run(mode: Mode, fault: Option<(usize, u64, u64)>) -> world::ModeOutcome {
                 });
                 continue;
             }
-            let step = a.step(k, &entries, &entries[a.id].sensed, &scales);
+            let group = protocol::Group::new(&entries, world.near().view());
+            let step = a.step(k, group, &entries[a.id].sensed, &scales);
             inputs.push(step.input);
             broadcasts.extend(step.broadcast);
         }
@@ -107,13 +108,15 @@ fn a_robot_that_is_down_is_no_neighbour() {
     let mut world = World::new(&s, Mode::Tunable).unwrap();
     let p = agent::ControlParams::new(&s);
     let entries: Vec<SnapshotEntry> = world.entries().collect();
-    let before: Vec<usize> = agent::neighbours(0, &entries, &p.coupling)
+    let group = protocol::Group::new(&entries, world.near().view());
+    let before: Vec<usize> = agent::neighbours(0, group, &p.coupling)
         .map(|(j, _, _)| j)
         .collect();
     assert!(!before.is_empty());
     world.set_up(before[0], false, "test");
     let entries: Vec<SnapshotEntry> = world.entries().collect();
-    let after: Vec<usize> = agent::neighbours(0, &entries, &p.coupling)
+    let group = protocol::Group::new(&entries, world.near().view());
+    let after: Vec<usize> = agent::neighbours(0, group, &p.coupling)
         .map(|(j, _, _)| j)
         .collect();
     assert_eq!(after, before[1..]);

@@ -12,8 +12,8 @@ pub use record::Recorder;
 
 use nalgebra::Vector3;
 use protocol::{
-    ControlInput, Coupling, Environment, Mode, ObstacleField, RobotState, ScaleBroadcast, Scales,
-    Scenario, ScenarioError, Sensed, shm::SnapshotEntry,
+    ControlInput, Coupling, Environment, Mode, Near, ObstacleField, RobotState, ScaleBroadcast,
+    Scales, Scenario, ScenarioError, Sensed, shm::SnapshotEntry,
 };
 use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
@@ -248,69 +248,38 @@ pub struct Edge {
 }
 
 /// Every pair within R of two robots that are up, in (i, j) order, and the minimum distance
-/// over all pairs. A uniform grid of cell size R keeps the search linear in N for a group of
-/// bounded density; the result is the same, bit for bit, as comparing every pair.
+/// over all pairs. The pairs come from neighbour lists built on a uniform grid, which keeps the
+/// search linear in N for a group of bounded density; the result is the same, bit for bit, as
+/// comparing every pair.
 pub fn edges(
     states: &[RobotState],
     coupling: &Coupling,
     up: &[bool],
 ) -> (Vec<Edge>, (f64, usize, usize)) {
-    let n = states.len();
-    if n < 64 {
-        return edges_all_pairs(states, coupling, up);
-    }
-    let cell = coupling.range;
-    let key = |x: &[f64; 3]| {
-        [
-            (x[0] / cell).floor() as i64,
-            (x[1] / cell).floor() as i64,
-            (x[2] / cell).floor() as i64,
-        ]
-    };
-    let keys: Vec<[i64; 3]> = states.iter().map(|s| key(&s.x)).collect();
-    if keys.iter().flatten().any(|k| k.unsigned_abs() > 1 << 40) {
-        return edges_all_pairs(states, coupling, up);
-    }
-    let mut order: Vec<u32> = (0..n as u32).collect();
-    order.sort_unstable_by_key(|&i| (keys[i as usize], i));
-    let mut cells: std::collections::HashMap<[i64; 3], (usize, usize)> =
-        std::collections::HashMap::with_capacity(n);
-    let mut start = 0;
-    for k in 1..=n {
-        if k == n || keys[order[k] as usize] != keys[order[start] as usize] {
-            cells.insert(keys[order[start] as usize], (start, k));
-            start = k;
-        }
-    }
+    let mut near = Near::default();
+    near.rebuild_up(states, up, coupling.range);
+    edges_near(states, &near, coupling, up)
+}
+
+/// [`edges`] from neighbour lists of `states` at a reach of at least R.
+pub fn edges_near(
+    states: &[RobotState],
+    near: &Near,
+    coupling: &Coupling,
+    up: &[bool],
+) -> (Vec<Edge>, (f64, usize, usize)) {
+    debug_assert!(near.reach() >= coupling.range);
     let mut out = Vec::new();
     let mut min = (f64::INFINITY, 0, 0);
-    for i in 0..n {
-        let xi = Vector3::from(states[i].x);
-        let c = keys[i];
-        for dx in -1..=1 {
-            for dy in -1..=1 {
-                for dz in -1..=1 {
-                    let Some(&(a, b)) = cells.get(&[c[0] + dx, c[1] + dy, c[2] + dz]) else {
-                        continue;
-                    };
-                    for &j in &order[a..b] {
-                        let j = j as usize;
-                        if j <= i {
-                            continue;
-                        }
-                        let r = (xi - Vector3::from(states[j].x)).norm();
-                        visit_pair((i, j, r), coupling, up, &mut out, &mut min);
-                    }
-                }
-            }
-        }
+    for (i, j) in near.pairs() {
+        let r = protocol::near::distance(states, i, j);
+        visit_pair((i, j, r), coupling, up, &mut out, &mut min);
     }
-    // Pairs beyond the neighbouring cells are farther than R: when no pair is within R, the
-    // closest pair may be one of them.
-    if min.0 > cell {
+    // Pairs not listed are farther than the reach: when none is within it, the closest pair
+    // may be one of them.
+    if min.0 > near.reach() {
         min = edges_all_pairs(states, coupling, up).1;
     }
-    out.sort_unstable_by_key(|e| (e.i, e.j));
     (out, min)
 }
 
@@ -661,6 +630,8 @@ pub struct World {
     states: Vec<RobotState>,
     sensed: Vec<Sensed>,
     scales: Scales,
+    /// Who is near whom at this tick, at the controllers' reach (R + the tank's entry margin).
+    near: Near,
     edges: Vec<Edge>,
     ledger: Ledger,
     hasher: blake3::Hasher,
@@ -696,7 +667,9 @@ impl World {
         let coupling = Coupling::new(scenario);
         let field = ObstacleField::new(scenario);
         let up = vec![true; states.len()];
-        let (edges, min) = edges(&states, &coupling, &up);
+        let mut near = Near::default();
+        near.rebuild_up(&states, &up, protocol::near::reach(coupling.range));
+        let (edges, min) = edges_near(&states, &near, &coupling, &up);
         let scales = Scales::none(states.len());
         let mut ledger = Ledger::new(scenario, &states, &edges, &scales);
         let tanks = (mode == Mode::Guarded).then(|| {
@@ -728,6 +701,7 @@ impl World {
             sensed: Vec::new(),
             states,
             scales,
+            near,
             edges,
             ledger,
             hasher: blake3::Hasher::new(),
@@ -801,6 +775,10 @@ impl World {
     pub fn edges(&self) -> &[Edge] {
         &self.edges
     }
+    /// Who is near whom at this tick, as the controllers read it.
+    pub fn near(&self) -> &Near {
+        &self.near
+    }
     /// Whether robot i's controller takes part (false while it is down).
     pub fn up(&self) -> &[bool] {
         &self.up
@@ -859,7 +837,12 @@ impl World {
             self.tank_retired[2] += filled;
             self.tank_last[robot] = [0.0; 4];
         }
-        let (new, _) = edges(&self.states, &self.coupling, &self.up);
+        self.near.rebuild_up(
+            &self.states,
+            &self.up,
+            protocol::near::reach(self.coupling.range),
+        );
+        let (new, _) = edges_near(&self.states, &self.near, &self.coupling, &self.up);
         self.ledger
             .rebook(&self.states, (&self.edges, &new), &self.scales);
         self.edges = new;
@@ -1101,7 +1084,12 @@ impl World {
             return Err(WorldError::Diverged { tick: k + 1, robot });
         }
         let next_scales = Scales::from_broadcasts(n, k + 1, broadcasts);
-        let (next_edges, min) = edges(&self.states, &self.coupling, &self.up);
+        self.near.rebuild_up(
+            &self.states,
+            &self.up,
+            protocol::near::reach(self.coupling.range),
+        );
+        let (next_edges, min) = edges_near(&self.states, &self.near, &self.coupling, &self.up);
         if min.0 <= self.scenario.delta_s {
             return Err(WorldError::BarrierCrossed {
                 tick: k + 1,

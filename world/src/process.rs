@@ -173,11 +173,8 @@ fn run_until_done(args: &WorldArgs, run: &RunId) -> Result<(WorldExit, bool), Pr
 
     let node = run.node("world", true)?;
     let services = Services::open(&node, run, n)?;
-    let shm::WorldPorts {
-        state,
-        alpha,
-        notifier,
-    } = services.world_ports(n)?;
+    let ports = services.world_ports(n, 2 * world.near().word_count())?;
+    let (state, alpha, notifier) = (&ports.state, &ports.alpha, &ports.notifier);
     let inputs = services
         .input
         .subscriber_builder()
@@ -231,10 +228,8 @@ fn run_until_done(args: &WorldArgs, run: &RunId) -> Result<(WorldExit, bool), Pr
                 timeout,
             )
             .map_err(port("waiting for agents"))?;
-        Ok(!matches!(
-            r,
-            WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
-        ))
+        // Other signals (a stop and continue, a debugger attaching) only cut a wait short.
+        Ok(!matches!(r, WaitSetRunResult::TerminationRequest))
     };
 
     // Start-up: every agent announces itself. Hellos of another scenario or protocol are
@@ -349,6 +344,9 @@ fn run_until_done(args: &WorldArgs, run: &RunId) -> Result<(WorldExit, bool), Pr
                     .send()
                     .map_err(port("sending α relay"))?;
             }
+            ports
+                .send_near(world.near(), k, attempt)
+                .map_err(ProcessError::Ipc)?;
             let mut sample = state
                 .loan_slice_uninit(n)
                 .map_err(port("loaning snapshot"))?;
