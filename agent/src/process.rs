@@ -134,7 +134,7 @@ fn attach(
     let (n, i) = (scenario.robots, args.robot);
     let hash = scenario.hash();
     let node = run.node(&format!("agent-{i}"), false)?;
-    let services = Services::open(&node, run, n)?;
+    let services = Services::open_for_agent(&node, run, n, i)?;
     let state = services
         .state
         .subscriber_builder()
@@ -156,7 +156,7 @@ fn attach(
         .create()
         .map_err(port("state listener"))?;
     let input = services
-        .input
+        .input_of(i)?
         .publisher_builder()
         .create()
         .map_err(port("input publisher"))?;
@@ -435,7 +435,7 @@ impl Handler<'_> {
     }
 
     fn handle_newest(&mut self) -> Result<Handled, AgentError> {
-        // The α relay is read when a snapshot announces broadcasts: its queue keeps the newest.
+        self.receive_relays()?;
         self.receive_lists()?;
         let mut newest = None;
         while let Some(sample) = self.state.receive().map_err(port("receiving snapshot"))? {
@@ -462,19 +462,6 @@ impl Handler<'_> {
             let origin = sample.origin();
             if *self.world.get_or_insert(origin) != origin {
                 self.refuse("snapshot from another publisher than the world");
-                continue;
-            }
-            let entries_ok = sample.payload().iter().all(|e| {
-                e.state
-                    .x
-                    .iter()
-                    .chain(&e.state.v)
-                    .chain(&e.sensed.fe)
-                    .all(|c| c.is_finite())
-                    && e.status <= shm::SnapshotEntry::DOWN
-            });
-            if !entries_ok {
-                self.refuse("snapshot with non-finite numbers or an unknown status");
                 continue;
             }
             if h.done() {
@@ -511,6 +498,26 @@ impl Handler<'_> {
         else {
             return Ok(Handled::Overtaken);
         };
+        // Only the entries this robot reads are checked: checking all would cost every agent
+        // O(N) per tick.
+        let entry_ok = |e: &shm::SnapshotEntry| {
+            e.state
+                .x
+                .iter()
+                .chain(&e.state.v)
+                .chain(&e.sensed.fe)
+                .all(|c| c.is_finite())
+                && e.status <= shm::SnapshotEntry::DOWN
+        };
+        if !(entry_ok(me)
+            && self.lists[at]
+                .list
+                .iter()
+                .all(|&j| entry_ok(&entries[j as usize])))
+        {
+            self.refuse("snapshot with non-finite numbers or an unknown status");
+            return Ok(Handled::Waiting);
+        }
         let agent = match self.answered.take() {
             Some((t, _, before)) if t == h.tick => before,
             _ => match self.agent.take() {

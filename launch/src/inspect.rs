@@ -179,7 +179,8 @@ pub struct Tap<'a> {
             shm::AlphaHeader,
         >,
     >,
-    input: Option<iceoryx2::port::subscriber::Subscriber<ipc::Service, shm::Uplink, ()>>,
+    /// One subscriber per input group.
+    input: Vec<iceoryx2::port::subscriber::Subscriber<ipc::Service, shm::Uplink, ()>>,
     listener: iceoryx2::port::listener::Listener<ipc::Service>,
 }
 
@@ -199,7 +200,7 @@ impl<'a> Tap<'a> {
         robot: Option<usize>,
     ) -> Result<Self, InspectError> {
         let s = &insp.services;
-        let (mut state, mut alpha, mut input) = (None, None, None);
+        let (mut state, mut alpha, mut input) = (None, None, Vec::new());
         let event = match topic {
             Topic::State => {
                 state = Some(
@@ -220,12 +221,11 @@ impl<'a> Tap<'a> {
                 &s.state_event
             }
             Topic::Input => {
-                input = Some(
-                    s.input
-                        .subscriber_builder()
-                        .create()
-                        .map_err(port("input subscriber"))?,
-                );
+                input = s
+                    .inputs()
+                    .map(|(_, g)| g.subscriber_builder().create())
+                    .collect::<Result<_, _>>()
+                    .map_err(port("input subscriber"))?;
                 &s.input_event
             }
         };
@@ -293,7 +293,7 @@ impl<'a> Tap<'a> {
                 out.push(Value::Object(m));
             }
         }
-        if let Some(sub) = &self.input {
+        for sub in &self.input {
             while let Some(s) = sub.receive().map_err(port("receiving"))? {
                 let u = *s.payload();
                 if self.robot.is_some_and(|r| r != u.robot as usize) {
@@ -437,11 +437,11 @@ pub fn list_services(insp: &Inspector, window: Duration) -> Result<Vec<ServiceRo
         subscribers: sub.saturating_sub(ours),
         rate_hz: Some(n as f64 / secs),
     };
-    let dc = (
-        s.state.dynamic_config(),
-        s.alpha.dynamic_config(),
-        s.input.dynamic_config(),
-    );
+    let inputs = s.inputs().fold((0, 0), |(p, q), (_, g)| {
+        let d = g.dynamic_config();
+        (p + d.number_of_publishers(), q + d.number_of_subscribers())
+    });
+    let dc = (s.state.dynamic_config(), s.alpha.dynamic_config());
     rows.push(pubsub(
         shm::STATE,
         "swarm::SnapshotHeader + [swarm::SnapshotEntry]",
@@ -456,17 +456,26 @@ pub fn list_services(insp: &Inspector, window: Duration) -> Result<Vec<ServiceRo
         dc.1.number_of_subscribers(),
         counts[1],
     ));
-    rows.push(pubsub(
-        shm::INPUT,
-        "swarm::Uplink",
-        dc.2.number_of_publishers(),
-        dc.2.number_of_subscribers(),
-        counts[2],
-    ));
+    let near = s.near.dynamic_config();
+    rows.push(ServiceRow {
+        rate_hz: None,
+        ..pubsub(
+            shm::NEAR,
+            "swarm::NearHeader + [u32]",
+            near.number_of_publishers(),
+            near.number_of_subscribers() + ours,
+            0,
+        )
+    });
+    // The input groups agent/input/<g> as one row; this inspector subscribes to each.
+    rows.push(ServiceRow {
+        subscribers: inputs.1.saturating_sub(s.inputs().count()),
+        ..pubsub(shm::INPUT, "swarm::Uplink", inputs.0, 0, counts[2])
+    });
     for (name, ev) in [
         (shm::STATE, &s.state_event),
         (shm::INPUT, &s.input_event),
-        (shm::CONTROL, &s.control),
+        (shm::CONTROL, s.control().map_err(InspectError::from)?),
     ] {
         let d = ev.dynamic_config();
         // This inspector listens twice on world/state (state and α taps), once on agent/input.
@@ -537,7 +546,7 @@ pub fn resume(entry: &RunEntry) -> Result<(), InspectError> {
     let insp = Inspector::attach(entry.clone())?;
     let notifier = insp
         .services
-        .control
+        .control()?
         .notifier_builder()
         .create()
         .map_err(port("control notifier"))?;

@@ -50,11 +50,10 @@ pub fn republish(
         let services = Services::open(&node, run, n)?;
         let ports = services.world_ports(n, 64 * n)?;
         let (state, alpha, state_note) = (&ports.state, &ports.alpha, &ports.notifier);
-        let input = services
-            .input
-            .publisher_builder()
-            .max_loaned_samples(4)
-            .create()
+        let input: Vec<_> = services
+            .inputs()
+            .map(|(_, g)| g.publisher_builder().max_loaned_samples(4).create())
+            .collect::<Result<_, _>>()
             .map_err(port("input publisher"))?;
         let input_note = services
             .input_event
@@ -113,9 +112,10 @@ pub fn republish(
                         .iter()
                         .find(|b| b.sender == inp.robot)
                         .copied();
-                    input
-                        .send_copy(Uplink::input(*inp, b, hash))
-                        .map_err(port("send"))?;
+                    if let Some(p) = input.get(shm::input_group(inp.robot as usize)) {
+                        p.send_copy(Uplink::input(*inp, b, hash))
+                            .map_err(port("send"))?;
+                    }
                 }
                 input_note.notify().map_err(port("notify"))?;
                 Ok(())

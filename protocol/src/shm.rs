@@ -201,10 +201,21 @@ fn iox<E: std::fmt::Debug>(what: impl Into<String>) -> impl FnOnce(E) -> IpcErro
     }
 }
 
-/// The directory of this user's iceoryx2 roots, `/tmp/swp-<uid>`: one per user, so that users
-/// never share (or block) each other's directories.
+/// The directory of this user's iceoryx2 roots, `/dev/shm/swp-<uid>` (or `/tmp/swp-<uid>` where
+/// there is no /dev/shm): one per user, so that users never share (or block) each other's
+/// directories. A run creates several files per process there (node records, service configs,
+/// event sockets); in memory that costs no file-system journal work, which on a disk was most
+/// of the CPU of starting 256 agents.
 pub fn base_dir() -> PathBuf {
-    PathBuf::from(format!("/tmp/swp-{}", nix::unistd::getuid()))
+    static PARENT: std::sync::OnceLock<&'static str> = std::sync::OnceLock::new();
+    let parent = PARENT.get_or_init(|| {
+        if FsPath::new("/dev/shm").is_dir() {
+            "/dev/shm"
+        } else {
+            "/tmp"
+        }
+    });
+    PathBuf::from(format!("{parent}/swp-{}", nix::unistd::getuid()))
 }
 
 /// Creates `dir` and its parent [`base_dir`] readable by this user only (mode 0700).
@@ -610,16 +621,39 @@ pub struct Services {
     pub state_event: EventService,
     pub near: NearService,
     pub alpha: AlphaService,
-    pub input: InputService,
+    /// `<run>/agent/input/<g>`, by group g ([`input_group`]); None for groups not opened.
+    pub input: Vec<Option<InputService>>,
     pub input_event: EventService,
-    /// `<run>/world/control`: a notification starts a world paused before tick 0.
-    pub control: EventService,
+    /// `<run>/world/control`: a notification starts a world paused before tick 0 (not opened
+    /// by agents).
+    pub control: Option<EventService>,
+}
+
+/// Robots per input service. A subscriber looks through its publishers' queues from the first
+/// on every receive, so that one service for all N agents would cost the world O(N²) per tick
+/// to collect N inputs; groups keep that O(N · INPUT_GROUP).
+pub const INPUT_GROUP: usize = 32;
+
+/// The number of input services for N robots.
+pub fn input_groups(robots: usize) -> usize {
+    robots.div_ceil(INPUT_GROUP).max(1)
+}
+
+/// The input service robot i publishes on.
+pub fn input_group(robot: usize) -> usize {
+    robot / INPUT_GROUP
+}
+
+/// The name of input service g under the run namespace.
+pub fn input_name(group: usize) -> String {
+    format!("{INPUT}/{group}")
 }
 
 /// Service names under the run namespace.
 pub const STATE: &str = "world/state";
 pub const NEAR: &str = "world/near";
 pub const ALPHA: &str = "swarm/alpha";
+/// The prefix of the input services, `agent/input/<g>`; also the name of their event service.
 pub const INPUT: &str = "agent/input";
 pub const CONTROL: &str = "world/control";
 
@@ -628,7 +662,7 @@ pub const PUBSUB: &[(&str, &str, &str)] = &[
     (STATE, "[swarm::SnapshotEntry]", "swarm::SnapshotHeader"),
     (NEAR, "[u32]", "swarm::NearHeader"),
     (ALPHA, "[swarm::ScaleBroadcast]", "swarm::AlphaHeader"),
-    (INPUT, "swarm::Uplink", "()"),
+    (INPUT, "swarm::Uplink", "()"), // one service per group: agent/input/<g>
 ];
 /// The run's event services.
 pub const EVENTS: &[&str] = &[STATE, INPUT, CONTROL];
@@ -637,7 +671,44 @@ impl Services {
     /// Opens the run's services, creating them if this process comes first. Both sides pass
     /// the same N, so the capacities agree whoever creates them.
     pub fn open(node: &Node<ipc::Service>, run: &RunId, robots: usize) -> Result<Self, IpcError> {
-        Self::build(node, run, robots, true)
+        Self::build(node, run, robots, true, None)
+    }
+
+    /// What agent `robot` opens: its own input group, and no control service.
+    pub fn open_for_agent(
+        node: &Node<ipc::Service>,
+        run: &RunId,
+        robots: usize,
+        robot: usize,
+    ) -> Result<Self, IpcError> {
+        Self::build(node, run, robots, true, Some(robot))
+    }
+
+    /// The input service robot i publishes on.
+    pub fn input_of(&self, robot: usize) -> Result<&InputService, IpcError> {
+        self.input
+            .get(input_group(robot))
+            .and_then(Option::as_ref)
+            .ok_or_else(|| IpcError::Iceoryx {
+                what: format!("input service of robot {robot}"),
+                detail: "not opened".into(),
+            })
+    }
+
+    /// Every input service opened, with its group.
+    pub fn inputs(&self) -> impl Iterator<Item = (usize, &InputService)> {
+        self.input
+            .iter()
+            .enumerate()
+            .filter_map(|(g, s)| s.as_ref().map(|s| (g, s)))
+    }
+
+    /// The control service.
+    pub fn control(&self) -> Result<&EventService, IpcError> {
+        self.control.as_ref().ok_or_else(|| IpcError::Iceoryx {
+            what: format!("event service {CONTROL}"),
+            detail: "not opened".into(),
+        })
     }
 
     /// Opens the services of a live run without ever creating them (for inspectors).
@@ -646,7 +717,7 @@ impl Services {
         run: &RunId,
         robots: usize,
     ) -> Result<Self, IpcError> {
-        Self::build(node, run, robots, false)
+        Self::build(node, run, robots, false, None)
     }
 
     fn build(
@@ -654,6 +725,7 @@ impl Services {
         run: &RunId,
         robots: usize,
         create: bool,
+        agent: Option<usize>,
     ) -> Result<Self, IpcError> {
         let nodes = robots + 1 + SPARE_PORTS;
         let state = node
@@ -710,48 +782,62 @@ impl Services {
                 .open()
                 .map_err(iox(format!("service {run}/{ALPHA}")))?
         };
-        let input = node
-            .service_builder(&run.service_name(INPUT)?)
-            .publish_subscribe::<Uplink>()
-            .max_publishers(robots + SPARE_PORTS)
-            .max_subscribers(1 + SPARE_PORTS)
-            .max_nodes(nodes)
-            .history_size(0)
-            .subscriber_max_buffer_size(4);
-        let input = if create {
-            input
-                .open_or_create()
-                .map_err(iox(format!("service {run}/{INPUT}")))?
-        } else {
-            input
-                .open()
-                .map_err(iox(format!("service {run}/{INPUT}")))?
-        };
-        let event = |suffix: &str| -> Result<EventService, IpcError> {
+        let group = |g: usize| -> Result<InputService, IpcError> {
+            let name = input_name(g);
+            let members = (robots - (g * INPUT_GROUP).min(robots)).min(INPUT_GROUP);
             let b = node
-                .service_builder(&run.service_name(suffix)?)
-                .event()
-                // Only event id 0 is used; a listener drains one counter per id on every wake-up
-                // (255 by default).
-                .event_id_max_value(EVENT_ID_MAX)
-                .max_listeners(robots + 1 + SPARE_PORTS)
-                .max_notifiers(robots + 1 + SPARE_PORTS)
-                .max_nodes(nodes);
-            let what = format!("event service {run}/{suffix}");
+                .service_builder(&run.service_name(&name)?)
+                .publish_subscribe::<Uplink>()
+                .max_publishers(members + SPARE_PORTS)
+                .max_subscribers(1 + SPARE_PORTS)
+                .max_nodes(nodes)
+                .history_size(0)
+                .subscriber_max_buffer_size(4);
+            let what = format!("service {run}/{name}");
             if create {
                 b.open_or_create().map_err(iox(what))
             } else {
                 b.open().map_err(iox(what))
             }
         };
+        let input = (0..input_groups(robots))
+            .map(|g| match agent {
+                Some(i) if input_group(i) != g => Ok(None),
+                _ => group(g).map(Some),
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        // A notifier visits every listener slot of its service on every notification: each
+        // event service has only as many slots as it has real listeners and notifiers (the
+        // agents' notifications would otherwise cost O(N) each).
+        let event =
+            |suffix: &str, listeners: usize, notifiers: usize| -> Result<EventService, IpcError> {
+                let b = node
+                    .service_builder(&run.service_name(suffix)?)
+                    .event()
+                    // Only event id 0 is used; a listener drains one counter per id on every wake-up
+                    // (255 by default).
+                    .event_id_max_value(EVENT_ID_MAX)
+                    .max_listeners(listeners + SPARE_PORTS)
+                    .max_notifiers(notifiers + SPARE_PORTS)
+                    .max_nodes(nodes);
+                let what = format!("event service {run}/{suffix}");
+                if create {
+                    b.open_or_create().map_err(iox(what))
+                } else {
+                    b.open().map_err(iox(what))
+                }
+            };
         Ok(Self {
             state,
-            state_event: event(STATE)?,
+            state_event: event(STATE, robots, 1)?,
             near,
             alpha,
             input,
-            input_event: event(INPUT)?,
-            control: event(CONTROL)?,
+            input_event: event(INPUT, 1, robots)?,
+            control: match agent {
+                Some(_) => None,
+                None => Some(event(CONTROL, 1, 1)?),
+            },
         })
     }
 }

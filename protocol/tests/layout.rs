@@ -65,7 +65,11 @@ fn services_advertise_the_documented_type_names() {
         );
         let near = s.near.static_config().message_type_details();
         assert_eq!(name(near), ("u32".into(), "swarm::NearHeader".into()));
-        let inp = s.input.static_config().message_type_details();
+        let inp = s
+            .input_of(0)
+            .unwrap()
+            .static_config()
+            .message_type_details();
         assert_eq!(name(inp).0, "swarm::Uplink");
     }
     run.remove_leftovers();

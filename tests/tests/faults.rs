@@ -547,7 +547,12 @@ fn rogue_messages_are_refused_and_counted() {
     let run = entry.run().unwrap();
     let node = run.node("rogue", false).unwrap();
     let services = Services::open_existing(&node, &run, 8).unwrap();
-    let publisher = services.input.publisher_builder().create().unwrap();
+    let publisher = services
+        .input_of(0)
+        .unwrap()
+        .publisher_builder()
+        .create()
+        .unwrap();
     let notifier = services.input_event.notifier_builder().create().unwrap();
     let hash = entry.scenario_hash;
     // Once the run ticks: a hello for robot 2 before its agent's own would take the robot

@@ -156,7 +156,11 @@ fn agents_are_separate_processes_and_a_waiting_run_is_idle() {
             .and_then(|e| launch::inspect::Inspector::attach(e).ok())
             .is_some_and(|i| {
                 use iceoryx2::service::port_factory::PortFactory;
-                i.services.input.dynamic_config().number_of_publishers() == robots
+                i.services
+                    .inputs()
+                    .map(|(_, g)| g.dynamic_config().number_of_publishers())
+                    .sum::<usize>()
+                    == robots
             });
         if ready {
             break;

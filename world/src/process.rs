@@ -115,6 +115,43 @@ pub enum WorldExit {
     Stopped,
 }
 
+/// The world's subscribers to every input group.
+struct Inputs {
+    subs: Vec<(
+        usize,
+        iceoryx2::port::subscriber::Subscriber<ipc::Service, Uplink, ()>,
+    )>,
+}
+
+impl Inputs {
+    fn new(services: &Services) -> Result<Self, ProcessError> {
+        let subs = services
+            .inputs()
+            .map(|(g, s)| {
+                s.subscriber_builder()
+                    .create()
+                    .map(|sub| (g, sub))
+                    .map_err(port("input subscriber"))
+            })
+            .collect::<Result<_, _>>()?;
+        Ok(Self { subs })
+    }
+
+    /// Every uplink visible now, with the group it came on.
+    fn receive<'b>(
+        &self,
+        out: &'b mut Vec<(usize, Uplink)>,
+    ) -> Result<&'b [(usize, Uplink)], ProcessError> {
+        out.clear();
+        for (g, sub) in &self.subs {
+            while let Some(u) = sub.receive().map_err(port("receiving input"))? {
+                out.push((*g, *u.payload()));
+            }
+        }
+        Ok(out)
+    }
+}
+
 /// How many nodes have a service open (at least this one).
 fn nodes<P: PortFactory<Service = ipc::Service>>(service: &P) -> usize {
     let mut n = 0;
@@ -175,18 +212,15 @@ fn run_until_done(args: &WorldArgs, run: &RunId) -> Result<(WorldExit, bool), Pr
     let services = Services::open(&node, run, n)?;
     let ports = services.world_ports(n, 2 * world.near().word_count())?;
     let (state, alpha, notifier) = (&ports.state, &ports.alpha, &ports.notifier);
-    let inputs = services
-        .input
-        .subscriber_builder()
-        .create()
-        .map_err(port("input subscriber"))?;
+    let inputs = Inputs::new(&services)?;
+    let mut uplinks: Vec<(usize, Uplink)> = Vec::with_capacity(n);
     let listener = services
         .input_event
         .listener_builder()
         .create()
         .map_err(port("input listener"))?;
     let control = services
-        .control
+        .control()?
         .listener_builder()
         .create()
         .map_err(port("control listener"))?;
@@ -237,8 +271,8 @@ fn run_until_done(args: &WorldArgs, run: &RunId) -> Result<(WorldExit, bool), Pr
     let started = Instant::now();
     let mut gate = Gate::new(n, hash);
     while gate.pids.iter().any(|p| p.is_none()) {
-        while let Some(u) = inputs.receive().map_err(port("receiving hello"))? {
-            gate.admit(&u, &mut world);
+        for &(g, u) in inputs.receive(&mut uplinks)? {
+            gate.admit(g, &u, &mut world);
         }
         if gate.pids.iter().all(Option::is_some) {
             break;
@@ -270,8 +304,8 @@ fn run_until_done(args: &WorldArgs, run: &RunId) -> Result<(WorldExit, bool), Pr
         if !wait(nap)? {
             return Ok((WorldExit::Stopped, false));
         }
-        while let Some(u) = inputs.receive().map_err(port("draining"))? {
-            gate.admit(&u, &mut world);
+        for &(g, u) in inputs.receive(&mut uplinks)? {
+            gate.admit(g, &u, &mut world);
         }
         gate.joining.iter_mut().for_each(|j| *j = false);
     }
@@ -387,8 +421,8 @@ fn run_until_done(args: &WorldArgs, run: &RunId) -> Result<(WorldExit, bool), Pr
                 .map(|d| (clock + d).max(asked + period));
             let mut stalled = false;
             loop {
-                while let Some(u) = inputs.receive().map_err(port("receiving input"))? {
-                    let Some(robot) = gate.admit(&u, &mut world) else {
+                for &(g, u) in inputs.receive(&mut uplinks)? {
+                    let Some(robot) = gate.admit(g, &u, &mut world) else {
                         continue;
                     };
                     if u.kind != Uplink::INPUT || !world.up()[robot] {
@@ -435,15 +469,18 @@ fn run_until_done(args: &WorldArgs, run: &RunId) -> Result<(WorldExit, bool), Pr
                 let now = Instant::now();
                 if now.duration_since(swept) >= LIVENESS {
                     swept = now;
-                    let sweep = run.sweep_nodes();
+                    // One signal-0 per missing robot to its accepted process; the run's node
+                    // records are read (N files) only once a process is found gone, to remove
+                    // its stale ports.
                     let dead: Vec<usize> = (0..n)
                         .filter(|&i| {
                             world.up()[i]
                                 && slots[i].is_none()
-                                && !sweep.is_alive(&format!("agent-{i}"))
+                                && !gate.pids[i].is_some_and(process_running)
                         })
                         .collect();
                     if !dead.is_empty() {
+                        run.sweep_nodes();
                         for &i in &dead {
                             let silent = gate.heard[i].elapsed().as_secs_f64() * 1e3;
                             tracing::warn!(
@@ -588,13 +625,19 @@ fn run_until_done(args: &WorldArgs, run: &RunId) -> Result<(WorldExit, bool), Pr
     tracing::info!(run = %run, ticks = outcome.summary.ticks, "run finished");
     // Agents exit on the last snapshot; the world lets go last, so that it removes the services.
     let deadline = Instant::now() + Duration::from_secs(5);
+    // Nodes other than this one on the run's services.
     let others = || {
-        nodes(&services.state)
-            + nodes(&services.alpha)
-            + nodes(&services.input)
-            + nodes(&services.state_event)
-            + nodes(&services.input_event)
-            - 5
+        [
+            nodes(&services.state),
+            nodes(&services.near),
+            nodes(&services.alpha),
+            nodes(&services.state_event),
+            nodes(&services.input_event),
+        ]
+        .into_iter()
+        .chain(services.inputs().map(|(_, s)| nodes(s)))
+        .map(|k| k - 1)
+        .sum::<usize>()
     };
     while others() > 0 && Instant::now() < deadline {
         if !wait(Duration::from_millis(10))? {
@@ -679,7 +722,7 @@ impl Gate {
     }
 
     /// Validates a message and its sender; the robot it speaks for, None when refused.
-    fn admit(&mut self, u: &Uplink, world: &mut World) -> Option<usize> {
+    fn admit(&mut self, group: usize, u: &Uplink, world: &mut World) -> Option<usize> {
         let n = self.pids.len();
         if u.protocol_version != shm::PROTOCOL_VERSION {
             self.reject(world, u, "another protocol version");
@@ -692,6 +735,10 @@ impl Gate {
         let robot = u.robot as usize;
         if robot >= n {
             self.reject(world, u, "robot id out of range");
+            return None;
+        }
+        if shm::input_group(robot) != group {
+            self.reject(world, u, "sent on another robot group's input service");
             return None;
         }
         let i = &u.input;
@@ -773,6 +820,21 @@ impl Gate {
 }
 
 /// Whether a process with this pid exists on this host.
+/// Whether process `pid` runs: it exists and is not a zombie waiting to be reaped.
+fn process_running(pid: u32) -> bool {
+    if !process_alive(pid) {
+        return false;
+    }
+    // /proc/<pid>/stat: "pid (comm) S ...", the state after the last ')'.
+    std::fs::read_to_string(format!("/proc/{pid}/stat"))
+        .ok()
+        .and_then(|t| {
+            let state = t.rsplit_once(')')?.1.trim_start().chars().next()?;
+            Some(!matches!(state, 'Z' | 'X'))
+        })
+        .unwrap_or(true)
+}
+
 fn process_alive(pid: u32) -> bool {
     match nix::sys::signal::kill(nix::unistd::Pid::from_raw(pid as i32), None) {
         Ok(()) => true,
