@@ -929,3 +929,54 @@ fn machine_limits_and_a_bad_output_directory_are_reported_up_front() {
     assert!(!o.status.success());
     assert!(err.contains("output directory /proc/version/out"), "{err}");
 }
+
+/// A stop and continue (Ctrl-Z then fg) and a tracer seizing and leaving the world and an agent
+/// do not disturb the run: it completes with the trajectory of an undisturbed run. (`strace -c
+/// -p <world>` used to end a run, "stopped by a signal", through an EINTR that this sequence of
+/// ptrace calls does not reproduce; the README names the fix.)
+#[test]
+fn a_stopped_and_continued_run_completes_undisturbed() {
+    let (dir, _id, run, child) =
+        paced16("stopcont", "tunable", &["--restart-policy", "never"], 300);
+    let world = *tests::processes_with(&["world", &run])
+        .first()
+        .expect("world");
+    let agent = agent_pid(&run, 5);
+    let signal = |pid: u32, s: nix::sys::signal::Signal| {
+        nix::sys::signal::kill(nix::unistd::Pid::from_raw(pid as i32), s).expect("signal")
+    };
+    for pid in [world, agent] {
+        signal(pid, nix::sys::signal::Signal::SIGSTOP);
+        std::thread::sleep(Duration::from_millis(200));
+        signal(pid, nix::sys::signal::Signal::SIGCONT);
+        std::thread::sleep(Duration::from_millis(200));
+        let p = nix::unistd::Pid::from_raw(pid as i32);
+        // As strace does: seize, interrupt, wait for the stop, let go.
+        match nix::sys::ptrace::seize(p, nix::sys::ptrace::Options::empty()) {
+            Ok(()) => {
+                nix::sys::ptrace::interrupt(p).expect("interrupt");
+                nix::sys::wait::waitpid(p, None).expect("traced process stops");
+                // Then to its next system-call stop, as a tracer of system calls goes.
+                nix::sys::ptrace::syscall(p, None).expect("resume to a system call");
+                nix::sys::wait::waitpid(p, None).expect("system-call stop");
+                nix::sys::ptrace::detach(p, None).expect("detach");
+            }
+            Err(e) => eprintln!("ptrace not permitted here ({e}); stop and continue only"),
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    let (status, err) = finish(child, Duration::from_secs(90));
+    assert!(status.success(), "{err}");
+    let multi = summary(dir.path());
+    let mode = &multi["modes"]["tunable"];
+    assert_eq!(mode["complete"], true);
+    assert!(
+        mode["faults"]["events"].as_array().unwrap().is_empty(),
+        "{mode:#}"
+    );
+    let single = in_process(&dir.path().join("single"), "tunable", SIXTEEN);
+    assert_eq!(
+        mode["trajectory_hash"],
+        single["modes"]["tunable"]["trajectory_hash"]
+    );
+}
