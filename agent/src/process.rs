@@ -165,12 +165,16 @@ fn attach(
         .notifier_builder()
         .create()
         .map_err(port("input notifier"))?;
+    // The world drains the input groups named by the event ids it is notified with.
+    let group = EventId::new(shm::input_group(i));
     // The world may not be listening yet: the hello is repeated until its first snapshot comes.
     let hello = || -> Result<(), AgentError> {
         input
             .send_copy(Uplink::hello(i as u32, hash))
             .map_err(port("sending hello"))?;
-        notifier.notify().map_err(port("notifying the world"))?;
+        notifier
+            .notify_with_custom_event_id(group)
+            .map_err(port("notifying the world"))?;
         Ok(())
     };
     hello()?;
@@ -557,7 +561,7 @@ impl Handler<'_> {
         up.attempt = h.attempt;
         self.input.send_copy(up).map_err(port("sending input"))?;
         self.notifier
-            .notify()
+            .notify_with_custom_event_id(EventId::new(shm::input_group(self.id)))
             .map_err(port("notifying the world"))?;
         self.agent = Some(next);
         self.answered = Some((h.tick, h.attempt, agent));

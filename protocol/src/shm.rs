@@ -24,7 +24,7 @@ use std::path::{Path as FsPath, PathBuf};
 /// Bumped whenever a message layout or the meaning of a field changes.
 pub const PROTOCOL_VERSION: u32 = 4;
 
-/// The largest event id of the run's event services (only 0 is notified).
+/// The least largest event id of the run's event services.
 pub const EVENT_ID_MAX: usize = 1;
 
 /// Extra subscriber, publisher, listener and node slots for inspectors beyond the run's own ports.
@@ -809,34 +809,39 @@ impl Services {
         // A notifier visits every listener slot of its service on every notification: each
         // event service has only as many slots as it has real listeners and notifiers (the
         // agents' notifications would otherwise cost O(N) each).
-        let event =
-            |suffix: &str, listeners: usize, notifiers: usize| -> Result<EventService, IpcError> {
-                let b = node
-                    .service_builder(&run.service_name(suffix)?)
-                    .event()
-                    // Only event id 0 is used; a listener drains one counter per id on every wake-up
-                    // (255 by default).
-                    .event_id_max_value(EVENT_ID_MAX)
-                    .max_listeners(listeners + SPARE_PORTS)
-                    .max_notifiers(notifiers + SPARE_PORTS)
-                    .max_nodes(nodes);
-                let what = format!("event service {run}/{suffix}");
-                if create {
-                    b.open_or_create().map_err(iox(what))
-                } else {
-                    b.open().map_err(iox(what))
-                }
-            };
+        // A listener drains one counter per event id on every wake-up (255 by default): only the
+        // ids in use.
+        let event = |suffix: &str,
+                     listeners: usize,
+                     notifiers: usize,
+                     ids: usize|
+         -> Result<EventService, IpcError> {
+            let b = node
+                .service_builder(&run.service_name(suffix)?)
+                .event()
+                .event_id_max_value(ids.max(EVENT_ID_MAX))
+                .max_listeners(listeners + SPARE_PORTS)
+                .max_notifiers(notifiers + SPARE_PORTS)
+                .max_nodes(nodes);
+            let what = format!("event service {run}/{suffix}");
+            if create {
+                b.open_or_create().map_err(iox(what))
+            } else {
+                b.open().map_err(iox(what))
+            }
+        };
         Ok(Self {
             state,
-            state_event: event(STATE, robots, 1)?,
+            state_event: event(STATE, robots, 1, 0)?,
             near,
             alpha,
             input,
-            input_event: event(INPUT, 1, robots)?,
+            // Agents notify with their input group as the event id, so that the world drains
+            // only the groups that have news.
+            input_event: event(INPUT, 1, robots, input_groups(robots) - 1)?,
             control: match agent {
                 Some(_) => None,
-                None => Some(event(CONTROL, 1, 1)?),
+                None => Some(event(CONTROL, 1, 1, 0)?),
             },
         })
     }

@@ -115,17 +115,24 @@ pub enum WorldExit {
     Stopped,
 }
 
+/// The shortest and longest sleep of the world between looks at its inputs while many are
+/// still to come; below the shortest, it waits for notifications.
+const LINGER_MIN: Duration = Duration::from_micros(100);
+const LINGER_MAX: Duration = Duration::from_millis(2);
+
 /// The world's subscribers to every input group.
 struct Inputs {
     subs: Vec<(
         usize,
         iceoryx2::port::subscriber::Subscriber<ipc::Service, Uplink, ()>,
     )>,
+    /// The groups that notified since the last receive.
+    fired: std::cell::RefCell<Vec<bool>>,
 }
 
 impl Inputs {
     fn new(services: &Services) -> Result<Self, ProcessError> {
-        let subs = services
+        let subs: Vec<_> = services
             .inputs()
             .map(|(g, s)| {
                 s.subscriber_builder()
@@ -134,20 +141,40 @@ impl Inputs {
                     .map_err(port("input subscriber"))
             })
             .collect::<Result<_, _>>()?;
-        Ok(Self { subs })
+        let groups = subs.len();
+        Ok(Self {
+            subs,
+            fired: std::cell::RefCell::new(vec![false; groups]),
+        })
     }
 
-    /// Every uplink visible now, with the group it came on.
+    /// Notes that group g notified.
+    fn mark(&self, g: usize) {
+        if let Some(f) = self.fired.borrow_mut().get_mut(g) {
+            *f = true;
+        }
+    }
+
+    /// Every uplink visible now in the groups that notified since the last call, or in every
+    /// group when none did (a wait that timed out: notifications can be lost, iceoryx2 #925),
+    /// with the group it came on. Each group's subscriber looks through all its publishers on
+    /// every receive, so the groups without news are left alone.
     fn receive<'b>(
         &self,
         out: &'b mut Vec<(usize, Uplink)>,
     ) -> Result<&'b [(usize, Uplink)], ProcessError> {
         out.clear();
+        let mut fired = self.fired.borrow_mut();
+        let all = !fired.iter().any(|&f| f);
         for (g, sub) in &self.subs {
+            if !(all || fired.get(*g).copied().unwrap_or(true)) {
+                continue;
+            }
             while let Some(u) = sub.receive().map_err(port("receiving input"))? {
                 out.push((*g, *u.payload()));
             }
         }
+        fired.iter_mut().for_each(|f| *f = false);
         Ok(out)
     }
 }
@@ -251,7 +278,7 @@ fn run_until_done(args: &WorldArgs, run: &RunId) -> Result<(WorldExit, bool), Pr
             .wait_and_process_once_with_timeout(
                 |id| {
                     if id.has_event_from(&guard) {
-                        let _ = listener.try_wait(|_| {});
+                        let _ = listener.try_wait(|e| inputs.mark(e.id.as_value()));
                     }
                     if id.has_event_from(&control_guard) {
                         let _ = control.try_wait(|_| {});
@@ -336,6 +363,8 @@ fn run_until_done(args: &WorldArgs, run: &RunId) -> Result<(WorldExit, bool), Pr
     let mut relay: Vec<ScaleBroadcast> = Vec::new();
     let mut next_relay: Vec<ScaleBroadcast> = Vec::new();
     let mut stopped = false;
+    // The mean time the last ticks took per input, from the snapshot to the last input.
+    let mut per_input = Duration::ZERO;
     'ticks: loop {
         let k = world.tick();
         let done = world.is_done();
@@ -464,6 +493,10 @@ fn run_until_done(args: &WorldArgs, run: &RunId) -> Result<(WorldExit, bool), Pr
                     continue 'issue;
                 }
                 if have == need {
+                    if need > 0 {
+                        let t = asked.elapsed() / need as u32;
+                        per_input = (per_input * 7 + t) / 8;
+                    }
                     break;
                 }
                 let now = Instant::now();
@@ -527,6 +560,20 @@ fn run_until_done(args: &WorldArgs, run: &RunId) -> Result<(WorldExit, bool), Pr
                         left
                     }
                 };
+                // While many inputs are still to come, sleep for about half the time they take
+                // (as the last ticks went) instead of waking on every agent's notification: each
+                // wake costs the world a context switch and a drain, on the cores the agents need.
+                let linger = (per_input * (need - have) as u32 / 2)
+                    .min(LINGER_MAX)
+                    .min(left);
+                if linger >= LINGER_MIN {
+                    std::thread::sleep(linger);
+                    if !wait(Duration::ZERO)? {
+                        stopped = true;
+                        break 'ticks;
+                    }
+                    continue;
+                }
                 // Notifications travel over unix datagram sockets and can be dropped when a buffer
                 // is full (iceoryx2 #925): wake at least every 20 ms to look for inputs anyway.
                 let nap = left.min(Duration::from_millis(20));
