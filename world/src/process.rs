@@ -566,7 +566,8 @@ fn run_until_done(args: &WorldArgs, run: &RunId) -> Result<(WorldExit, bool), Pr
                 let linger = (per_input * (need - have) as u32 / 2)
                     .min(LINGER_MAX)
                     .min(left);
-                if linger >= LINGER_MIN {
+                // Not in real time, where the input latency is a measured figure.
+                if deadline.is_none() && linger >= LINGER_MIN {
                     std::thread::sleep(linger);
                     if !wait(Duration::ZERO)? {
                         stopped = true;
