@@ -409,7 +409,13 @@ impl Handler<'_> {
             kept.tick = h.tick;
             kept.attempt = h.attempt;
             kept.list.clear();
-            kept.list.extend_from_slice(view.of(self.id));
+            if h.reach.is_infinite() {
+                // The lists did not fit: every other robot may be near.
+                kept.list
+                    .extend((0..self.robots as u32).filter(|&j| j as usize != self.id));
+            } else {
+                kept.list.extend_from_slice(view.of(self.id));
+            }
             kept.down.clear();
             kept.down.extend_from_slice(view.down());
             self.lists.push_back(kept);

@@ -113,7 +113,8 @@ pub struct NearHeader {
     pub robots: u32,
     pub entries: u32,
     pub down: u32,
-    /// The lists hold every robot within this distance, m.
+    /// The lists hold every robot within this distance, m. Infinite, with no entries, when the
+    /// lists did not fit the publisher's memory: every robot counts as near every other.
     pub reach: f64,
 }
 
@@ -861,10 +862,18 @@ pub type NearPublisher = iceoryx2::port::publisher::Publisher<ipc::Service, [u32
 pub type AlphaPublisher =
     iceoryx2::port::publisher::Publisher<ipc::Service, [ScaleBroadcast], AlphaHeader>;
 
+/// Words of neighbour lists the near publisher holds: twice the first tick's, and at least what
+/// the "everyone" form needs.
+fn near_capacity(robots: usize, near_words: usize) -> usize {
+    near_words.max(2 * robots + 1)
+}
+
 /// The ports a world publishes with: snapshots, the α relay, and the notifier that wakes agents.
 pub struct WorldPorts {
     pub state: StatePublisher,
     pub near: NearPublisher,
+    /// Words the near publisher holds.
+    pub near_capacity: usize,
     pub alpha: AlphaPublisher,
     pub notifier: iceoryx2::port::notifier::Notifier<ipc::Service>,
 }
@@ -880,14 +889,16 @@ impl Services {
                 .initial_max_slice_len(robots)
                 .create()
                 .map_err(iox("state publisher"))?,
-            // The lists' length varies with the group's shape: the memory grows when needed.
+            // Fixed memory: a publisher that may grow its memory gives every subscriber's
+            // connection room for all its possible segments (measured: 274 kB instead of 7 kB
+            // per agent at N = 256, most of the start-up time at N = 1024, in zeroed pages).
             near: self
                 .near
                 .publisher_builder()
-                .initial_max_slice_len(near_words.max(robots + 1))
-                .allocation_strategy(AllocationStrategy::PowerOfTwo)
+                .initial_max_slice_len(near_capacity(robots, near_words))
                 .create()
                 .map_err(iox("near publisher"))?,
+            near_capacity: near_capacity(robots, near_words),
             alpha: self
                 .alpha
                 .publisher_builder()
@@ -905,20 +916,33 @@ impl Services {
 
 impl WorldPorts {
     /// Publishes the neighbour lists of tick `tick` (attempt `attempt`).
+    /// Lists longer than the publisher's memory go out as "everyone is near everyone" (see
+    /// [`NearHeader::reach`]).
     pub fn send_near(&self, near: &crate::Near, tick: u64, attempt: u32) -> Result<(), IpcError> {
+        let fits = near.word_count() <= self.near_capacity;
+        let n = near.robots();
+        let (entries, reach, len) = if fits {
+            (near.entries(), near.reach(), near.word_count())
+        } else {
+            (0, f64::INFINITY, n + 1 + near.down_count())
+        };
         let mut batch = self
             .near
-            .loan_slice_uninit(near.word_count())
+            .loan_slice_uninit(len)
             .map_err(iox("loaning neighbour lists"))?;
         *batch.user_header_mut() = NearHeader {
             tick,
             attempt,
-            robots: near.robots() as u32,
-            entries: near.entries() as u32,
+            robots: n as u32,
+            entries: entries as u32,
             down: near.down_count() as u32,
-            reach: near.reach(),
+            reach,
         };
-        let mut words = near.words();
+        let mut words: Box<dyn Iterator<Item = u32>> = if fits {
+            Box::new(near.words())
+        } else {
+            Box::new(std::iter::repeat_n(0, n + 1).chain(near.view().down().iter().copied()))
+        };
         batch
             .write_from_fn(|_| words.next().unwrap_or(0))
             .send()
@@ -979,5 +1003,48 @@ mod tests {
         assert_eq!(run.live_nodes(), 0);
         run.remove_leftovers();
         assert!(run.leftovers().is_empty(), "{:?}", run.leftovers());
+    }
+
+    #[test]
+    fn lists_too_long_for_the_publisher_go_out_as_everyone_near_everyone() {
+        let run = RunId::new(&format!("unit-near-{}", std::process::id())).unwrap();
+        {
+            let node = run.node("probe", true).unwrap();
+            let s = Services::open(&node, &run, 8).unwrap();
+            let ports = s.world_ports(8, 30).unwrap();
+            let sub = s.near.subscriber_builder().create().unwrap();
+            let at = |spacing: f64| -> Vec<RobotState> {
+                (0..8)
+                    .map(|i| RobotState {
+                        x: [spacing * i as f64, 0.0, 0.0],
+                        v: [0.0; 3],
+                    })
+                    .collect()
+            };
+            // Spread out: each robot has at most two neighbours within reach; the lists fit.
+            let spread = crate::Near::build(&at(10.0), 15.0);
+            assert!(spread.word_count() <= ports.near_capacity);
+            ports.send_near(&spread, 1, 0).unwrap();
+            let got = sub.receive().unwrap().unwrap();
+            let h = *got.user_header();
+            assert_eq!(
+                (h.tick, h.reach, h.entries as usize),
+                (1, 15.0, spread.entries())
+            );
+            let view =
+                crate::NearView::from_words(got.payload(), 8, spread.entries(), 0, 3).unwrap();
+            assert_eq!(view.of(3), spread.view().of(3));
+            drop(got);
+            // Bunched up: everyone is near everyone, more than the publisher holds.
+            let bunched = crate::Near::build(&at(1.0), 15.0);
+            assert!(bunched.word_count() > ports.near_capacity);
+            ports.send_near(&bunched, 2, 0).unwrap();
+            let got = sub.receive().unwrap().unwrap();
+            let h = *got.user_header();
+            assert!(h.reach.is_infinite());
+            assert_eq!(h.entries, 0);
+            assert!(crate::NearView::from_words(got.payload(), 8, 0, 0, 3).is_ok());
+        }
+        run.remove_leftovers();
     }
 }
