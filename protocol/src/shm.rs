@@ -729,60 +729,11 @@ impl Services {
         agent: Option<usize>,
     ) -> Result<Self, IpcError> {
         let nodes = robots + 1 + SPARE_PORTS;
-        let state = node
-            .service_builder(&run.service_name(STATE)?)
-            .publish_subscribe::<[SnapshotEntry]>()
-            .user_header::<SnapshotHeader>()
-            .max_publishers(1 + SPARE_PORTS)
-            .max_subscribers(robots + SPARE_PORTS)
-            .max_nodes(nodes)
-            .history_size(0)
-            .subscriber_max_buffer_size(2)
-            .subscriber_max_borrowed_samples(2);
-        let state = if create {
-            state
-                .open_or_create()
-                .map_err(iox(format!("service {run}/{STATE}")))?
-        } else {
-            state
-                .open()
-                .map_err(iox(format!("service {run}/{STATE}")))?
-        };
-        let near = node
-            .service_builder(&run.service_name(NEAR)?)
-            .publish_subscribe::<[u32]>()
-            .user_header::<NearHeader>()
-            .max_publishers(1 + SPARE_PORTS)
-            .max_subscribers(robots + SPARE_PORTS)
-            .max_nodes(nodes)
-            .history_size(0)
-            .subscriber_max_buffer_size(2)
-            .subscriber_max_borrowed_samples(2);
-        let near = if create {
-            near.open_or_create()
-                .map_err(iox(format!("service {run}/{NEAR}")))?
-        } else {
-            near.open().map_err(iox(format!("service {run}/{NEAR}")))?
-        };
-        let alpha = node
-            .service_builder(&run.service_name(ALPHA)?)
-            .publish_subscribe::<[ScaleBroadcast]>()
-            .user_header::<AlphaHeader>()
-            .max_publishers(1 + SPARE_PORTS)
-            .max_subscribers(robots + 1 + SPARE_PORTS)
-            .max_nodes(nodes)
-            .history_size(0)
-            .subscriber_max_buffer_size(4)
-            .subscriber_max_borrowed_samples(2);
-        let alpha = if create {
-            alpha
-                .open_or_create()
-                .map_err(iox(format!("service {run}/{ALPHA}")))?
-        } else {
-            alpha
-                .open()
-                .map_err(iox(format!("service {run}/{ALPHA}")))?
-        };
+        let state =
+            world_slices::<SnapshotEntry, SnapshotHeader>(node, run, STATE, robots, 2, 2, create)?;
+        let near = world_slices::<u32, NearHeader>(node, run, NEAR, robots, 2, 2, create)?;
+        let alpha =
+            world_slices::<ScaleBroadcast, AlphaHeader>(node, run, ALPHA, robots, 4, 2, create)?;
         let group = |g: usize| -> Result<InputService, IpcError> {
             let name = input_name(g);
             let members = (robots - (g * INPUT_GROUP).min(robots)).min(INPUT_GROUP);
@@ -845,6 +796,39 @@ impl Services {
                 None => Some(event(CONTROL, 1, 1, 0)?),
             },
         })
+    }
+}
+
+/// A service on which the world publishes slices to every agent (and inspectors): at most
+/// `buffer` samples queued per subscriber, `borrowed` held at once.
+fn world_slices<T, H>(
+    node: &Node<ipc::Service>,
+    run: &RunId,
+    name: &str,
+    robots: usize,
+    buffer: usize,
+    borrowed: usize,
+    create: bool,
+) -> Result<publish_subscribe::PortFactory<ipc::Service, [T], H>, IpcError>
+where
+    T: std::fmt::Debug + IceoryxSend + ZeroCopySend,
+    H: std::fmt::Debug + ZeroCopySend,
+{
+    let b = node
+        .service_builder(&run.service_name(name)?)
+        .publish_subscribe::<[T]>()
+        .user_header::<H>()
+        .max_publishers(1 + SPARE_PORTS)
+        .max_subscribers(robots + 1 + SPARE_PORTS)
+        .max_nodes(robots + 1 + SPARE_PORTS)
+        .history_size(0)
+        .subscriber_max_buffer_size(buffer)
+        .subscriber_max_borrowed_samples(borrowed);
+    let what = format!("service {run}/{name}");
+    if create {
+        b.open_or_create().map_err(iox(what))
+    } else {
+        b.open().map_err(iox(what))
     }
 }
 
