@@ -202,24 +202,31 @@ fn iox<E: std::fmt::Debug>(what: impl Into<String>) -> impl FnOnce(E) -> IpcErro
     }
 }
 
-/// The directory of this user's iceoryx2 roots, `/dev/shm/swp-<uid>` (or `/tmp/swp-<uid>` where
-/// there is no /dev/shm): one per user, so that users never share (or block) each other's
-/// directories. A run creates several files per process there (node records, service configs,
-/// event sockets); in memory that costs no file-system journal work, which on a disk was most
-/// of the CPU of starting 256 agents.
+/// This user's directory of run records, `/tmp/swp-<uid>`: one per user, so that users never
+/// share (or block) each other's directories.
 pub fn base_dir() -> PathBuf {
-    static PARENT: std::sync::OnceLock<&'static str> = std::sync::OnceLock::new();
-    let parent = PARENT.get_or_init(|| {
-        if FsPath::new("/dev/shm").is_dir() {
-            "/dev/shm"
-        } else {
-            "/tmp"
-        }
-    });
-    PathBuf::from(format!("{parent}/swp-{}", nix::unistd::getuid()))
+    PathBuf::from(format!("/tmp/swp-{}", nix::unistd::getuid()))
 }
 
-/// Creates `dir` and its parent [`base_dir`] readable by this user only (mode 0700).
+/// Where the iceoryx2 roots of this user's runs go: `/dev/shm` (or [`base_dir`] where there is
+/// no /dev/shm), and the name each root starts with there. A run creates several files per
+/// process in its root (node records, service configs, event sockets); in memory that costs no
+/// file-system journal work, which on a disk was most of the CPU of starting 256 agents.
+fn roots() -> &'static (PathBuf, String) {
+    static ROOTS: std::sync::OnceLock<(PathBuf, String)> = std::sync::OnceLock::new();
+    ROOTS.get_or_init(|| {
+        if FsPath::new("/dev/shm").is_dir() {
+            (
+                PathBuf::from("/dev/shm"),
+                format!("swp-{}-", nix::unistd::getuid()),
+            )
+        } else {
+            (base_dir(), String::new())
+        }
+    })
+}
+
+/// Creates [`base_dir`] and `dir` readable by this user only (mode 0700).
 fn private_dir(dir: &FsPath) -> std::io::Result<()> {
     use std::os::unix::fs::{DirBuilderExt, PermissionsExt};
     for d in [base_dir().as_path(), dir] {
@@ -285,11 +292,20 @@ impl RunId {
     /// Every namespace with files on this machine (in /dev/shm or under [`base_dir`]), known by its
     /// tag only: enough to look for live nodes and to remove what is left.
     pub fn on_disk() -> Vec<RunId> {
-        let mut tags: Vec<String> = std::fs::read_dir(base_dir())
-            .into_iter()
-            .flatten()
-            .flatten()
-            .filter_map(|e| e.file_name().to_str().map(str::to_string))
+        // Roots: `<tag>` under base_dir (as older versions kept them, and where there is no
+        // /dev/shm), or `swp-<uid>-<tag>` in /dev/shm.
+        let (dir, start) = roots();
+        let mut tags: Vec<String> = [base_dir(), dir.clone()]
+            .iter()
+            .flat_map(|d| std::fs::read_dir(d).into_iter().flatten().flatten())
+            .filter_map(|e| {
+                let name = e.file_name().to_str()?.to_string();
+                Some(
+                    name.strip_prefix(start.as_str())
+                        .unwrap_or(&name)
+                        .to_string(),
+                )
+            })
             .collect();
         tags.extend(
             std::fs::read_dir("/dev/shm")
@@ -321,7 +337,8 @@ impl RunId {
 
     /// iceoryx2's root directory for this run.
     pub fn root(&self) -> PathBuf {
-        base_dir().join(self.tag())
+        let (dir, start) = roots();
+        dir.join(format!("{start}{}", self.tag()))
     }
 
     /// `<run>/<suffix>`.
