@@ -519,8 +519,9 @@ fn worst_oversleep(probe: Duration) -> Duration {
 
 /// A rogue process on a run's input service sends NaN forces, ids out of range, inputs for a
 /// robot it does not run, another scenario, a hello for a live robot and another protocol
-/// version: every one is refused and counted. A fake world's snapshot and a relay with NaN are
-/// refused by the agents. The trajectory is the in-process one.
+/// version: every one is refused and counted. A fake world's snapshot, a relay with NaN and
+/// neighbour lists naming robots that do not exist are refused by the agents. The trajectory is
+/// the in-process one.
 #[test]
 fn rogue_messages_are_refused_and_counted() {
     use protocol::ControlInput;
@@ -591,7 +592,8 @@ fn rogue_messages_are_refused_and_counted() {
             std::thread::sleep(Duration::from_millis(10));
         }
     }
-    // A fake world: a well-formed snapshot from another publisher, and an α relay with NaN.
+    // A fake world: a well-formed snapshot from another publisher, an α relay with NaN, and
+    // neighbour lists naming robots that do not exist.
     let fake = services
         .state
         .publisher_builder()
@@ -604,8 +606,24 @@ fn rogue_messages_are_refused_and_counted() {
         .initial_max_slice_len(8)
         .create()
         .unwrap();
+    let fake_near = services
+        .near
+        .publisher_builder()
+        .initial_max_slice_len(16)
+        .create()
+        .unwrap();
     let wake = services.state_event.notifier_builder().create().unwrap();
     for _ in 0..3 {
+        // Neighbour lists naming robots that do not exist.
+        let mut l = fake_near.loan_slice_uninit(16).unwrap();
+        *l.user_header_mut() = protocol::shm::NearHeader {
+            robots: 8,
+            entries: 7,
+            ..Default::default()
+        };
+        l.write_from_fn(|k| if k < 9 { 0 } else { 99 })
+            .send()
+            .unwrap();
         let mut s = fake.loan_slice_uninit(8).unwrap();
         *s.user_header_mut() = protocol::shm::SnapshotHeader {
             protocol_version: protocol::shm::PROTOCOL_VERSION,
@@ -635,7 +653,7 @@ fn rogue_messages_are_refused_and_counted() {
         wake.notify().unwrap();
         std::thread::sleep(Duration::from_millis(20));
     }
-    drop((fake, fake_alpha, wake));
+    drop((fake, fake_alpha, fake_near, wake));
     drop((publisher, notifier, services, node));
     let (status, err) = finish(child, Duration::from_secs(60));
     assert!(status.success(), "{err}");
@@ -669,6 +687,7 @@ fn rogue_messages_are_refused_and_counted() {
     for reason in [
         "snapshot from another publisher than the world",
         "α relay with an invalid broadcast",
+        "neighbour lists from another publisher than the world",
     ] {
         assert!(
             agents.contains(reason),
