@@ -112,6 +112,18 @@ pub fn pipe_peer() -> std::io::Result<()> {
     Ok(())
 }
 
+/// Calls `f` `warm` times, then `n` times on the clock; µs per timed call.
+fn per_call_us<E>(warm: u64, n: u64, mut f: impl FnMut() -> Result<(), E>) -> Result<f64, E> {
+    for _ in 0..warm {
+        f()?;
+    }
+    let t = Instant::now();
+    for _ in 0..n {
+        f()?;
+    }
+    Ok(t.elapsed().as_secs_f64() * 1e6 / n as f64)
+}
+
 /// Round trips over a pipe to a child process echoing each byte; µs per round trip.
 pub fn pipe_round_trip(exe: &Path, n: u64) -> anyhow::Result<f64> {
     let mut child = Command::new(exe)
@@ -124,19 +136,12 @@ pub fn pipe_round_trip(exe: &Path, n: u64) -> anyhow::Result<f64> {
         child.stdout.take().expect("piped"),
     );
     let mut b = [7u8; 1];
-    let mut once = || -> std::io::Result<()> {
+    let once = || -> std::io::Result<()> {
         to.write_all(&b)?;
         to.flush()?;
         from.read_exact(&mut b)
     };
-    for _ in 0..n / 10 {
-        once()?;
-    }
-    let t = Instant::now();
-    for _ in 0..n {
-        once()?;
-    }
-    let us = t.elapsed().as_secs_f64() * 1e6 / n as f64;
+    let us = per_call_us(n / 10, n, once)?;
     drop(to);
     child.wait()?;
     Ok(us)
@@ -222,14 +227,8 @@ pub fn event_round_trip(exe: &Path, n: u64) -> anyhow::Result<f64> {
             anyhow::ensure!(got > 0, "no pong for 10 s");
             Ok(())
         };
-        for _ in 1..warm {
-            once()?;
-        }
-        let t = Instant::now();
-        for _ in 0..n {
-            once()?;
-        }
-        let us = t.elapsed().as_secs_f64() * 1e6 / n as f64;
+        // The handshake above was the first warm-up call.
+        let us = per_call_us(warm.saturating_sub(1), n, once)?;
         child.wait()?;
         Ok(us)
     })();
@@ -257,7 +256,7 @@ pub fn fanout(exe: &Path, children: usize, ticks: u64) -> anyhow::Result<f64> {
     }
     drop(answer_end);
     let mut buf = vec![0u8; children];
-    let mut tick = || -> std::io::Result<()> {
+    let tick = || -> std::io::Result<()> {
         for w in &mut wakes {
             w.write_all(&[1])?;
         }
@@ -270,14 +269,7 @@ pub fn fanout(exe: &Path, children: usize, ticks: u64) -> anyhow::Result<f64> {
         }
         Ok(())
     };
-    for _ in 0..ticks / 10 {
-        tick()?;
-    }
-    let t = Instant::now();
-    for _ in 0..ticks {
-        tick()?;
-    }
-    let us = t.elapsed().as_secs_f64() * 1e6 / ticks as f64;
+    let us = per_call_us(ticks / 10, ticks, tick)?;
     drop(wakes);
     for mut k in kids {
         k.wait()?;

@@ -15,6 +15,8 @@ pub enum RepublishError {
     RunLog(#[from] world::runlog::RunLogError),
     #[error(transparent)]
     Ipc(#[from] IpcError),
+    #[error(transparent)]
+    World(#[from] world::WorldError),
     #[error("invalid --rate {0}: must be a positive number of ticks per second")]
     Rate(f64),
     #[error("run id {0} is in use by a live run")]
@@ -48,7 +50,9 @@ pub fn republish(
     let published = {
         let node = run.node("world", true)?;
         let services = Services::open(&node, run, n)?;
-        let ports = services.world_ports(n, 64 * n)?;
+        // Room for twice the first tick's neighbour lists, as the world has.
+        let first = world::World::new(s, header.mode)?.near().word_count();
+        let ports = services.world_ports(n, 2 * first)?;
         let (state, alpha, state_note) = (&ports.state, &ports.alpha, &ports.notifier);
         let input: Vec<_> = services
             .inputs()
