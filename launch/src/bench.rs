@@ -398,6 +398,7 @@ pub fn row(
         pause_at_start: false,
         restart: RestartPolicy::Never,
         max_restarts: 0,
+        hosts: None,
         agent_args: Vec::new(),
     };
     let stop = std::sync::atomic::AtomicBool::new(false);

@@ -4,6 +4,7 @@ pub mod bench;
 pub mod command;
 pub mod export;
 pub mod figures;
+pub mod hosts;
 pub mod inprocess;
 pub mod inspect;
 pub mod limits;

@@ -42,6 +42,10 @@ pub enum LaunchError {
     RunIdInUse { run: String, live: usize },
     #[error("interrupted")]
     Interrupted,
+    #[error(transparent)]
+    Bridge(#[from] crate::hosts::BridgeError),
+    #[error("on other hosts: {0}")]
+    Remote(String),
 }
 
 fn io(what: impl Into<String>) -> impl FnOnce(std::io::Error) -> LaunchError {
@@ -73,6 +77,8 @@ pub struct ProcessOptions {
     pub max_restarts: u32,
     /// Extra arguments for one robot's agent (test-only delays).
     pub agent_args: Vec<(usize, Vec<String>)>,
+    /// Some robots run on other hosts (`launch run --hosts`).
+    pub hosts: Option<crate::hosts::HostsRun>,
 }
 
 /// What the launcher does when an agent's process exits with a failure during a run.
@@ -244,18 +250,36 @@ pub fn run_mode(
         register(&child);
         Ok(child)
     };
-    for i in 0..robots {
+    // The robots of this host; the others run on the hosts of the hosts file.
+    let local: Vec<usize> = match &opts.hosts {
+        Some(h) => h.plan.robots_of(0),
+        None => (0..robots).collect(),
+    };
+    for &i in &local {
         let child = spawn_agent(i)?;
         procs.agents.push(child);
     }
-    tracing::info!(run = %run, robots, "started world and agents");
+    let bridge = match &opts.hosts {
+        Some(h) => Some(start_bridge(h, &run, scenario_file, mode, opts)?),
+        None => None,
+    };
+    tracing::info!(run = %run, robots, local = local.len(), "started world and agents");
 
     // Supervise: an agent that fails during the run is an event, and restarted if the policy
     // allows; the run goes on without it meanwhile.
     let mut events: Vec<FaultEvent> = Vec::new();
-    let mut restarts = vec![0u32; robots];
-    let mut exited = vec![false; robots];
+    let mut restarts = vec![0u32; local.len()];
+    let mut exited = vec![false; local.len()];
     let status = loop {
+        if let Some(b) = &bridge
+            && b.failed()
+        {
+            let error = bridge.map(|b| b.finish(Duration::ZERO));
+            return Err(match error {
+                Some(Err(e)) => e.into(),
+                _ => LaunchError::Remote("the bridge to the other hosts stopped".into()),
+            });
+        }
         if let Some(s) = procs
             .world
             .try_wait()
@@ -263,30 +287,30 @@ pub fn run_mode(
         {
             break s;
         }
-        for i in 0..robots {
-            if exited[i] {
+        for (k, &i) in local.iter().enumerate() {
+            if exited[k] {
                 continue;
             }
-            let Some(s) = procs.agents[i]
+            let Some(s) = procs.agents[k]
                 .try_wait()
                 .map_err(io(format!("waiting for agent {i}")))?
             else {
                 continue;
             };
             if s.success() || INTERRUPTED.load(Ordering::SeqCst) {
-                exited[i] = true;
+                exited[k] = true;
                 continue;
             }
-            unregister(&[procs.agents[i].id()]);
-            let pid = procs.agents[i].id();
+            unregister(&[procs.agents[k].id()]);
+            let pid = procs.agents[k].id();
             tracing::warn!(robot = i, pid, %s, "agent exited during the run");
             events.push(launcher_event(
                 FaultKind::Exited,
                 i,
                 format!("pid {pid}: {s}"),
             ));
-            if opts.restart == RestartPolicy::OnFailure && restarts[i] < opts.max_restarts {
-                restarts[i] += 1;
+            if opts.restart == RestartPolicy::OnFailure && restarts[k] < opts.max_restarts {
+                restarts[k] += 1;
                 let child = spawn_agent(i)?;
                 events.push(launcher_event(
                     FaultKind::Restarted,
@@ -294,13 +318,13 @@ pub fn run_mode(
                     format!(
                         "pid {} (restart {} of at most {})",
                         child.id(),
-                        restarts[i],
+                        restarts[k],
                         opts.max_restarts
                     ),
                 ));
-                procs.agents[i] = child;
+                procs.agents[k] = child;
             } else {
-                exited[i] = true;
+                exited[k] = true;
             }
         }
         std::thread::sleep(Duration::from_millis(20));
@@ -322,12 +346,12 @@ pub fn run_mode(
         let lost = Instant::now();
         let deadline = lost + Duration::from_secs(6);
         let mut on_their_own = 0;
-        for (i, a) in procs.agents.iter_mut().enumerate() {
-            if !exited[i] && wait_until(a, deadline).ok().flatten().is_some() {
+        for (k, a) in procs.agents.iter_mut().enumerate() {
+            if !exited[k] && wait_until(a, deadline).ok().flatten().is_some() {
                 on_their_own += 1;
             }
         }
-        let alive = robots - on_their_own - exited.iter().filter(|&&e| e).count();
+        let alive = local.len() - on_their_own - exited.iter().filter(|&&e| e).count();
         return Err(LaunchError::WorldFailed {
             mode: mode_name.to_string(),
             status,
@@ -344,8 +368,9 @@ pub fn run_mode(
     }
     let grace = Duration::from_secs(10);
     let deadline = Instant::now() + grace;
-    for (i, a) in procs.agents.iter_mut().enumerate() {
-        if exited[i] {
+    for (k, a) in procs.agents.iter_mut().enumerate() {
+        let i = local[k];
+        if exited[k] {
             continue;
         }
         match wait_until(a, deadline).map_err(io(format!("waiting for agent {i}")))? {
@@ -365,12 +390,82 @@ pub fn run_mode(
             }
         }
     }
+    if let Some(b) = bridge {
+        events.extend(b.events().into_iter().map(|(_, e)| FaultEvent {
+            kind: if e.kind == "restarted" {
+                FaultKind::Restarted
+            } else {
+                FaultKind::Exited
+            },
+            robot: e.robot as usize,
+            tick: None,
+            t: None,
+            unix_ms: e.unix_ms,
+            detail: e.detail,
+        }));
+        let failed = b.finish(grace)?;
+        if !failed.is_empty() {
+            return Err(LaunchError::Remote(format!(
+                "{mode_name}: {}",
+                failed.join("; ")
+            )));
+        }
+    }
     drop(procs);
     let path = dir.join("outcome.bin");
     let mut outcome =
         ModeOutcome::read(&path).map_err(io(format!("reading {}", path.display())))?;
     merge(&mut outcome, events);
     Ok(outcome)
+}
+
+/// Starts the bridge of one mode and asks every other host to start its agents.
+fn start_bridge(
+    hosts: &crate::hosts::HostsRun,
+    run: &RunId,
+    scenario_file: &Path,
+    mode: Mode,
+    opts: &ProcessOptions,
+) -> Result<crate::hosts::WorldBridge, LaunchError> {
+    let text = std::fs::read_to_string(scenario_file)
+        .map_err(io(format!("reading {}", scenario_file.display())))?;
+    let scenario = protocol::ScenarioArgs {
+        preset: String::new(),
+        scenario: Some(scenario_file.to_path_buf()),
+        sets: Vec::new(),
+        robots: None,
+        seed: None,
+        duration: None,
+        dt: None,
+        potential: None,
+    }
+    .build()
+    .map_err(|e| LaunchError::Remote(format!("the scenario: {e}")))?;
+    let request = |host: u32| protocol::hosts::StartRequest {
+        protocol_version: protocol::shm::PROTOCOL_VERSION,
+        run_id: run.as_str().to_string(),
+        mode,
+        scenario: text.clone(),
+        host,
+        robots: hosts
+            .plan
+            .robots_of(host)
+            .into_iter()
+            .map(|r| r as u32)
+            .collect(),
+        restart: opts.restart == RestartPolicy::OnFailure,
+        max_restarts: opts.max_restarts,
+        agent_args: opts
+            .agent_args
+            .iter()
+            .filter(|(r, _)| hosts.plan.host_of.get(*r) == Some(&host))
+            .map(|(r, a)| (*r as u32, a.clone()))
+            .collect(),
+    };
+    let startup = Duration::from_secs_f64(opts.startup_timeout.max(1.0));
+    Ok(crate::hosts::WorldBridge::start(
+        hosts, run, &scenario, mode, request, startup,
+    )?)
 }
 
 fn launcher_event(kind: FaultKind, robot: usize, detail: String) -> FaultEvent {

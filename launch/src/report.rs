@@ -93,6 +93,17 @@ pub struct RunSummary {
     pub transport: Transport,
     pub modes: BTreeMap<Mode, ModeSummary>,
     pub comparison: Comparison,
+    /// The hosts that ran the robots, when there were several (`launch run --hosts`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub hosts: Option<Vec<HostSummary>>,
+}
+
+/// One host of a run over several hosts, and the robots it ran.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct HostSummary {
+    pub name: String,
+    pub endpoint: String,
+    pub robots: Vec<usize>,
 }
 
 impl RunSummary {
@@ -100,6 +111,20 @@ impl RunSummary {
     pub fn read(dir: &std::path::Path) -> std::io::Result<Self> {
         let text = std::fs::read_to_string(dir.join("summary.json"))?;
         serde_json::from_str(&text).map_err(std::io::Error::other)
+    }
+
+    /// Records which host ran each robot.
+    pub fn with_hosts(mut self, plan: &protocol::hosts::HostsPlan) -> Self {
+        self.hosts = Some(
+            (0..plan.names.len() as u32)
+                .map(|h| HostSummary {
+                    name: plan.names[h as usize].clone(),
+                    endpoint: plan.endpoints[h as usize].clone(),
+                    robots: plan.robots_of(h),
+                })
+                .collect(),
+        );
+        self
     }
 
     /// Summarises the outcomes; `scenario` is resolved (obstacle and spacing filled in).
@@ -133,6 +158,7 @@ impl RunSummary {
         Self {
             scenario,
             transport,
+            hosts: None,
             modes,
             comparison,
         }
@@ -311,6 +337,7 @@ impl RunSummary {
         let faults = modes.iter().any(|(_, m)| {
             let f = FaultSummary {
                 input_latency: None,
+                input_latency_by_host: Default::default(),
                 ..m.faults.clone()
             };
             f != FaultSummary::default()
@@ -338,6 +365,39 @@ impl RunSummary {
                     .join(", ")
             );
         }
+        if let Some(hosts) = &self.hosts {
+            let robots = |h: &HostSummary| ranges(&h.robots);
+            let _ = writeln!(
+                out,
+                "hosts: {}",
+                hosts
+                    .iter()
+                    .map(|h| format!("{} ({}) robots {}", h.name, h.endpoint, robots(h)))
+                    .collect::<Vec<_>>()
+                    .join("; ")
+            );
+            for (mode, m) in &modes {
+                let by_host = &m.faults.input_latency_by_host;
+                if by_host.is_empty() {
+                    continue;
+                }
+                let _ = writeln!(
+                    out,
+                    "input latency p50 / p99 µs by host, {}: {}",
+                    mode.as_str(),
+                    by_host
+                        .iter()
+                        .map(|(&h, l)| format!(
+                            "{} {:.0} / {:.0}",
+                            hosts.get(h as usize).map_or("?", |h| h.name.as_str()),
+                            l.p50_us,
+                            l.p99_us
+                        ))
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                );
+            }
+        }
         if let Some(r) = self.comparison.cost_median_ratio {
             let _ = writeln!(out, "cost median nominal / tunable: {r:.4e}");
         }
@@ -355,6 +415,29 @@ impl RunSummary {
             );
         }
         out
+    }
+}
+
+/// "0-3,7" for [0, 1, 2, 3, 7].
+fn ranges(robots: &[usize]) -> String {
+    let mut parts: Vec<String> = Vec::new();
+    let mut k = 0;
+    while k < robots.len() {
+        let start = robots[k];
+        while k + 1 < robots.len() && robots[k + 1] == robots[k] + 1 {
+            k += 1;
+        }
+        parts.push(if robots[k] == start {
+            start.to_string()
+        } else {
+            format!("{start}-{}", robots[k])
+        });
+        k += 1;
+    }
+    if parts.is_empty() {
+        "none".into()
+    } else {
+        parts.join(",")
     }
 }
 

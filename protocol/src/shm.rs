@@ -22,7 +22,7 @@ use serde::{Deserialize, Serialize};
 use std::path::{Path as FsPath, PathBuf};
 
 /// Bumped whenever a message layout or the meaning of a field changes.
-pub const PROTOCOL_VERSION: u32 = 4;
+pub const PROTOCOL_VERSION: u32 = 5;
 
 /// The least largest event id of the run's event services.
 pub const EVENT_ID_MAX: usize = 1;
@@ -133,6 +133,10 @@ pub struct Uplink {
     pub has_broadcast: u32,
     /// The [`SnapshotHeader::attempt`] this input answers.
     pub attempt: u32,
+    /// The host that runs the sender, by its index in the run's hosts file: 0 on the world's
+    /// host (where `pid` is a process of the world's machine); set by the bridge that relays it.
+    pub host: u32,
+    pub reserved: u32,
     pub input: ControlInput,
     pub broadcast: ScaleBroadcast,
 }
@@ -142,6 +146,9 @@ impl Uplink {
     pub const HELLO: u32 = 1;
     /// An agent's input for one tick.
     pub const INPUT: u32 = 2;
+    /// The process `pid` of host `host` no longer runs the robot: its host says it is gone, or
+    /// the host itself went silent (sent by the world host's bridge, never by an agent).
+    pub const GONE: u32 = 3;
 
     fn base(kind: u32, robot: u32, scenario_hash: u64) -> Self {
         Self {
@@ -152,6 +159,8 @@ impl Uplink {
             pid: std::process::id(),
             has_broadcast: 0,
             attempt: 0,
+            host: 0,
+            reserved: 0,
             input: ControlInput::default(),
             broadcast: ScaleBroadcast {
                 effective_tick: 0,
@@ -860,6 +869,7 @@ pub fn waitset() -> Result<WaitSet<ipc::Service>, IpcError> {
 pub type StatePublisher =
     iceoryx2::port::publisher::Publisher<ipc::Service, [SnapshotEntry], SnapshotHeader>;
 pub type NearPublisher = iceoryx2::port::publisher::Publisher<ipc::Service, [u32], NearHeader>;
+pub type InputPublisher = iceoryx2::port::publisher::Publisher<ipc::Service, Uplink, ()>;
 pub type AlphaPublisher =
     iceoryx2::port::publisher::Publisher<ipc::Service, [ScaleBroadcast], AlphaHeader>;
 

@@ -80,6 +80,7 @@ pub fn physics(mode: &serde_json::Value) -> serde_json::Value {
         o.remove("startup_s");
         if let Some(f) = o.get_mut("faults").and_then(|f| f.as_object_mut()) {
             f.remove("input_latency");
+            f.remove("input_latency_by_host");
         }
     }
     m

@@ -495,6 +495,9 @@ pub struct FaultSummary {
     pub world_stalls: u64,
     /// From sending a snapshot to receiving each input, µs.
     pub input_latency: Option<LatencySummary>,
+    /// The same by host index (0: the world's), when some robots run on other hosts.
+    #[serde(default)]
+    pub input_latency_by_host: std::collections::BTreeMap<u32, LatencySummary>,
     pub rejected: Vec<Reject>,
     /// The guarded tanks of robots that went down, lost with them, J.
     pub tank_lost: f64,

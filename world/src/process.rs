@@ -359,6 +359,7 @@ fn run_until_done(args: &WorldArgs, run: &RunId) -> Result<(WorldExit, bool), Pr
     let mut late_broadcast: Vec<Option<ScaleBroadcast>> = vec![None; n];
     let mut history: std::collections::VecDeque<(u64, protocol::Scales)> = Default::default();
     let mut latency = LatencyHistogram::default();
+    let mut by_host: std::collections::BTreeMap<u32, LatencyHistogram> = Default::default();
     let mut received: Vec<ControlInput> = Vec::with_capacity(n);
     let mut relay: Vec<ScaleBroadcast> = Vec::new();
     let mut next_relay: Vec<ScaleBroadcast> = Vec::new();
@@ -475,7 +476,9 @@ fn run_until_done(args: &WorldArgs, run: &RunId) -> Result<(WorldExit, bool), Pr
                     if slot.is_none() {
                         have += 1;
                         next_relay.extend(u.broadcast());
-                        latency.record(asked.elapsed().as_secs_f64() * 1e6);
+                        let us = asked.elapsed().as_secs_f64() * 1e6;
+                        latency.record(us);
+                        by_host.entry(gate.hosts[robot]).or_default().record(us);
                     }
                     *slot = Some(u.input);
                 }
@@ -506,11 +509,7 @@ fn run_until_done(args: &WorldArgs, run: &RunId) -> Result<(WorldExit, bool), Pr
                     // records are read (N files) only once a process is found gone, to remove
                     // its stale ports.
                     let dead: Vec<usize> = (0..n)
-                        .filter(|&i| {
-                            world.up()[i]
-                                && slots[i].is_none()
-                                && !gate.pids[i].is_some_and(process_running)
-                        })
+                        .filter(|&i| world.up()[i] && slots[i].is_none() && !gate.runs(i))
                         .collect();
                     if !dead.is_empty() {
                         run.sweep_nodes();
@@ -522,11 +521,13 @@ fn run_until_done(args: &WorldArgs, run: &RunId) -> Result<(WorldExit, bool), Pr
                                 silent_ms = silent,
                                 "agent process dead: robot down"
                             );
-                            world.set_up(
-                                i,
-                                false,
-                                format!("process dead, last heard {silent:.0} ms before"),
-                            );
+                            let why = match gate.hosts[i] {
+                                0 => format!("process dead, last heard {silent:.0} ms before"),
+                                h => format!(
+                                    "host {h} lost the process or went silent, last heard {silent:.0} ms before"
+                                ),
+                            };
+                            world.set_up(i, false, why);
                         }
                         attempt += 1;
                         continue 'issue;
@@ -662,6 +663,13 @@ fn run_until_done(args: &WorldArgs, run: &RunId) -> Result<(WorldExit, bool), Pr
     }
 
     world.faults_mut().input_latency = latency.summary();
+    // By host only when some robots ran on other hosts.
+    if by_host.keys().any(|&h| h != 0) {
+        world.faults_mut().input_latency_by_host = by_host
+            .iter()
+            .filter_map(|(&h, l)| Some((h, l.summary()?)))
+            .collect();
+    }
     let outcome = world.finish()?;
     if let Some(dir) = &args.out {
         outcome.write(&dir.join("outcome.bin"))?;
@@ -736,6 +744,10 @@ enum Timing {
 struct Gate {
     hash: u64,
     pids: Vec<Option<u32>>,
+    /// The host of each accepted process (0: the world's, where its pid can be checked).
+    hosts: Vec<u32>,
+    /// The bridge of a robot's host said its process is gone.
+    gone: Vec<bool>,
     /// The process of a robot taken down for lateness.
     expelled: Vec<Option<u32>>,
     /// A process announced itself for a robot after start-up (a restart).
@@ -749,6 +761,8 @@ impl Gate {
         Self {
             hash,
             pids: vec![None; n],
+            hosts: vec![0; n],
+            gone: vec![false; n],
             expelled: vec![None; n],
             joining: vec![false; n],
             heard: vec![Instant::now(); n],
@@ -805,19 +819,30 @@ impl Gate {
         }
         if u.kind == Uplink::HELLO {
             match self.pids[robot] {
-                Some(p) if p == u.pid => {}
+                Some(p) if p == u.pid && self.hosts[robot] == u.host => {}
                 // Another process claims a robot whose process still lives: refused.
-                Some(p) if process_alive(p) => {
+                Some(_) if self.lives(robot) => {
                     self.reject(world, u, "robot already run by a live process");
                     return None;
                 }
                 _ => {
                     self.pids[robot] = Some(u.pid);
+                    self.hosts[robot] = u.host;
+                    self.gone[robot] = false;
                     self.joining[robot] = true;
                 }
             }
             self.heard[robot] = Instant::now();
             return Some(robot);
+        }
+        if u.kind == Uplink::GONE {
+            // Only about a process of another host, and only about the one the world accepted.
+            if u.host != 0 && self.pids[robot] == Some(u.pid) && self.hosts[robot] == u.host {
+                self.gone[robot] = true;
+            } else if u.host == 0 {
+                self.reject(world, u, "gone for a process of the world's host");
+            }
+            return None;
         }
         if u.kind != Uplink::INPUT {
             self.reject(world, u, "unknown message kind");
@@ -830,7 +855,7 @@ impl Gate {
                 self.reject(world, u, "not the robot's process");
                 return None;
             }
-            Some(p) if p != u.pid => {
+            Some(p) if p != u.pid || self.hosts[robot] != u.host => {
                 self.reject(world, u, "not the robot's process");
                 return None;
             }
@@ -842,6 +867,24 @@ impl Gate {
         }
         self.heard[robot] = Instant::now();
         Some(robot)
+    }
+
+    /// Whether the accepted process of `robot` may still run: on the world's host, whether it
+    /// exists; on another host, until its bridge says it is gone.
+    fn lives(&self, robot: usize) -> bool {
+        match self.pids[robot] {
+            Some(p) if self.hosts[robot] == 0 => process_alive(p),
+            Some(_) => !self.gone[robot],
+            None => false,
+        }
+    }
+
+    /// As [`Gate::lives`], and on the world's host not a zombie either.
+    fn runs(&self, robot: usize) -> bool {
+        match self.pids[robot] {
+            Some(p) if self.hosts[robot] == 0 => process_running(p),
+            _ => self.lives(robot),
+        }
     }
 
     fn timing(&self, u: &Uplink, k: u64, attempt: u32, realtime: bool) -> Timing {

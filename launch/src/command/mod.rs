@@ -4,6 +4,7 @@ mod agent;
 mod bench;
 mod clean;
 mod export;
+mod host;
 mod nodes;
 mod replay;
 mod report;
@@ -16,6 +17,7 @@ pub use agent::Agent;
 pub use bench::{BenchCmd, BenchPeer};
 pub use clean::{Clean, stale};
 pub use export::Export;
+pub use host::Host;
 pub use nodes::Nodes;
 pub use replay::Replay;
 pub use report::Report;
@@ -78,6 +80,8 @@ pub enum Command {
     Export(Export),
     /// Re-derive a run's summary from its recordings (<mode>/run.log) alone.
     Replay(Replay),
+    /// Run the agents a world's host asks for: this machine is one host of a hosts file.
+    Host(Host),
     /// Act as the world process of a run (what `launch run` starts; also by hand).
     World(World),
     /// Act as one robot's agent process of a run (what `launch run` starts; also by hand).
@@ -97,6 +101,7 @@ impl Executable for Command {
             Command::Clean(c) => c.execute(),
             Command::Bench(c) => c.execute(),
             Command::BenchPeer(c) => c.execute(),
+            Command::Host(c) => c.execute(),
             Command::World(c) => c.execute(),
             Command::Agent(c) => c.execute(),
         }

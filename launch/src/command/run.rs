@@ -87,6 +87,13 @@ pub struct Run {
     /// iceoryx2 with --sync realtime: take a robot down after this many deadline misses in a row.
     #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u32).range(1..))]
     pub max_misses: u32,
+    /// iceoryx2: run some robots on other hosts, as this hosts file says (each other host runs
+    /// `launch host --hosts FILE --name NAME`); see the README's "Several machines".
+    #[arg(long, value_name = "FILE")]
+    pub hosts: Option<PathBuf>,
+    /// With --hosts: a host silent this long has its robots taken down, seconds.
+    #[arg(long, default_value_t = 2.0)]
+    pub link_timeout: f64,
     /// Test only: ROBOT:MS makes that robot's agent sleep MS ms before answering each tick.
     #[arg(long, hide = true, value_parser = parse_slow_agent)]
     pub slow_agent: Vec<(usize, f64)>,
@@ -164,6 +171,30 @@ impl Executable for Run {
             "running {}",
             scenario.name
         );
+        let hosts = match &self.hosts {
+            Some(path) => {
+                anyhow::ensure!(
+                    self.transport == Transport::Iceoryx2,
+                    "--hosts runs agents as processes: it needs --transport iceoryx2"
+                );
+                anyhow::ensure!(
+                    self.link_timeout.is_finite() && self.link_timeout > 0.0,
+                    "invalid --link-timeout {}: must be a positive number of seconds",
+                    self.link_timeout
+                );
+                let (file, plan) = crate::hosts::plan(path, scenario.robots)
+                    .with_context(|| format!("the hosts file {}", path.display()))?;
+                let session = crate::hosts::session(&file, 0)?;
+                Some(crate::hosts::HostsRun {
+                    file,
+                    plan,
+                    session,
+                    link_timeout: std::time::Duration::from_secs_f64(self.link_timeout),
+                })
+            }
+            None => None,
+        };
+        let plan = hosts.as_ref().map(|h| h.plan.clone());
         let progress = crate::progress::Progress::new(&scenario, &modes, self.quiet);
         let outcomes = match self.transport {
             Transport::InProcess => inprocess::run_modes_with_progress(
@@ -211,6 +242,7 @@ impl Executable for Run {
                         .iter()
                         .map(|&(r, ms)| (r, vec!["--delay-ms".to_string(), ms.to_string()]))
                         .collect(),
+                    hosts,
                 };
                 let follower = progress.follow(opts.run_id.to_string());
                 let result = multiprocess::run_modes(&scenario, &modes, &out, &opts);
@@ -222,7 +254,10 @@ impl Executable for Run {
             }
         };
         progress.finish();
-        let summary = RunSummary::new(scenario, self.transport, &outcomes);
+        let mut summary = RunSummary::new(scenario, self.transport, &outcomes);
+        if let Some(plan) = &plan {
+            summary = summary.with_hosts(plan);
+        }
         let path = out.join("summary.json");
         let json = serde_json::to_string_pretty(&summary)?;
         std::fs::write(&path, json + "\n")

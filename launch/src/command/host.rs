@@ -1,0 +1,61 @@
+//! `launch host`: the host agent of a machine that runs some of a run's robots. It waits for the
+//! world's host to ask, starts its agents, bridges their services over Zenoh, and reports them.
+
+use super::Executable;
+use anyhow::Context;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct Host {
+    /// The run's hosts file (the same as the world's host's).
+    #[arg(long, value_name = "FILE")]
+    pub hosts: PathBuf,
+    /// Which host of the file this machine is.
+    #[arg(long)]
+    pub name: String,
+    /// Where the host keeps each run's scenario and agents.log (default /tmp/swp-<uid>/hosts).
+    #[arg(long)]
+    pub dir: Option<PathBuf>,
+    /// Stop a run's agents when the world's host has been silent this long, seconds.
+    #[arg(long, default_value_t = 30.0)]
+    pub world_timeout: f64,
+}
+
+impl Executable for Host {
+    fn execute(self) -> anyhow::Result<()> {
+        anyhow::ensure!(
+            self.world_timeout.is_finite() && self.world_timeout > 0.0,
+            "invalid --world-timeout {}: must be a positive number of seconds",
+            self.world_timeout
+        );
+        let file = protocol::hosts::HostsFile::read(&self.hosts)?;
+        let me = file.index_of(&self.name)?;
+        anyhow::ensure!(
+            me != 0,
+            "'{}' is the world's host of {}: run `launch run --hosts {}` there instead",
+            self.name,
+            self.hosts.display(),
+            self.hosts.display()
+        );
+        let stop = Arc::new(AtomicBool::new(false));
+        {
+            let stop = stop.clone();
+            ctrlc::set_handler(move || stop.store(true, Ordering::SeqCst))
+                .context("installing the signal handler")?;
+        }
+        let opts = launch_host_options(&self)?;
+        crate::hosts::serve(&file, me, &opts, &stop)
+            .with_context(|| format!("host {}", self.name))?;
+        Ok(())
+    }
+}
+
+fn launch_host_options(h: &Host) -> anyhow::Result<crate::hosts::HostOptions> {
+    Ok(crate::hosts::HostOptions {
+        exe: std::env::current_exe().context("locating the launch executable")?,
+        dir: h.dir.clone().unwrap_or_else(crate::hosts::host_dir),
+        world_timeout: std::time::Duration::from_secs_f64(h.world_timeout),
+    })
+}
