@@ -72,6 +72,9 @@ fn decode<T: DeserializeOwned>(bytes: &[u8]) -> Option<T> {
         .map(|(v, _)| v)
 }
 
+/// How long a host lets its agents run after the run's end before it stops them.
+const AFTER_END: Duration = Duration::from_secs(10);
+
 /// How often a host reports its agents.
 pub const STATUS_EVERY: Duration = Duration::from_millis(100);
 
@@ -123,8 +126,8 @@ struct Shared {
     stop: AtomicBool,
     /// The last snapshot (the run's end) went out.
     done: AtomicBool,
-    /// The newest report of each host.
-    statuses: Mutex<BTreeMap<u32, HostStatus>>,
+    /// The newest report of each host, and when it came.
+    statuses: Mutex<BTreeMap<u32, (Instant, HostStatus)>>,
     /// Messages dropped: from a host for a robot it does not run, or undecodable.
     dropped: std::sync::atomic::AtomicU64,
 }
@@ -134,6 +137,9 @@ pub struct WorldBridge {
     shared: Arc<Shared>,
     threads: Vec<JoinHandle<Result<(), BridgeError>>>,
     names: Vec<String>,
+    link_timeout: Duration,
+    /// Hosts found out of reach at the run's end.
+    unreachable: BTreeSet<u32>,
 }
 
 /// Options of a run over several hosts.
@@ -200,6 +206,8 @@ impl WorldBridge {
             shared,
             threads: vec![down, up],
             names: names.clone(),
+            link_timeout: hosts.link_timeout,
+            unreachable: BTreeSet::new(),
         };
         // Both sides listen before any host starts its agents.
         for _ in 0..2 {
@@ -250,15 +258,16 @@ impl WorldBridge {
             .unwrap_or_else(|e| e.into_inner());
         statuses
             .iter()
-            .flat_map(|(&h, s)| {
+            .flat_map(|(&h, (_, s))| {
                 let name = self.names[h as usize].clone();
                 s.events.iter().map(move |e| (name.clone(), e.clone()))
             })
             .collect()
     }
 
-    /// After the world's end: waits until every host's agents have exited (at most `grace`),
-    /// stops the bridge and returns the agents that failed, by host.
+    /// After the world's end: waits until every reachable host's agents have exited (at most
+    /// `grace`), stops the bridge and returns the agents that failed, by host. A host out of
+    /// reach is only reported: its agents stop on their own (`launch host --world-timeout`).
     pub fn finish(mut self, grace: Duration) -> Result<Vec<String>, BridgeError> {
         let deadline = Instant::now() + grace;
         let unfinished: Vec<String> = loop {
@@ -268,10 +277,25 @@ impl WorldBridge {
                     .statuses
                     .lock()
                     .unwrap_or_else(|e| e.into_inner());
-                (1..self.names.len() as u32)
-                    .filter(|h| statuses.get(h).is_some_and(|s| !s.finished))
-                    .map(|h| self.names[h as usize].clone())
-                    .collect()
+                let mut waiting = Vec::new();
+                for (&h, (heard, s)) in statuses.iter() {
+                    if s.finished {
+                        continue;
+                    }
+                    let name = &self.names[h as usize];
+                    if heard.elapsed() > self.link_timeout {
+                        if self.unreachable.insert(h) {
+                            tracing::warn!(
+                                host = %name,
+                                silent_s = heard.elapsed().as_secs_f64(),
+                                "host out of reach at the run's end: its agents stop on their own"
+                            );
+                        }
+                    } else {
+                        waiting.push(name.clone());
+                    }
+                }
+                waiting
             };
             if unfinished.is_empty() || Instant::now() >= deadline {
                 break unfinished;
@@ -289,7 +313,7 @@ impl WorldBridge {
             .unwrap_or_else(|e| e.into_inner());
         let mut failed: Vec<String> = statuses
             .iter()
-            .flat_map(|(&h, s)| {
+            .flat_map(|(&h, (_, s))| {
                 let name = self.names[h as usize].clone();
                 s.failed.iter().map(move |f| format!("host {name}: {f}"))
             })
@@ -368,7 +392,7 @@ fn world_down(
     shared: &Shared,
     ready: mpsc::Sender<()>,
 ) -> Result<(), BridgeError> {
-    let node = run.node("bridge-down", false)?;
+    let node = run.quiet_node("bridge-down", false)?;
     let services = Services::open(&node, run, n)?;
     let state = services
         .state
@@ -390,14 +414,14 @@ fn world_down(
         .listener_builder()
         .create()
         .map_err(ipc("bridge state listener"))?;
-    let waitset = shm::waitset()?;
+    let waitset = shm::quiet_waitset()?;
     let guard = waitset
         .attach_notification(&listener)
         .map_err(ipc("attaching the bridge listener"))?;
-    // One sender per host, so that a host whose link is down holds up no other; its frames
-    // are dropped while its queue is full (its robots are declared gone meanwhile).
+    // One sender per host, so that a host whose link is down holds up no other; its oldest
+    // frames are dropped while its queue is full (its robots are declared gone meanwhile), and
+    // the newest, the run's end among them, go out once the link is back.
     let mut senders = Vec::new();
-    let mut workers = Vec::new();
     for &h in remote {
         let publisher = session
             .declare_publisher(keys::down(run.as_str(), &names[h as usize]))
@@ -405,15 +429,16 @@ fn world_down(
             .express(true)
             .wait()
             .map_err(zerr("declaring the downlink publisher"))?;
-        let (tx, rx) = mpsc::sync_channel::<Arc<Vec<u8>>>(64);
-        senders.push(tx);
-        workers.push(std::thread::spawn(move || {
-            while let Ok(frame) = rx.recv() {
+        let queue = Arc::new(Frames::default());
+        senders.push(queue.clone());
+        // Not joined: a put to a host whose link is down blocks until Zenoh gives the link up.
+        std::thread::spawn(move || {
+            while let Some(frame) = queue.pop() {
                 if publisher.put(frame.as_slice()).wait().is_err() {
                     break;
                 }
             }
-        }));
+        });
     }
     let _ = ready.send(());
     let mut done = false;
@@ -449,16 +474,54 @@ fn world_down(
             continue;
         }
         let bytes = Arc::new(encode(&frame));
-        for tx in &senders {
-            let _ = tx.try_send(bytes.clone());
+        for q in &senders {
+            q.push(bytes.clone());
         }
     }
-    drop(senders);
-    for w in workers {
-        let _ = w.join();
+    for q in &senders {
+        q.close();
     }
     shared.done.store(done, Ordering::SeqCst);
     Ok(())
+}
+
+/// Frames waiting for one host's link: at most [`Frames::MAX`], the oldest dropped first.
+#[derive(Default)]
+struct Frames {
+    queue: Mutex<(std::collections::VecDeque<Arc<Vec<u8>>>, bool)>,
+    ready: std::sync::Condvar,
+}
+
+impl Frames {
+    const MAX: usize = 64;
+
+    fn push(&self, frame: Arc<Vec<u8>>) {
+        let mut q = self.queue.lock().unwrap_or_else(|e| e.into_inner());
+        if q.0.len() >= Self::MAX {
+            q.0.pop_front();
+        }
+        q.0.push_back(frame);
+        self.ready.notify_one();
+    }
+
+    /// The next frame; None once closed and empty.
+    fn pop(&self) -> Option<Arc<Vec<u8>>> {
+        let mut q = self.queue.lock().unwrap_or_else(|e| e.into_inner());
+        loop {
+            if let Some(f) = q.0.pop_front() {
+                return Some(f);
+            }
+            if q.1 {
+                return None;
+            }
+            q = self.ready.wait(q).unwrap_or_else(|e| e.into_inner());
+        }
+    }
+
+    fn close(&self) {
+        self.queue.lock().unwrap_or_else(|e| e.into_inner()).1 = true;
+        self.ready.notify_one();
+    }
 }
 
 enum FromHost {
@@ -479,7 +542,7 @@ fn world_up(
     shared: &Shared,
     ready: mpsc::Sender<()>,
 ) -> Result<(), BridgeError> {
-    let node = run.node("bridge-up", false)?;
+    let node = run.quiet_node("bridge-up", false)?;
     let services = Services::open(&node, run, n)?;
     let groups: BTreeSet<usize> = (0..n)
         .filter(|&i| plan.host_of[i] != 0)
@@ -581,7 +644,7 @@ fn world_up(
                     .statuses
                     .lock()
                     .unwrap_or_else(|e| e.into_inner())
-                    .insert(h, status);
+                    .insert(h, (Instant::now(), status));
             }
             Err(mpsc::RecvTimeoutError::Timeout) => {}
             Err(mpsc::RecvTimeoutError::Disconnected) => break,
@@ -615,7 +678,7 @@ fn world_up(
             let statuses = shared.statuses.lock().unwrap_or_else(|e| e.into_inner());
             if remote
                 .iter()
-                .all(|h| statuses.get(h).is_none_or(|s| s.finished))
+                .all(|h| statuses.get(h).is_none_or(|s| s.1.finished))
             {
                 break;
             }
@@ -1001,6 +1064,7 @@ fn relay_and_supervise(
     let mut failed: Vec<String> = Vec::new();
     let mut last_status = Instant::now() - STATUS_EVERY;
     let mut killed = false;
+    let mut ended_at: Option<Instant> = None;
     loop {
         let mut restarted = false;
         for (k, (robot, child)) in agents.iter_mut().enumerate() {
@@ -1065,7 +1129,14 @@ fn relay_and_supervise(
         }
         let all_exited = exited.iter().all(Option::is_some);
         let silent = heard.lock().unwrap_or_else(|e| e.into_inner()).elapsed();
-        if !killed && (stop.load(Ordering::SeqCst) || silent > opts.world_timeout) {
+        if done.load(Ordering::SeqCst) {
+            ended_at.get_or_insert_with(Instant::now);
+        }
+        let lingering = ended_at.is_some_and(|t| t.elapsed() > AFTER_END);
+        if !killed && (stop.load(Ordering::SeqCst) || silent > opts.world_timeout || lingering) {
+            if lingering {
+                tracing::warn!(run = %run, "agents still running after the run's end: stopping them");
+            }
             if silent > opts.world_timeout {
                 tracing::warn!(run = %run, silent_s = silent.as_secs_f64(), "the world's host went silent: stopping the agents");
             }
@@ -1135,7 +1206,7 @@ fn host_down(
     stop: &AtomicBool,
     ready: mpsc::Sender<()>,
 ) -> Result<(), BridgeError> {
-    let node = run.node("bridge-down", true)?;
+    let node = run.quiet_node("bridge-down", true)?;
     let services = Services::open(&node, run, n)?;
     let subscriber = session
         .declare_subscriber(keys::down(run.as_str(), name))
@@ -1218,7 +1289,7 @@ fn host_up(
     stop: &AtomicBool,
     ready: mpsc::Sender<()>,
 ) -> Result<(), BridgeError> {
-    let node = run.node("bridge-up", false)?;
+    let node = run.quiet_node("bridge-up", false)?;
     let services = Services::open(&node, run, n)?;
     let groups: BTreeSet<usize> = robots
         .iter()
@@ -1241,7 +1312,7 @@ fn host_up(
         .listener_builder()
         .create()
         .map_err(ipc("bridge input listener"))?;
-    let waitset = shm::waitset()?;
+    let waitset = shm::quiet_waitset()?;
     let guard = waitset
         .attach_notification(&listener)
         .map_err(ipc("attaching the bridge listener"))?;

@@ -371,11 +371,34 @@ impl RunId {
         Ok(cfg)
     }
 
-    /// Creates a node of this run.
+    /// Creates a node of this run; it takes over SIGINT and SIGTERM (see [`waitset`]).
     pub fn node(
         &self,
         name: &str,
         cleanup_dead_nodes: bool,
+    ) -> Result<Node<ipc::Service>, IpcError> {
+        self.node_with(
+            name,
+            cleanup_dead_nodes,
+            SignalHandlingMode::HandleTerminationRequests,
+        )
+    }
+
+    /// Creates a node of this run in a process that handles its signals itself (a launcher,
+    /// a bridge thread): iceoryx2 installs no signal handler.
+    pub fn quiet_node(
+        &self,
+        name: &str,
+        cleanup_dead_nodes: bool,
+    ) -> Result<Node<ipc::Service>, IpcError> {
+        self.node_with(name, cleanup_dead_nodes, SignalHandlingMode::Disabled)
+    }
+
+    fn node_with(
+        &self,
+        name: &str,
+        cleanup_dead_nodes: bool,
+        signals: SignalHandlingMode,
     ) -> Result<Node<ipc::Service>, IpcError> {
         let cfg = self.config(cleanup_dead_nodes)?;
         private_dir(&self.root()).map_err(iox(format!("creating {}", self.root().display())))?;
@@ -383,7 +406,7 @@ impl RunId {
         NodeBuilder::new()
             .name(&node_name)
             .config(&cfg)
-            .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
+            .signal_handling_mode(signals)
             .create::<ipc::Service>()
             .map_err(iox(format!("creating node {name}")))
             .inspect(|_| self.restrict_global_segment())
@@ -856,6 +879,14 @@ where
     } else {
         b.open().map_err(iox(what))
     }
+}
+
+/// A WaitSet that leaves signals to the process (see [`RunId::quiet_node`]).
+pub fn quiet_waitset() -> Result<WaitSet<ipc::Service>, IpcError> {
+    WaitSetBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .map_err(iox("creating a waitset"))
 }
 
 /// A WaitSet that returns on SIGINT/SIGTERM, so that a waiting process can clean up.
