@@ -1,5 +1,7 @@
 //! Helpers for the integration tests: the workspace's binaries, and in-process runs shared by tests.
 
+pub mod sim;
+
 use agent::AgentStep;
 use protocol::{Mode, Scenario};
 use std::path::PathBuf;

@@ -1,0 +1,245 @@
+//! Several hosts, simulated on one machine ([`tests::sim`]): the world's host runs robots 0-3,
+//! two more hosts run 4-5 and 6-7, each in its own network, IPC and mount namespaces, joined by
+//! veth pairs. Lock-step and real time give the one-host trajectory; a cut link takes the
+//! host's robots down within the link timeout, and they rejoin when it is back.
+//!
+//! Network namespaces need root: where they cannot be made, each test says so (past the
+//! harness's capture) and is skipped.
+
+use serde_json::Value;
+use std::path::Path;
+use std::process::Command;
+use std::time::{Duration, Instant};
+use tests::sim::{Sim, say};
+
+const EIGHT: &[&str] = &["-n", "8", "--set", "obstacle_offset=16"];
+
+/// The simulation, or None (said on stderr) where namespaces are not permitted.
+fn sim(test: &str, name: &str) -> Option<Sim> {
+    match Sim::new(
+        name,
+        &["4-5", "6-7"],
+        Path::new(env!("CARGO_TARGET_TMPDIR")),
+    ) {
+        Ok(mut s) => match s.start_hosts() {
+            Ok(()) => Some(s),
+            Err(e) => panic!("{e}"),
+        },
+        Err(why) => {
+            say(&format!(
+                "SKIPPED {test}: network namespaces are not permitted here ({why})"
+            ));
+            None
+        }
+    }
+}
+
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+/// The tests of this file time what crosses the links: one at a time.
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// The longest a 1 ms sleep overslept over `probe`: how long this machine stalls a process.
+fn worst_oversleep(probe: Duration) -> Duration {
+    let started = Instant::now();
+    let mut worst = Duration::ZERO;
+    while started.elapsed() < probe {
+        let t = Instant::now();
+        std::thread::sleep(Duration::from_millis(1));
+        worst = worst.max(t.elapsed().saturating_sub(Duration::from_millis(1)));
+    }
+    worst
+}
+
+fn summary(out: &Path) -> Value {
+    serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap()
+}
+
+/// The trajectory hashes of an in-process run of the same scenario, by mode.
+fn reference(args: &[&str]) -> Value {
+    let dir = tempfile::tempdir().unwrap();
+    let o = Command::new(tests::bin("launch"))
+        .args(["run", "--transport", "in-process", "-q", "--out"])
+        .arg(dir.path())
+        .args(args)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    summary(dir.path())
+}
+
+fn hash<'a>(s: &'a Value, mode: &str) -> &'a str {
+    s["modes"][mode]["trajectory_hash"].as_str().unwrap()
+}
+
+#[test]
+fn three_hosts_give_the_one_host_trajectory_in_lock_step_and_real_time() {
+    let _one = serial();
+    let Some(sim) = sim("three_hosts_give_the_one_host_trajectory", "same") else {
+        return;
+    };
+    let names = sim.ns.clone();
+    let lock_step = [EIGHT, &["--duration", "4", "--mode", "both"]].concat();
+    let out = sim.dir.path().join("lockstep");
+    let (ok, err) = sim.run(&out, &lock_step, Duration::from_secs(120));
+    assert!(ok, "{err}\n{}", sim.logs());
+    let s = summary(&out);
+    let one = reference(&lock_step);
+    for mode in ["nominal", "tunable"] {
+        assert_eq!(hash(&s, mode), hash(&one, mode), "{mode}");
+        let m = &s["modes"][mode];
+        assert!(
+            m["faults"]["events"].as_array().unwrap().is_empty(),
+            "{m:#}"
+        );
+        let by_host = &m["faults"]["input_latency_by_host"];
+        assert_eq!(by_host.as_object().unwrap().len(), 3, "{by_host}");
+        say(&format!(
+            "lock-step, {mode}: {:.0} ticks/s, input latency p50 µs by host: {} / {} / {}",
+            m["ticks_per_s"].as_f64().unwrap(),
+            by_host["0"]["p50_us"],
+            by_host["1"]["p50_us"],
+            by_host["2"]["p50_us"]
+        ));
+    }
+    let hosts = s["hosts"].as_array().unwrap();
+    let robots: Vec<&Value> = hosts.iter().map(|h| &h["robots"]).collect();
+    assert_eq!(
+        serde_json::to_string(&robots).unwrap(),
+        "[[0,1,2,3],[4,5],[6,7]]"
+    );
+
+    // Real time at a rate whose period exceeds this machine's stalls right now (measured
+    // first, as in the faults tests): every input is in before its deadline, and the
+    // trajectory is lock-step's. One of three attempts must miss nothing.
+    let one = reference(&[EIGHT, &["--duration", "0.5", "--mode", "tunable"]].concat());
+    let mut misses = Vec::new();
+    for attempt in 0..3 {
+        let stall_ms = worst_oversleep(Duration::from_millis(500)).as_secs_f64() * 1e3;
+        let rate = (1000.0 / (2.0 * stall_ms + 5.0)).clamp(5.0, 100.0).floor();
+        let rate_arg = rate.to_string();
+        let real_time = [
+            EIGHT,
+            &[
+                "--duration",
+                "0.5",
+                "--mode",
+                "tunable",
+                "--sync",
+                "realtime",
+                "--rate",
+                &rate_arg,
+            ],
+        ]
+        .concat();
+        let out = sim.dir.path().join(format!("realtime-{attempt}"));
+        let (ok, err) = sim.run(&out, &real_time, Duration::from_secs(120));
+        assert!(ok, "{err}\n{}", sim.logs());
+        let s = summary(&out);
+        let f = &s["modes"]["tunable"]["faults"];
+        let by_host = &f["input_latency_by_host"];
+        let p = |h: &str, q: &str| by_host[h][q].as_f64().unwrap();
+        say(&format!(
+            "real time at {rate} Hz (stalls up to {stall_ms:.1} ms): misses {}, input latency \
+             p50 / p99 µs on the world's host {:.0} / {:.0}, on the others {:.0} / {:.0} and {:.0} / {:.0}",
+            f["deadline_misses"],
+            p("0", "p50_us"),
+            p("0", "p99_us"),
+            p("1", "p50_us"),
+            p("1", "p99_us"),
+            p("2", "p50_us"),
+            p("2", "p99_us"),
+        ));
+        if f["deadline_misses"] == serde_json::json!({}) {
+            assert_eq!(hash(&s, "tunable"), hash(&one, "tunable"));
+            misses.clear();
+            break;
+        }
+        misses.push(f["deadline_misses"].clone());
+    }
+    assert!(
+        misses.is_empty(),
+        "every attempt missed deadlines: {misses:?}"
+    );
+    drop(sim);
+    let left = tests::sim::leftover_namespaces();
+    assert!(names.iter().all(|n| !left.contains(n)), "{left:?}");
+}
+
+#[test]
+fn a_cut_link_takes_the_hosts_robots_down_and_they_rejoin() {
+    let _one = serial();
+    let Some(sim) = sim("a_cut_link_takes_the_hosts_robots_down", "cut") else {
+        return;
+    };
+    // 4,000 ticks paced at 400 per second: 10 s, with the cut from 3 s to 6 s.
+    let args = [
+        EIGHT,
+        &[
+            "--duration",
+            "20",
+            "--mode",
+            "tunable",
+            "--sync",
+            "paced",
+            "--rate",
+            "400",
+            "--link-timeout",
+            "1",
+        ],
+    ]
+    .concat();
+    let out = sim.dir.path().join("out");
+    let (cut_at, back_at) = std::thread::scope(|scope| {
+        let cutter = scope.spawn(|| {
+            std::thread::sleep(Duration::from_secs(3));
+            let cut = world::unix_ms();
+            sim.cut(1, true);
+            std::thread::sleep(Duration::from_secs(3));
+            sim.cut(1, false);
+            (cut, world::unix_ms())
+        });
+        let started = Instant::now();
+        let (ok, err) = sim.run(&out, &args, Duration::from_secs(90));
+        assert!(ok, "{err}\n{}", sim.logs());
+        assert!(
+            started.elapsed() > Duration::from_secs(6),
+            "the run ended before the link came back"
+        );
+        cutter.join().unwrap()
+    });
+    let s = summary(&out);
+    let m = &s["modes"]["tunable"];
+    assert_eq!(m["complete"], Value::Bool(true));
+    let events = m["faults"]["events"].as_array().unwrap();
+    let of = |kind: &str, robot: u64| -> Vec<&Value> {
+        events
+            .iter()
+            .filter(|e| e["kind"] == kind && e["robot"].as_u64() == Some(robot))
+            .collect()
+    };
+    for robot in [4, 5] {
+        let down = of("down", robot);
+        assert_eq!(down.len(), 1, "robot {robot}: {events:#?}");
+        assert!(
+            down[0]["detail"].as_str().unwrap().contains("host 1"),
+            "{:#}",
+            down[0]
+        );
+        let detected = down[0]["unix_ms"].as_u64().unwrap().saturating_sub(cut_at);
+        say(&format!(
+            "robot {robot} down {detected} ms after its host's link was cut (link timeout 1000 ms)"
+        ));
+        assert!(detected < 2000, "detection took {detected} ms");
+        let up = of("up", robot);
+        assert_eq!(up.len(), 1, "robot {robot} did not rejoin: {events:#?}");
+        assert!(up[0]["unix_ms"].as_u64().unwrap() >= back_at);
+        assert_eq!(of("restarted", robot).len(), 1, "{events:#?}");
+    }
+    for robot in [0, 3, 6, 7] {
+        assert!(of("down", robot).is_empty(), "robot {robot}: {events:#?}");
+    }
+    assert!(m["faults"]["down_robot_ticks"].as_u64().unwrap() > 0);
+}
