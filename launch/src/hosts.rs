@@ -434,9 +434,11 @@ fn world_down(
         // Not joined: a put to a host whose link is down blocks until Zenoh gives the link up.
         std::thread::spawn(move || {
             while let Some(frame) = queue.pop() {
-                if publisher.put(frame.as_slice()).wait().is_err() {
+                if let Err(e) = publisher.put(frame.as_slice()).wait() {
+                    tracing::error!("sending to a host: {e}");
                     break;
                 }
+                tracing::debug!(bytes = frame.len(), "frame sent");
             }
         });
     }
@@ -544,20 +546,19 @@ fn world_up(
 ) -> Result<(), BridgeError> {
     let node = run.quiet_node("bridge-up", false)?;
     let services = Services::open(&node, run, n)?;
-    let groups: BTreeSet<usize> = (0..n)
-        .filter(|&i| plan.host_of[i] != 0)
-        .map(shm::input_group)
-        .collect();
+    // One publisher per remote robot, as its agent would have on this host: a subscriber
+    // queues a few samples per publisher, and a host's burst of a whole group's inputs through
+    // one publisher would overflow it.
     let mut publishers = BTreeMap::new();
-    for &g in &groups {
-        let service = services.input[g]
+    for robot in (0..n).filter(|&i| plan.host_of[i] != 0) {
+        let service = services.input[shm::input_group(robot)]
             .as_ref()
             .expect("open() opens every group");
         let p = service
             .publisher_builder()
             .create()
             .map_err(ipc("bridge input publisher"))?;
-        publishers.insert(g, p);
+        publishers.insert(robot, p);
     }
     let notifier = services
         .input_event
@@ -614,11 +615,10 @@ fn world_up(
                     }
                     u.host = h;
                     pid_of[robot] = Some(u.pid);
-                    let g = shm::input_group(robot);
-                    publishers[&g]
+                    publishers[&robot]
                         .send_copy(u)
                         .map_err(ipc("bridge publishing an uplink"))?;
-                    fired.insert(g);
+                    fired.insert(shm::input_group(robot));
                 }
             }
             Ok(FromHost::Status(h, bytes)) => {
@@ -711,11 +711,10 @@ fn gone(
     u.kind = Uplink::GONE;
     u.pid = pid;
     u.host = host;
-    let g = shm::input_group(robot);
-    publishers[&g]
+    publishers[&robot]
         .send_copy(u)
         .map_err(ipc("bridge publishing a gone"))?;
-    fired.insert(g);
+    fired.insert(shm::input_group(robot));
     Ok(())
 }
 
@@ -976,7 +975,12 @@ fn relay_and_supervise(
             ready_tx.clone(),
         );
         let name = name.to_string();
-        std::thread::spawn(move || host_down(&session, &run, &name, n, &heard, &done, &stop, ready))
+        let near_words = req.near_words as usize;
+        std::thread::spawn(move || {
+            host_down(
+                &session, &run, &name, n, near_words, &heard, &done, &stop, ready,
+            )
+        })
     };
     let up = {
         let (session, run, stop, ready) =
@@ -1201,6 +1205,7 @@ fn host_down(
     run: &RunId,
     name: &str,
     n: usize,
+    near_words: usize,
     heard: &Mutex<Instant>,
     done: &AtomicBool,
     stop: &AtomicBool,
@@ -1212,9 +1217,9 @@ fn host_down(
         .declare_subscriber(keys::down(run.as_str(), name))
         .wait()
         .map_err(zerr("declaring the downlink subscriber"))?;
+    // Sized as the world sizes its own, and made before any agent starts, as on its host.
+    let ports = services.world_ports(n, 2 * near_words)?;
     let _ = ready.send(());
-    // Sized from the first frame's lists, as the world sizes its own.
-    let mut ports: Option<shm::WorldPorts> = None;
     while !stop.load(Ordering::SeqCst) {
         let sample = match subscriber.recv_timeout(Duration::from_millis(100)) {
             Ok(Some(s)) => s,
@@ -1222,15 +1227,9 @@ fn host_down(
             Err(_) => break,
         };
         *heard.lock().unwrap_or_else(|e| e.into_inner()) = Instant::now();
+        tracing::debug!(bytes = sample.payload().len(), "frame received");
         let Some(frame) = decode::<Downlink>(&sample.payload().to_bytes()) else {
             tracing::warn!(run = %run, "a frame from the world's host does not decode");
-            continue;
-        };
-        if ports.is_none() {
-            let words = frame.near.first().map_or(0, |(_, w)| w.len());
-            ports = Some(services.world_ports(n, 2 * words)?);
-        }
-        let Some(ports) = ports.as_ref() else {
             continue;
         };
         for (h, batch) in &frame.alpha {

@@ -441,7 +441,12 @@ fn start_bridge(
     }
     .build()
     .map_err(|e| LaunchError::Remote(format!("the scenario: {e}")))?;
+    let near_words = world::World::new(&scenario, mode)
+        .map_err(|e| LaunchError::Remote(format!("the scenario: {e}")))?
+        .near()
+        .word_count() as u32;
     let request = |host: u32| protocol::hosts::StartRequest {
+        near_words,
         protocol_version: protocol::shm::PROTOCOL_VERSION,
         run_id: run.as_str().to_string(),
         mode,

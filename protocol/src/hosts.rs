@@ -278,6 +278,9 @@ pub struct StartRequest {
     /// The host's index in the hosts file, stamped on its robots' uplinks.
     pub host: u32,
     pub robots: Vec<u32>,
+    /// Words of the first tick's neighbour lists: the host's publishers hold as many as the
+    /// world's (twice these).
+    pub near_words: u32,
     /// Restart a failed agent (at most `max_restarts` times per robot).
     pub restart: bool,
     pub max_restarts: u32,

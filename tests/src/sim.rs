@@ -162,8 +162,13 @@ impl Sim {
     /// status and stderr.
     pub fn run(&self, out: &Path, args: &[&str], limit: Duration) -> (bool, String) {
         let hosts = self.hosts_file.display().to_string();
+        self.run_on(out, &[&["--hosts", &hosts], args].concat(), limit)
+    }
+
+    /// `launch run ...` on the world's host alone (every robot there), as [`Sim::run`].
+    pub fn run_on(&self, out: &Path, args: &[&str], limit: Duration) -> (bool, String) {
         let out_s = out.display().to_string();
-        let mut all = vec!["run", "--hosts", &hosts, "--out", &out_s, "-q"];
+        let mut all = vec!["run", "--out", &out_s, "-q"];
         all.extend_from_slice(args);
         let err_path = self.log("run");
         let err = std::fs::File::create(&err_path).expect("run log");

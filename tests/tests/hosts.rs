@@ -1,6 +1,7 @@
-//! Several hosts, simulated on one machine ([`tests::sim`]): the world's host runs robots 0-3,
-//! two more hosts run 4-5 and 6-7, each in its own network, IPC and mount namespaces, joined by
-//! veth pairs. Lock-step and real time give the one-host trajectory; a cut link takes the
+//! Several hosts, simulated on one machine ([`tests::sim`]): the world's host runs robots 0-1,
+//! two more hosts run 2-6 and 7, each in its own network, IPC and mount namespaces, joined by
+//! veth pairs. (Five robots of one input group on one host: more than a subscriber queues per
+//! publisher, had the bridge one publisher for them all.) Lock-step and real time give the one-host trajectory; a cut link takes the
 //! host's robots down within the link timeout, and they rejoin when it is back.
 //!
 //! Network namespaces need root: where they cannot be made, each test says so (past the
@@ -16,11 +17,7 @@ const EIGHT: &[&str] = &["-n", "8", "--set", "obstacle_offset=16"];
 
 /// The simulation, or None (said on stderr) where namespaces are not permitted.
 fn sim(test: &str, name: &str) -> Option<Sim> {
-    match Sim::new(
-        name,
-        &["4-5", "6-7"],
-        Path::new(env!("CARGO_TARGET_TMPDIR")),
-    ) {
+    match Sim::new(name, &["2-6", "7"], Path::new(env!("CARGO_TARGET_TMPDIR"))) {
         Ok(mut s) => match s.start_hosts() {
             Ok(()) => Some(s),
             Err(e) => panic!("{e}"),
@@ -108,7 +105,7 @@ fn three_hosts_give_the_one_host_trajectory_in_lock_step_and_real_time() {
     let robots: Vec<&Value> = hosts.iter().map(|h| &h["robots"]).collect();
     assert_eq!(
         serde_json::to_string(&robots).unwrap(),
-        "[[0,1,2,3],[4,5],[6,7]]"
+        "[[0,1],[2,3,4,5,6],[7]]"
     );
 
     // Real time at a rate whose period exceeds this machine's stalls right now (measured
@@ -220,7 +217,7 @@ fn a_cut_link_takes_the_hosts_robots_down_and_they_rejoin() {
             .filter(|e| e["kind"] == kind && e["robot"].as_u64() == Some(robot))
             .collect()
     };
-    for robot in [4, 5] {
+    for robot in 2..=6 {
         let down = of("down", robot);
         assert_eq!(down.len(), 1, "robot {robot}: {events:#?}");
         assert!(
@@ -238,7 +235,7 @@ fn a_cut_link_takes_the_hosts_robots_down_and_they_rejoin() {
         assert!(up[0]["unix_ms"].as_u64().unwrap() >= back_at);
         assert_eq!(of("restarted", robot).len(), 1, "{events:#?}");
     }
-    for robot in [0, 3, 6, 7] {
+    for robot in [0, 1, 7] {
         assert!(of("down", robot).is_empty(), "robot {robot}: {events:#?}");
     }
     assert!(m["faults"]["down_robot_ticks"].as_u64().unwrap() > 0);
