@@ -444,16 +444,19 @@ fn world_down(
     }
     let _ = ready.send(());
     let mut done = false;
+    let mut nap = Nap::default();
     while !done && !shared.stop.load(Ordering::SeqCst) {
+        let mut notified = false;
         let r = waitset
             .wait_and_process_once_with_timeout(
                 |id| {
                     if id.has_event_from(&guard) {
+                        notified = true;
                         let _ = listener.try_wait(|_| {});
                     }
                     iceoryx2::prelude::CallbackProgression::Continue
                 },
-                Duration::from_millis(100),
+                nap.timeout(),
             )
             .map_err(ipc("bridge waiting for the world"))?;
         if matches!(r, iceoryx2::waitset::WaitSetRunResult::TerminationRequest) {
@@ -472,7 +475,9 @@ fn world_down(
         while let Some(s) = near.receive().map_err(ipc("bridge receiving lists"))? {
             frame.near.push((*s.user_header(), s.payload().to_vec()));
         }
-        if frame.state.is_empty() && frame.alpha.is_empty() && frame.near.is_empty() {
+        let news = !(frame.state.is_empty() && frame.alpha.is_empty() && frame.near.is_empty());
+        nap.after(notified, news, "the world");
+        if !news {
             continue;
         }
         let bytes = Arc::new(encode(&frame));
@@ -523,6 +528,42 @@ impl Frames {
     fn close(&self) {
         self.queue.lock().unwrap_or_else(|e| e.into_inner()).1 = true;
         self.ready.notify_one();
+    }
+}
+
+/// How long a bridge sleeps between looks at its shared memory when nothing notifies it. A look
+/// that finds news nobody notified of means notifications are not arriving (seen rarely, as
+/// runs of 100 ms ticks, cause not found): the bridge then looks every few ms until one comes.
+#[derive(Default)]
+struct Nap {
+    missed: bool,
+    warned: bool,
+}
+
+impl Nap {
+    const IDLE: Duration = Duration::from_millis(100);
+    const MISSED: Duration = Duration::from_millis(2);
+
+    fn timeout(&self) -> Duration {
+        if self.missed {
+            Self::MISSED
+        } else {
+            Self::IDLE
+        }
+    }
+
+    /// After a wake: whether a notification came, and whether there was news.
+    fn after(&mut self, notified: bool, news: bool, from: &str) {
+        if notified {
+            self.missed = false;
+        } else if news {
+            self.missed = true;
+            if !std::mem::replace(&mut self.warned, true) {
+                tracing::warn!(
+                    "news from {from} without a notification: looking every 2 ms until one comes"
+                );
+            }
+        }
     }
 }
 
@@ -1324,16 +1365,19 @@ fn host_up(
     let _ = ready.send(());
     let mine: HashSet<u32> = robots.iter().copied().collect();
     let mut batch = UplinkBatch::default();
+    let mut nap = Nap::default();
     while !stop.load(Ordering::SeqCst) {
+        let mut notified = false;
         let r = waitset
             .wait_and_process_once_with_timeout(
                 |id| {
                     if id.has_event_from(&guard) {
+                        notified = true;
                         let _ = listener.try_wait(|_| {});
                     }
                     iceoryx2::prelude::CallbackProgression::Continue
                 },
-                Duration::from_millis(100),
+                nap.timeout(),
             )
             .map_err(ipc("bridge waiting for agents"))?;
         if matches!(r, iceoryx2::waitset::WaitSetRunResult::TerminationRequest) {
@@ -1350,6 +1394,7 @@ fn host_up(
                 }
             }
         }
+        nap.after(notified, !batch.uplinks.is_empty(), "the agents");
         if !batch.uplinks.is_empty() {
             publisher
                 .put(encode(&batch))
