@@ -84,8 +84,9 @@ pub fn zenoh_id(name: &str) -> String {
 }
 
 /// The Zenoh session of host `me` of a hosts file: it listens on its own endpoint only, the
-/// world's host connects to every other host's, and nothing is discovered (no scouting, no
-/// gossip), so that a run only talks to the hosts its file names.
+/// world's host connects to every other host's, nothing is discovered (no scouting, no
+/// gossip), and Zenoh's access control admits messages from the file's hosts only (by their
+/// Zenoh ids, [`zenoh_id`]), so that a run only talks to the hosts its file names.
 pub fn session(file: &HostsFile, me: u32) -> Result<zenoh::Session, BridgeError> {
     let endpoints = file.endpoints();
     let names = file.names();
@@ -96,6 +97,28 @@ pub fn session(file: &HostsFile, me: u32) -> Result<zenoh::Session, BridgeError>
         Vec::new()
     };
     let json = |v: &[&String]| serde_json::to_string(v).expect("strings encode");
+    let peers: Vec<String> = names
+        .iter()
+        .enumerate()
+        .filter(|&(k, _)| k != me)
+        .map(|(_, n)| zenoh_id(n))
+        .collect();
+    let acl = serde_json::json!({
+        "enabled": true,
+        "default_permission": "deny",
+        "rules": [{
+            "id": "run",
+            "messages": [
+                "put", "delete", "declare_subscriber", "query", "reply", "declare_queryable",
+                "liveliness_token", "liveliness_query", "declare_liveliness_subscriber",
+            ],
+            "flows": ["egress", "ingress"],
+            "permission": "allow",
+            "key_exprs": ["swp/**"],
+        }],
+        "subjects": [{ "id": "hosts", "zids": peers }],
+        "policies": [{ "rules": ["run"], "subjects": ["hosts"] }],
+    });
     let mut c = zenoh::Config::default();
     let settings = [
         ("mode", "\"peer\"".to_string()),
@@ -104,6 +127,7 @@ pub fn session(file: &HostsFile, me: u32) -> Result<zenoh::Session, BridgeError>
         ("connect/endpoints", json(&connect)),
         ("scouting/multicast/enabled", "false".into()),
         ("scouting/gossip/enabled", "false".into()),
+        ("access_control", acl.to_string()),
         (
             "connect/retry",
             "{ period_init_ms: 200, period_max_ms: 1000, period_increase_factor: 2 }".into(),
@@ -376,7 +400,7 @@ fn request_start(
     Err(BridgeError::Host {
         host: name.to_string(),
         detail: format!(
-            "did not answer the start request of run {} ({last}); is `launch host --name {name}` running there?",
+            "did not answer the start request of run {} ({last}); is `launch host --name {name}` running there, with a hosts file that names this host?",
             request.run_id
         ),
     })

@@ -240,3 +240,46 @@ fn a_cut_link_takes_the_hosts_robots_down_and_they_rejoin() {
     }
     assert!(m["faults"]["down_robot_ticks"].as_u64().unwrap() > 0);
 }
+
+/// A world's host that the hosts' file does not name is not listened to: its start request
+/// goes unanswered (Zenoh's access control admits the named hosts' ids only), and no agent
+/// starts.
+#[test]
+fn a_world_host_not_named_in_the_file_is_refused() {
+    let _one = serial();
+    let Some(sim) = sim("a_world_host_not_named_in_the_file_is_refused", "stranger") else {
+        return;
+    };
+    let text = std::fs::read_to_string(&sim.hosts_file).unwrap();
+    let stranger = sim.dir.path().join("stranger.toml");
+    std::fs::write(
+        &stranger,
+        text.replacen("name = \"h0\"", "name = \"intruder\"", 1),
+    )
+    .unwrap();
+    let out = sim.dir.path().join("out");
+    let stranger_arg = stranger.display().to_string();
+    let args = [
+        EIGHT,
+        &[
+            "--duration",
+            "1",
+            "--mode",
+            "tunable",
+            "--startup-timeout",
+            "3",
+        ],
+        &["--hosts", &stranger_arg],
+    ]
+    .concat();
+    let (ok, err) = sim.run_on(&out, &args, Duration::from_secs(60));
+    assert!(!ok, "a stranger's run went ahead");
+    assert!(err.contains("did not answer the start request"), "{err}");
+    for k in [1, 2] {
+        let log = std::fs::read_to_string(sim.log(&format!("host-{k}"))).unwrap_or_default();
+        assert!(
+            !log.contains("agents started"),
+            "host {k} started agents:\n{log}"
+        );
+    }
+}
