@@ -470,22 +470,9 @@ fn world_down(
     let mut done = false;
     let mut nap = Nap::default();
     while !done && !shared.stop.load(Ordering::SeqCst) {
-        let mut notified = false;
-        let r = waitset
-            .wait_and_process_once_with_timeout(
-                |id| {
-                    if id.has_event_from(&guard) {
-                        notified = true;
-                        let _ = listener.try_wait(|_| {});
-                    }
-                    iceoryx2::prelude::CallbackProgression::Continue
-                },
-                nap.timeout(),
-            )
-            .map_err(ipc("bridge waiting for the world"))?;
-        if matches!(r, iceoryx2::waitset::WaitSetRunResult::TerminationRequest) {
+        let Some(notified) = wait_for(&waitset, &guard, &listener, &nap, "the world")? else {
             break;
-        }
+        };
         // Snapshots first: what the world published before a snapshot (its lists, its relay)
         // is then visible too, and goes out in the same frame.
         let mut frame = Downlink::default();
@@ -589,6 +576,31 @@ impl Nap {
             }
         }
     }
+}
+
+/// Sleeps until `listener` is notified or the nap ends: whether it was notified, None when the
+/// wait set was told to stop.
+fn wait_for(
+    waitset: &iceoryx2::waitset::WaitSet<iceoryx2::service::ipc::Service>,
+    guard: &iceoryx2::waitset::WaitSetGuard<'_, '_, iceoryx2::service::ipc::Service>,
+    listener: &iceoryx2::port::listener::Listener<iceoryx2::service::ipc::Service>,
+    nap: &Nap,
+    from: &str,
+) -> Result<Option<bool>, BridgeError> {
+    let mut notified = false;
+    let r = waitset
+        .wait_and_process_once_with_timeout(
+            |id| {
+                if id.has_event_from(guard) {
+                    notified = true;
+                    let _ = listener.try_wait(|_| {});
+                }
+                iceoryx2::prelude::CallbackProgression::Continue
+            },
+            nap.timeout(),
+        )
+        .map_err(|e| BridgeError::Ipc(shm::port_error(format!("bridge waiting for {from}"))(e)))?;
+    Ok((!matches!(r, iceoryx2::waitset::WaitSetRunResult::TerminationRequest)).then_some(notified))
 }
 
 enum FromHost {
@@ -951,18 +963,9 @@ fn prepare(
     let scenario_file = dir.join("scenario.toml");
     std::fs::write(&scenario_file, &req.scenario)
         .map_err(|e| format!("writing {}: {e}", scenario_file.display()))?;
-    let scenario = protocol::ScenarioArgs {
-        preset: String::new(),
-        scenario: Some(scenario_file.clone()),
-        sets: Vec::new(),
-        robots: None,
-        seed: None,
-        duration: None,
-        dt: None,
-        potential: None,
-    }
-    .build()
-    .map_err(|e| format!("the scenario: {e}"))?;
+    let scenario = protocol::ScenarioArgs::file(&scenario_file)
+        .build()
+        .map_err(|e| format!("the scenario: {e}"))?;
     let plan = file.plan(scenario.robots).map_err(|e| e.to_string())?;
     let mine: Vec<u32> = plan.robots_of(me).iter().map(|&r| r as u32).collect();
     if mine != req.robots {
@@ -1391,22 +1394,9 @@ fn host_up(
     let mut batch = UplinkBatch::default();
     let mut nap = Nap::default();
     while !stop.load(Ordering::SeqCst) {
-        let mut notified = false;
-        let r = waitset
-            .wait_and_process_once_with_timeout(
-                |id| {
-                    if id.has_event_from(&guard) {
-                        notified = true;
-                        let _ = listener.try_wait(|_| {});
-                    }
-                    iceoryx2::prelude::CallbackProgression::Continue
-                },
-                nap.timeout(),
-            )
-            .map_err(ipc("bridge waiting for agents"))?;
-        if matches!(r, iceoryx2::waitset::WaitSetRunResult::TerminationRequest) {
+        let Some(notified) = wait_for(&waitset, &guard, &listener, &nap, "the agents")? else {
             break;
-        }
+        };
         batch.uplinks.clear();
         for s in &subs {
             while let Some(u) = s.receive().map_err(ipc("bridge receiving inputs"))? {

@@ -429,18 +429,9 @@ fn start_bridge(
 ) -> Result<crate::hosts::WorldBridge, LaunchError> {
     let text = std::fs::read_to_string(scenario_file)
         .map_err(io(format!("reading {}", scenario_file.display())))?;
-    let scenario = protocol::ScenarioArgs {
-        preset: String::new(),
-        scenario: Some(scenario_file.to_path_buf()),
-        sets: Vec::new(),
-        robots: None,
-        seed: None,
-        duration: None,
-        dt: None,
-        potential: None,
-    }
-    .build()
-    .map_err(|e| LaunchError::Remote(format!("the scenario: {e}")))?;
+    let scenario = protocol::ScenarioArgs::file(scenario_file)
+        .build()
+        .map_err(|e| LaunchError::Remote(format!("the scenario: {e}")))?;
     let near_words = world::World::new(&scenario, mode)
         .map_err(|e| LaunchError::Remote(format!("the scenario: {e}")))?
         .near()

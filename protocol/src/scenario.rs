@@ -337,6 +337,20 @@ pub struct ScenarioArgs {
 }
 
 impl ScenarioArgs {
+    /// The scenario of a TOML file alone, over the default preset (as a run's scenario.toml).
+    pub fn file(path: &std::path::Path) -> Self {
+        Self {
+            preset: String::new(),
+            scenario: Some(path.to_path_buf()),
+            sets: Vec::new(),
+            robots: None,
+            seed: None,
+            duration: None,
+            dt: None,
+            potential: None,
+        }
+    }
+
     /// The validated scenario these options describe.
     pub fn build(&self) -> Result<Scenario, ScenarioError> {
         let preset = if self.preset.is_empty() {

@@ -87,3 +87,18 @@ pub fn physics(mode: &serde_json::Value) -> serde_json::Value {
     }
     m
 }
+
+/// The longest a 1 ms sleep overslept over `probe`: how long this machine stalls a process.
+pub fn worst_oversleep(probe: std::time::Duration) -> std::time::Duration {
+    let started = std::time::Instant::now();
+    let mut worst = std::time::Duration::ZERO;
+    while started.elapsed() < probe {
+        let t = std::time::Instant::now();
+        std::thread::sleep(std::time::Duration::from_millis(1));
+        worst = worst.max(
+            t.elapsed()
+                .saturating_sub(std::time::Duration::from_millis(1)),
+        );
+    }
+    worst
+}

@@ -465,7 +465,7 @@ fn paper_64_in_real_time_misses_no_deadline() {
     // miss nothing. Every attempt's figures are printed.
     let mut misses = Vec::new();
     for attempt in 0..3 {
-        let stall_ms = worst_oversleep(Duration::from_millis(500)).as_secs_f64() * 1e3;
+        let stall_ms = tests::worst_oversleep(Duration::from_millis(500)).as_secs_f64() * 1e3;
         let rate = (1000.0 / (2.0 * stall_ms + 5.0)).clamp(5.0, 100.0).floor();
         let ticks = 60.0;
         let dir = tempfile::tempdir().unwrap();
@@ -503,18 +503,6 @@ fn paper_64_in_real_time_misses_no_deadline() {
         misses.push(f["deadline_misses"].clone());
     }
     panic!("every attempt missed deadlines: {misses:?}");
-}
-
-/// The longest a 1 ms sleep overslept over `probe`: how long this machine stalls a process.
-fn worst_oversleep(probe: Duration) -> Duration {
-    let started = Instant::now();
-    let mut worst = Duration::ZERO;
-    while started.elapsed() < probe {
-        let t = Instant::now();
-        std::thread::sleep(Duration::from_millis(1));
-        worst = worst.max(t.elapsed().saturating_sub(Duration::from_millis(1)));
-    }
-    worst
 }
 
 /// A rogue process on a run's input service sends NaN forces, ids out of range, inputs for a

@@ -38,18 +38,6 @@ fn serial() -> std::sync::MutexGuard<'static, ()> {
     ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
 }
 
-/// The longest a 1 ms sleep overslept over `probe`: how long this machine stalls a process.
-fn worst_oversleep(probe: Duration) -> Duration {
-    let started = Instant::now();
-    let mut worst = Duration::ZERO;
-    while started.elapsed() < probe {
-        let t = Instant::now();
-        std::thread::sleep(Duration::from_millis(1));
-        worst = worst.max(t.elapsed().saturating_sub(Duration::from_millis(1)));
-    }
-    worst
-}
-
 fn summary(out: &Path) -> Value {
     serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap()
 }
@@ -114,7 +102,7 @@ fn three_hosts_give_the_one_host_trajectory_in_lock_step_and_real_time() {
     let one = reference(&[EIGHT, &["--duration", "0.5", "--mode", "tunable"]].concat());
     let mut misses = Vec::new();
     for attempt in 0..3 {
-        let stall_ms = worst_oversleep(Duration::from_millis(500)).as_secs_f64() * 1e3;
+        let stall_ms = tests::worst_oversleep(Duration::from_millis(500)).as_secs_f64() * 1e3;
         let rate = (1000.0 / (2.0 * stall_ms + 5.0)).clamp(5.0, 100.0).floor();
         let rate_arg = rate.to_string();
         let real_time = [
