@@ -72,6 +72,9 @@ fn decode<T: DeserializeOwned>(bytes: &[u8]) -> Option<T> {
         .map(|(v, _)| v)
 }
 
+/// How often the world's host sends an empty frame while the world sends nothing.
+const KEEPALIVE: Duration = Duration::from_millis(250);
+
 /// How long a host lets its agents run after the run's end before it stops them.
 const AFTER_END: Duration = Duration::from_secs(10);
 
@@ -169,7 +172,6 @@ pub struct WorldBridge {
 /// Options of a run over several hosts.
 #[derive(Debug, Clone)]
 pub struct HostsRun {
-    pub file: HostsFile,
     pub plan: HostsPlan,
     pub session: zenoh::Session,
     /// A host silent this long has its robots declared gone.
@@ -342,6 +344,13 @@ impl WorldBridge {
                 s.failed.iter().map(move |f| format!("host {name}: {f}"))
             })
             .collect();
+        let dropped = self.shared.dropped.load(Ordering::SeqCst);
+        if dropped > 0 {
+            tracing::warn!(
+                dropped,
+                "messages from other hosts dropped: undecodable, or for robots the host does not run"
+            );
+        }
         failed.extend(unfinished.into_iter().map(|h| {
             format!(
                 "host {h}: agents still running {} s after the run",
@@ -349,11 +358,6 @@ impl WorldBridge {
             )
         }));
         Ok(failed)
-    }
-
-    /// Messages from other hosts that were dropped (for robots the host does not run).
-    pub fn dropped(&self) -> u64 {
-        self.shared.dropped.load(Ordering::SeqCst)
     }
 }
 
@@ -469,6 +473,7 @@ fn world_down(
     let _ = ready.send(());
     let mut done = false;
     let mut nap = Nap::default();
+    let mut sent = Instant::now();
     while !done && !shared.stop.load(Ordering::SeqCst) {
         let Some(notified) = wait_for(&waitset, &guard, &listener, &nap, "the world")? else {
             break;
@@ -486,11 +491,14 @@ fn world_down(
         while let Some(s) = near.receive().map_err(ipc("bridge receiving lists"))? {
             frame.near.push((*s.user_header(), s.payload().to_vec()));
         }
-        let news = !(frame.state.is_empty() && frame.alpha.is_empty() && frame.near.is_empty());
+        let news = !frame.is_empty();
         nap.after(notified, news, "the world");
-        if !news {
+        // While the world sends nothing (before tick 0, held or paused), an empty frame now
+        // and then tells the hosts that it lives.
+        if !news && sent.elapsed() < KEEPALIVE {
             continue;
         }
+        sent = Instant::now();
         let bytes = Arc::new(encode(&frame));
         for q in &senders {
             q.push(bytes.clone());
@@ -670,7 +678,8 @@ fn world_up(
     }
     drop(tx);
     let _ = ready.send(());
-    let started = Instant::now();
+    let robots_of: BTreeMap<u32, Vec<usize>> =
+        remote.iter().map(|&h| (h, plan.robots_of(h))).collect();
     let mut last_seen: BTreeMap<u32, Instant> = BTreeMap::new();
     let mut pid_of: Vec<Option<u32>> = vec![None; n];
     let mut gone_sent: HashSet<(usize, u32)> = HashSet::new();
@@ -731,10 +740,12 @@ fn world_up(
             last_check = Instant::now();
             // A host silent for longer than the link timeout: its robots' processes are gone
             // for the world (they may rejoin as new processes once it is back).
-            for &h in &remote {
-                let since = last_seen.get(&h).copied().unwrap_or(started);
-                if since.elapsed() > link_timeout && last_seen.contains_key(&h) {
-                    for robot in plan.robots_of(h) {
+            for (&h, robots) in &robots_of {
+                if last_seen
+                    .get(&h)
+                    .is_some_and(|t| t.elapsed() > link_timeout)
+                {
+                    for &robot in robots {
                         if let Some(pid) = pid_of[robot] {
                             gone(robot, pid, h, hash, &publishers, &mut gone_sent, &mut fired)?;
                         }
@@ -905,6 +916,7 @@ fn start_run(
             req.host
         ));
     }
+    let req_id = req.run_id.clone();
     let prepared = match prepare(file, me, opts, &req) {
         Ok(p) => p,
         Err(e) => return StartReply::Refused(e),
@@ -936,7 +948,14 @@ fn start_run(
             let _ = thread.join();
             StartReply::Refused(e)
         }
-        Err(_) => StartReply::Refused("the run did not start within 30 s".into()),
+        Err(_) => {
+            // Stopped, and joined by the next reap.
+            stop.store(true, Ordering::SeqCst);
+            runs.lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .insert(format!("{}-late", req_id), HostRun { stop, pids, thread });
+            StartReply::Refused("the run did not start within 30 s".into())
+        }
     }
 }
 
@@ -1137,6 +1156,19 @@ fn relay_and_supervise(
     let mut last_status = Instant::now() - STATUS_EVERY;
     let mut killed = false;
     let mut ended_at: Option<Instant> = None;
+    let status = |robots: Vec<(u32, u32, bool)>,
+                  events: &[HostEvent],
+                  ended: &[(u32, u32)],
+                  finished: bool,
+                  failed: &[String]| HostStatus {
+        host: req.host,
+        run_id: run.as_str().to_string(),
+        robots,
+        events: events.to_vec(),
+        ended: ended.to_vec(),
+        finished,
+        failed: failed.to_vec(),
+    };
     loop {
         let mut restarted = false;
         for (k, (robot, child)) in agents.iter_mut().enumerate() {
@@ -1165,16 +1197,8 @@ fn relay_and_supervise(
             ended.push((*robot, pid));
             // Reported before a new process starts, so that the world knows the old one gone
             // by the time the new one says hello.
-            let status = HostStatus {
-                host: req.host,
-                run_id: run.as_str().to_string(),
-                robots: Vec::new(),
-                events: events.clone(),
-                ended: ended.clone(),
-                finished: false,
-                failed: failed.clone(),
-            };
-            let _ = status_pub.put(encode(&status)).wait();
+            let report = status(Vec::new(), &events, &ended, false, &failed);
+            let _ = status_pub.put(encode(&report)).wait();
             if req.restart && restarts[k] < req.max_restarts {
                 restarts[k] += 1;
                 let c = spawn(*robot)?;
@@ -1224,20 +1248,13 @@ fn relay_and_supervise(
         }
         if last_status.elapsed() >= STATUS_EVERY || all_exited {
             last_status = Instant::now();
-            let status = HostStatus {
-                host: req.host,
-                run_id: run.as_str().to_string(),
-                robots: agents
-                    .iter()
-                    .enumerate()
-                    .map(|(k, (r, c))| (*r, c.id(), exited[k].is_none()))
-                    .collect(),
-                events: events.clone(),
-                ended: ended.clone(),
-                finished: all_exited,
-                failed: failed.clone(),
-            };
-            let _ = status_pub.put(encode(&status)).wait();
+            let robots = agents
+                .iter()
+                .enumerate()
+                .map(|(k, (r, c))| (*r, c.id(), exited[k].is_none()))
+                .collect();
+            let report = status(robots, &events, &ended, all_exited, &failed);
+            let _ = status_pub.put(encode(&report)).wait();
         }
         if all_exited {
             break;
@@ -1247,17 +1264,10 @@ fn relay_and_supervise(
     let error = stop_relays(&mut relays);
     run.remove_leftovers();
     // The last report says the run is removed here; sent a few times, as reports may be dropped.
-    let status = HostStatus {
-        host: req.host,
-        run_id: run.as_str().to_string(),
-        robots: agents.iter().map(|(r, c)| (*r, c.id(), false)).collect(),
-        events,
-        ended,
-        finished: true,
-        failed,
-    };
+    let robots = agents.iter().map(|(r, c)| (*r, c.id(), false)).collect();
+    let report = status(robots, &events, &ended, true, &failed);
     for _ in 0..3 {
-        let _ = status_pub.put(encode(&status)).wait();
+        let _ = status_pub.put(encode(&report)).wait();
         std::thread::sleep(Duration::from_millis(20));
     }
     match error {
@@ -1300,6 +1310,9 @@ fn host_down(
             tracing::warn!(run = %run, "a frame from the world's host does not decode");
             continue;
         };
+        if frame.is_empty() {
+            continue;
+        }
         for (h, batch) in &frame.alpha {
             let mut s = ports
                 .alpha

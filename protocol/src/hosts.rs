@@ -332,6 +332,13 @@ pub struct Downlink {
     pub state: Vec<(SnapshotHeader, Vec<SnapshotEntry>)>,
 }
 
+impl Downlink {
+    /// Nothing in it: the world's host only says that it lives.
+    pub fn is_empty(&self) -> bool {
+        self.alpha.is_empty() && self.near.is_empty() && self.state.is_empty()
+    }
+}
+
 /// Agents' messages relayed from a host to the world's.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 pub struct UplinkBatch {

@@ -17,7 +17,7 @@ fn main() {
         let second = format!("{}-{}", n / 2, n - 1);
         let sim = match Sim::new(&format!("b{n}"), &[&second], base) {
             Ok(mut s) => {
-                if let Err(e) = s.start_hosts() {
+                if let Err(e) = s.start_hosts(&[]) {
                     say(&format!("cannot start the host agent: {e}"));
                     return;
                 }

@@ -125,8 +125,8 @@ impl Sim {
         c
     }
 
-    /// Starts `launch host` on hosts 1..; its log is `<dir>/host-<k>.log`.
-    pub fn start_hosts(&mut self) -> Result<(), String> {
+    /// Starts `launch host ... EXTRA` on hosts 1..; its log is `<dir>/host-<k>.log`.
+    pub fn start_hosts(&mut self, extra: &[&str]) -> Result<(), String> {
         for k in 1..self.ns.len() {
             let log = std::fs::File::create(self.log(&format!("host-{k}")))
                 .map_err(|e| format!("host log: {e}"))?;
@@ -139,7 +139,11 @@ impl Sim {
                         &self.hosts_file.display().to_string(),
                         "--name",
                         &format!("h{k}"),
-                    ],
+                    ]
+                    .iter()
+                    .chain(extra)
+                    .copied()
+                    .collect::<Vec<_>>(),
                 )
                 .env("RUST_LOG", "info,zenoh=warn")
                 .stdout(Stdio::null())

@@ -17,8 +17,13 @@ const EIGHT: &[&str] = &["-n", "8", "--set", "obstacle_offset=16"];
 
 /// The simulation, or None (said on stderr) where namespaces are not permitted.
 fn sim(test: &str, name: &str) -> Option<Sim> {
+    sim_with(test, name, &[])
+}
+
+/// As [`sim`], with extra arguments for every `launch host`.
+fn sim_with(test: &str, name: &str, host_args: &[&str]) -> Option<Sim> {
     match Sim::new(name, &["2-6", "7"], Path::new(env!("CARGO_TARGET_TMPDIR"))) {
-        Ok(mut s) => match s.start_hosts() {
+        Ok(mut s) => match s.start_hosts(host_args) {
             Ok(()) => Some(s),
             Err(e) => panic!("{e}"),
         },
@@ -270,4 +275,42 @@ fn a_world_host_not_named_in_the_file_is_refused() {
             "host {k} started agents:\n{log}"
         );
     }
+}
+
+/// A world held before tick 0 sends no snapshot; its host's empty frames keep the other hosts
+/// from taking it for gone (their agents would be stopped after `--world-timeout`).
+#[test]
+fn a_world_held_before_tick_0_keeps_the_remote_agents() {
+    let _one = serial();
+    let Some(sim) = sim_with(
+        "a_world_held_before_tick_0_keeps_the_remote_agents",
+        "held",
+        &["--world-timeout", "1"],
+    ) else {
+        return;
+    };
+    let args = [
+        EIGHT,
+        &[
+            "--duration",
+            "0.5",
+            "--mode",
+            "tunable",
+            "--hold-start",
+            "3",
+        ],
+    ]
+    .concat();
+    let out = sim.dir.path().join("out");
+    let (ok, err) = sim.run(&out, &args, Duration::from_secs(60));
+    assert!(ok, "{err}\n{}", sim.logs());
+    let s = summary(&out);
+    let m = &s["modes"]["tunable"];
+    assert!(
+        m["faults"]["events"].as_array().unwrap().is_empty(),
+        "{:#}",
+        m["faults"]
+    );
+    let one = reference(&[EIGHT, &["--duration", "0.5", "--mode", "tunable"]].concat());
+    assert_eq!(hash(&s, "tunable"), hash(&one, "tunable"));
 }

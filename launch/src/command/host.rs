@@ -18,7 +18,8 @@ pub struct Host {
     /// Where the host keeps each run's scenario and agents.log (default /tmp/swp-<uid>/hosts).
     #[arg(long)]
     pub dir: Option<PathBuf>,
-    /// Stop a run's agents when the world's host has been silent this long, seconds.
+    /// Stop a run's agents when the world's host has been silent this long, seconds (it sends
+    /// at least every 0.25 s while it lives).
     #[arg(long, default_value_t = 30.0)]
     pub world_timeout: f64,
 }

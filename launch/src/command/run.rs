@@ -186,7 +186,6 @@ impl Executable for Run {
                     .with_context(|| format!("the hosts file {}", path.display()))?;
                 let session = crate::hosts::session(&file, 0)?;
                 Some(crate::hosts::HostsRun {
-                    file,
                     plan,
                     session,
                     link_timeout: std::time::Duration::from_secs_f64(self.link_timeout),
