@@ -250,10 +250,15 @@ impl WorldBridge {
         }
         let deadline = Instant::now() + startup_timeout;
         for &h in &remote {
-            if let Err(e) = request_start(&hosts.session, &names[h as usize], &start(h), deadline) {
-                bridge.shared.stop.store(true, Ordering::SeqCst);
-                let _ = bridge.join_error();
-                return Err(e);
+            match request_start(&hosts.session, &names[h as usize], &start(h), deadline) {
+                Ok(agents) => {
+                    tracing::info!(host = %names[h as usize], ?agents, "host started its agents (robot, pid)");
+                }
+                Err(e) => {
+                    bridge.shared.stop.store(true, Ordering::SeqCst);
+                    let _ = bridge.join_error();
+                    return Err(e);
+                }
             }
         }
         Ok(bridge)
@@ -275,26 +280,11 @@ impl WorldBridge {
         self.threads.iter().any(|t| t.is_finished()) && !self.shared.done.load(Ordering::SeqCst)
     }
 
-    /// What the other hosts reported of their agents so far: exits and restarts.
-    pub fn events(&self) -> Vec<(String, HostEvent)> {
-        let statuses = self
-            .shared
-            .statuses
-            .lock()
-            .unwrap_or_else(|e| e.into_inner());
-        statuses
-            .iter()
-            .flat_map(|(&h, (_, s))| {
-                let name = self.names[h as usize].clone();
-                s.events.iter().map(move |e| (name.clone(), e.clone()))
-            })
-            .collect()
-    }
-
     /// After the world's end: waits until every reachable host's agents have exited (at most
-    /// `grace`), stops the bridge and returns the agents that failed, by host. A host out of
-    /// reach is only reported: its agents stop on their own (`launch host --world-timeout`).
-    pub fn finish(mut self, grace: Duration) -> Result<Vec<String>, BridgeError> {
+    /// `grace`), stops the bridge and returns what the hosts reported of their agents (exits and
+    /// restarts) and the agents that failed, by host. A host out of reach is only reported: its
+    /// agents stop on their own (`launch host --world-timeout`).
+    pub fn finish(mut self, grace: Duration) -> Result<(Vec<HostEvent>, Vec<String>), BridgeError> {
         let deadline = Instant::now() + grace;
         let unfinished: Vec<String> = loop {
             let unfinished: Vec<String> = {
@@ -357,7 +347,11 @@ impl WorldBridge {
                 grace.as_secs()
             )
         }));
-        Ok(failed)
+        let events = statuses
+            .values()
+            .flat_map(|(_, s)| s.events.iter().cloned())
+            .collect();
+        Ok((events, failed))
     }
 }
 

@@ -391,7 +391,8 @@ pub fn run_mode(
         }
     }
     if let Some(b) = bridge {
-        events.extend(b.events().into_iter().map(|(_, e)| FaultEvent {
+        let (reported, failed) = b.finish(grace)?;
+        events.extend(reported.into_iter().map(|e| FaultEvent {
             kind: if e.kind == "restarted" {
                 FaultKind::Restarted
             } else {
@@ -403,7 +404,6 @@ pub fn run_mode(
             unix_ms: e.unix_ms,
             detail: e.detail,
         }));
-        let failed = b.finish(grace)?;
         if !failed.is_empty() {
             return Err(LaunchError::Remote(format!(
                 "{mode_name}: {}",

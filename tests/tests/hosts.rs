@@ -103,12 +103,15 @@ fn three_hosts_give_the_one_host_trajectory_in_lock_step_and_real_time() {
 
     // Real time at a rate whose period exceeds this machine's stalls right now (measured
     // first, as in the faults tests): every input is in before its deadline, and the
-    // trajectory is lock-step's. One of three attempts must miss nothing.
+    // trajectory is lock-step's. One of three attempts must miss nothing. A remote input
+    // passes four more processes than a local one (a bridge and Zenoh's threads on each side),
+    // each of which the machine can stall: twice the faults tests' margin (seen with theirs:
+    // every remote robot missing the same one or two ticks, at 29-49 Hz).
     let one = reference(&[EIGHT, &["--duration", "0.5", "--mode", "tunable"]].concat());
     let mut misses = Vec::new();
     for attempt in 0..3 {
         let stall_ms = tests::worst_oversleep(Duration::from_millis(500)).as_secs_f64() * 1e3;
-        let rate = (1000.0 / (2.0 * stall_ms + 5.0)).clamp(5.0, 100.0).floor();
+        let rate = (1000.0 / (4.0 * stall_ms + 10.0)).clamp(5.0, 100.0).floor();
         let rate_arg = rate.to_string();
         let real_time = [
             EIGHT,

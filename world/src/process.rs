@@ -359,6 +359,8 @@ fn run_until_done(args: &WorldArgs, run: &RunId) -> Result<(WorldExit, bool), Pr
     let mut late_broadcast: Vec<Option<ScaleBroadcast>> = vec![None; n];
     let mut history: std::collections::VecDeque<(u64, protocol::Scales)> = Default::default();
     let mut latency = LatencyHistogram::default();
+    // By host too when some robots run on other hosts (a run's hosts are fixed at start-up).
+    let remote = gate.hosts.iter().any(|&h| h != 0);
     let mut by_host: std::collections::BTreeMap<u32, LatencyHistogram> = Default::default();
     let mut received: Vec<ControlInput> = Vec::with_capacity(n);
     let mut relay: Vec<ScaleBroadcast> = Vec::new();
@@ -478,7 +480,9 @@ fn run_until_done(args: &WorldArgs, run: &RunId) -> Result<(WorldExit, bool), Pr
                         next_relay.extend(u.broadcast());
                         let us = asked.elapsed().as_secs_f64() * 1e6;
                         latency.record(us);
-                        by_host.entry(gate.hosts[robot]).or_default().record(us);
+                        if remote {
+                            by_host.entry(gate.hosts[robot]).or_default().record(us);
+                        }
                     }
                     *slot = Some(u.input);
                 }
@@ -663,8 +667,7 @@ fn run_until_done(args: &WorldArgs, run: &RunId) -> Result<(WorldExit, bool), Pr
     }
 
     world.faults_mut().input_latency = latency.summary();
-    // By host only when some robots ran on other hosts.
-    if by_host.keys().any(|&h| h != 0) {
+    if remote {
         world.faults_mut().input_latency_by_host = by_host
             .iter()
             .filter_map(|(&h, l)| Some((h, l.summary()?)))
