@@ -17,6 +17,7 @@
 //! | `swarm::AlphaHeader` | 16 | effective_tick u64 (0), count u32 (8), reserved u32 (12) |
 //! | `swarm::Uplink` | 160 | kind u32 (0), protocol_version u32 (4), scenario_hash u64 (8), robot u32 (16), pid u32 (20), has_broadcast u32 (24), attempt u32 (28), host u32 (32), reserved u32 (36), input (40), broadcast (128) |
 
+pub mod energy;
 pub mod hosts;
 pub mod message;
 pub mod model;
