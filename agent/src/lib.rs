@@ -297,12 +297,15 @@ impl Agent {
         let published = if guarded {
             self.tank.settle(self.id, group, scales, &self.params);
             // Out of contact, a robot brings its edges back to α_0 and publishes until it has;
-            // it goes on publishing α_0 while a neighbour publishes more, since letting go would
-            // raise their shared edge with nothing paid for it.
+            // it goes on publishing α_0 while a robot within reach (a neighbour, or one that may
+            // be by the next tick) publishes more, since letting go would raise their shared
+            // edge by what only that robot's own move should pay for.
             let a0 = self.params.alpha_0;
             let holds_down = || {
-                neighbours(self.id, group, &self.params.coupling)
-                    .any(|(j, _, _)| scales.own(j).is_some_and(|s| s.alpha > a0))
+                group
+                    .near(self.id)
+                    .filter(|&j| group.states[j].up())
+                    .any(|j| scales.own(j).is_some_and(|s| s.alpha > a0))
             };
             let wanted = wanted.or_else(|| {
                 scales
