@@ -237,7 +237,11 @@ impl RunSummary {
                 Box::new(|m| format!("{:.3e}", m.energy.ledger_residual_max)),
             ),
             (
-                "passivity margin min",
+                "passivity slack min (worst stretch)",
+                Box::new(|m| format!("{:.4e}", m.energy.passivity_slack_min)),
+            ),
+            (
+                "passivity margin min (from H_s(0))",
                 Box::new(|m| format!("{:.4}", m.energy.passivity_margin_min)),
             ),
             (

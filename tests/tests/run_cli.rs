@@ -91,6 +91,7 @@ fn run_writes_the_summary_and_csvs() {
             "injected",
             "ledger_residual_max",
             "passivity_margin_min",
+            "passivity_slack_min",
         ] {
             assert!(m["energy"][key].is_f64(), "{mode}: energy.{key} missing");
         }

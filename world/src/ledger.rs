@@ -3,7 +3,7 @@
 
 use crate::Edge;
 use nalgebra::Vector3;
-use protocol::{ControlInput, Coupling, RobotState, Scales, Scenario, Sensed};
+use protocol::{ControlInput, Coupling, RobotState, Scales, Scenario, Sensed, energy};
 use serde::{Deserialize, Serialize};
 
 /// The ledger's figures for summary.json.
@@ -22,8 +22,16 @@ pub struct EnergySummary {
     /// late agents in real time) put in; ≈ 0 in lock-step.
     #[serde(default)]
     pub input_mismatch: f64,
-    /// min_k (H_s(0) + Σ T_i(0) + supplied(k)); the tanks count only in guarded mode.
+    /// min_k (H_s(0) + Σ T_i(0) + supplied(k)); the tanks count only in guarded mode. Almost all
+    /// of H_s(0) is α_0 V(R) stored by pairs beyond R, which no port can take out: read
+    /// `passivity_slack_min` to judge a run.
     pub passivity_margin_min: f64,
+    /// The passivity inequality over the worst stretch of the run: min over ticks k_1 ≤ k_2 of
+    /// supplied − ΔH_s − ΔΣT_i between them (robots going down or coming back aside). A passive
+    /// run keeps it ≥ 0 up to the ledger's integration error; energy a scale change creates
+    /// beyond what the group dissipates meanwhile makes it negative.
+    #[serde(default)]
+    pub passivity_slack_min: f64,
     /// Guarded mode's energy tanks (null in the other modes).
     #[serde(default)]
     pub tanks: Option<TankSummary>,
@@ -83,6 +91,10 @@ pub struct Ledger {
     margin_min: f64,
     /// Σ T_i(0), counted in the storage in guarded mode.
     margin_offset: f64,
+    /// The largest slack so far, supplied − ΔH_s − ΔΣT_i + status_change from tick 0.
+    slack_peak: f64,
+    /// The least slack gained over any stretch of ticks so far (≤ 0).
+    slack_min: f64,
 }
 
 impl Ledger {
@@ -109,6 +121,8 @@ impl Ledger {
             residual_max: 0.0,
             margin_min: 0.0,
             margin_offset: 0.0,
+            slack_peak: 0.0,
+            slack_min: 0.0,
         };
         l.h0 = l.storage(states, edges, scales);
         l.h = l.h0;
@@ -188,9 +202,7 @@ impl Ledger {
             let (i, j) = (e.i as usize, e.j as usize);
             let old = scales_k.edge(i, j, self.alpha_0).alpha;
             let new = scales_next.edge(i, j, self.alpha_0).alpha;
-            if old != new {
-                self.injected += (new - old) * e.v;
-            }
+            self.injected += energy::change(old, new, e.v);
         }
         // A scaled pair crossing R switches between its edge scale and α_0 at V(R).
         if scales_k.any() {
@@ -203,8 +215,7 @@ impl Ledger {
                     let is = self.coupling.in_range(distance(&after[i], &after[j]));
                     if was != is {
                         let a = scales_k.edge(i, j, self.alpha_0).alpha;
-                        let jump = (a - self.alpha_0) * self.v_range;
-                        self.injected += if is { jump } else { -jump };
+                        self.injected += energy::crossing(a, self.alpha_0, self.v_range, is);
                     }
                 }
             }
@@ -218,6 +229,19 @@ impl Ledger {
         self.margin_min = self
             .margin_min
             .min(self.h0 + self.margin_offset + self.supplied);
+    }
+
+    /// Books the passivity slack at the current tick, with the tanks' change since tick 0
+    /// (ΣT_i(k) − ΣT_i(0); 0 outside guarded mode).
+    pub fn observe_slack(&mut self, tanks_change: f64) {
+        let slack = self.supplied + self.status_change - (self.h - self.h0) - tanks_change;
+        self.slack_peak = self.slack_peak.max(slack);
+        self.slack_min = self.slack_min.min(slack - self.slack_peak);
+    }
+
+    /// The least slack over any stretch of ticks so far.
+    pub fn slack_min(&self) -> f64 {
+        self.slack_min
     }
 
     /// Counts the tanks' initial energy in the storage of the passivity margin.
@@ -254,6 +278,7 @@ impl Ledger {
             status_change: self.status_change,
             input_mismatch: self.input_mismatch,
             passivity_margin_min: self.margin_min,
+            passivity_slack_min: self.slack_min,
             tanks: None,
         }
     }

@@ -1028,6 +1028,7 @@ impl World {
             rec.frame(k, &self.states, inputs, broadcasts, &self.up)?;
         }
         self.measure_contacts(inputs)?;
+        let mut tanks_change = 0.0;
         if let Some(t) = &mut self.tanks {
             for ((last, inp), &up) in self.tank_last.iter_mut().zip(inputs).zip(&self.up) {
                 if up {
@@ -1048,6 +1049,7 @@ impl World {
             t.spilled = t.initial + t.filled - t.paid - t.final_level - self.faults.tank_lost;
             t.limited_robot_ticks += inputs.iter().filter(|i| i.limited != 0).count() as u64;
             t.unpaid_max = t.unpaid_max.max((self.ledger.injected() - t.paid).abs());
+            tanks_change = t.final_level - t.initial;
             for (i, r) in self.returning.iter_mut().enumerate() {
                 let scaled = self.scales.own(i).is_some();
                 match (self.sensed[i].contact(), scaled, *r) {
@@ -1062,6 +1064,7 @@ impl World {
                 }
             }
         }
+        self.ledger.observe_slack(tanks_change);
         for e in &self.edges {
             let a = self
                 .scales
