@@ -300,6 +300,41 @@ fn replay_reproduces_the_summary_and_bad_recordings_name_the_frame() {
     older[7] = b'1';
     std::fs::write(&target, &older).unwrap();
     check(&["format version 1", "reads 3"]);
+
+    // A well-formed frame whose broadcast names a robot the run does not have.
+    let mut reader = world::runlog::RunLogReader::open(&log).unwrap();
+    let mut writer = world::runlog::RunLogWriter::create(&target, reader.header.clone()).unwrap();
+    while let Some(mut f) = reader.next_tick().unwrap() {
+        if f.tick == 3 {
+            f.broadcasts.push(protocol::ScaleBroadcast {
+                effective_tick: 4,
+                sender: 99,
+                reserved: 0,
+                alpha: 1.0,
+                gamma: 1.0,
+            });
+        }
+        let up: Vec<bool> = (0..f.states.len() as u32)
+            .map(|i| !f.down.contains(&i))
+            .collect();
+        writer
+            .tick(f.tick, &f.states, &f.inputs, &f.broadcasts, &up)
+            .unwrap();
+    }
+    writer.finish().unwrap();
+    check(&["frame 4", "sender 99", "8 robots"]);
+    let o = launch(&[
+        "export",
+        broken.to_str().unwrap(),
+        "--mcap",
+        dir.path().join("broken.mcap").to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && !err.contains("panicked"), "{err}");
+    assert!(
+        err.contains("frame 4") && err.contains("sender 99"),
+        "{err}"
+    );
 }
 
 #[test]

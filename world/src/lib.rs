@@ -49,6 +49,15 @@ pub enum WorldError {
         delta_s: f64,
         dt: f64,
     },
+    #[error(
+        "tick {tick}: broadcast {index} names sender {sender}, but the run has {robots} robots"
+    )]
+    BroadcastSender {
+        tick: u64,
+        index: usize,
+        sender: u32,
+        robots: usize,
+    },
     #[error("tick {tick}: robot {robot}'s state is not finite")]
     Diverged { tick: u64, robot: usize },
     #[error("the run is over: all {0} ticks are done")]
@@ -985,6 +994,18 @@ impl World {
                 index,
                 robot: inp.robot,
                 input_tick: inp.tick,
+            });
+        }
+        if let Some((index, b)) = broadcasts
+            .iter()
+            .enumerate()
+            .find(|(_, b)| b.sender as usize >= n)
+        {
+            return Err(WorldError::BroadcastSender {
+                tick: k,
+                index,
+                sender: b.sender,
+                robots: n,
             });
         }
         // A robot that is down brakes with its local damping only: u_i = -b v_i.
