@@ -617,6 +617,7 @@ impl Scenario {
             ("delta", self.delta),
             ("delta_v", self.delta_v),
             ("alpha_0", self.alpha_0),
+            ("alpha_min", self.alpha_min),
         ];
         for (field, value) in positive {
             if value <= 0.0 {
@@ -630,7 +631,6 @@ impl Scenario {
             ("k_o", self.k_o),
             ("kappa_d", self.kappa_d),
             ("beta_d", self.beta_d),
-            ("alpha_min", self.alpha_min),
             ("gamma_min", self.gamma_min),
             ("jitter", self.jitter),
             ("c_e", self.c_e),
@@ -679,6 +679,23 @@ impl Scenario {
                 "alpha_max",
                 self.alpha_max,
                 format!("must be greater than alpha_min = {}", self.alpha_min),
+            ));
+        }
+        if !(self.alpha_min..=self.alpha_max).contains(&self.alpha_0) {
+            return Err(fail(
+                "alpha_0",
+                self.alpha_0,
+                format!(
+                    "must lie in [alpha_min, alpha_max] = [{}, {}]",
+                    self.alpha_min, self.alpha_max
+                ),
+            ));
+        }
+        if self.gamma_tuning && self.gamma_min <= 0.0 {
+            return Err(fail(
+                "gamma_min",
+                self.gamma_min,
+                "must be positive when gamma_tuning is on",
             ));
         }
         if self.gamma_max <= self.gamma_min {
@@ -774,6 +791,39 @@ mod tests {
         assert!(e.to_string().contains("alpha_max"), "{e}");
         let e = b.clone().set("dt=nan").unwrap().build().unwrap_err();
         assert!(e.to_string().contains("dt = NaN"), "{e}");
+    }
+
+    /// The paper's bounds: α_m > 0, α_0 ∈ [α_m, α_M], and γ_m > 0 when γ is tuned.
+    #[test]
+    fn scale_bounds_are_the_papers() {
+        let b = ScenarioBuilder::from_preset("paper-64").unwrap();
+        let refuse = |set: &[&str]| {
+            set.iter()
+                .try_fold(b.clone(), |b, a| b.set(a))
+                .unwrap()
+                .build()
+                .unwrap_err()
+                .to_string()
+        };
+        assert_eq!(refuse(&["alpha_min=0"]), "alpha_min = 0 must be positive");
+        assert_eq!(
+            refuse(&["alpha_0=101"]),
+            "alpha_0 = 101 must lie in [alpha_min, alpha_max] = [0.0001, 100]"
+        );
+        assert_eq!(
+            refuse(&["alpha_min=31"]),
+            "alpha_0 = 30 must lie in [alpha_min, alpha_max] = [31, 100]"
+        );
+        assert_eq!(
+            refuse(&["gamma_tuning=true"]),
+            "gamma_min = 0 must be positive when gamma_tuning is on"
+        );
+        let ok = ["gamma_tuning=true", "gamma_min=0.1", "alpha_0=100"]
+            .iter()
+            .try_fold(b.clone(), |b, a| b.set(a))
+            .unwrap()
+            .build();
+        assert!(ok.is_ok(), "{ok:?}");
     }
 
     #[test]
