@@ -47,6 +47,18 @@ fn the_adversarial_schedule_breaks_passivity_and_a_fixed_alpha_does_not() {
         s["modes"]["nominal"]["energy"]
     );
     assert_eq!(e("nominal", "injected"), 0.0);
+    // The passivity slack leaves out what no port can take: it fails with the paper's rule by
+    // about what the schedule injected, and holds with α fixed up to the ledger's error.
+    assert!(
+        e("tunable", "passivity_slack_min") < -0.5 * e("tunable", "injected"),
+        "{}",
+        s["modes"]["tunable"]["energy"]
+    );
+    assert!(
+        e("nominal", "passivity_slack_min") >= -2.0 * e("nominal", "ledger_residual_max"),
+        "{}",
+        s["modes"]["nominal"]["energy"]
+    );
     for m in ["nominal", "tunable"] {
         // The ledger explains every joule, whatever the schedule does.
         assert!(
@@ -108,6 +120,10 @@ fn guarded_mode_keeps_passivity_where_the_paper_rule_fails() {
     let f = |v: &Value| v.as_f64().unwrap();
     assert!(f(&e["passivity_margin_min"]) >= 0.0, "guarded margin {e}");
     assert!(f(&s["modes"]["tunable"]["energy"]["passivity_margin_min"]) < 0.0);
+    assert!(
+        f(&e["passivity_slack_min"]) >= -2.0 * f(&e["ledger_residual_max"]),
+        "guarded slack {e}"
+    );
     // What the scale changes injected, the tanks paid.
     assert!(f(&t["unpaid_max"]) < 1e-9, "{t}");
     assert!((f(&e["injected"]) - f(&t["paid"])).abs() < 1e-9, "{e}");
@@ -119,6 +135,31 @@ fn guarded_mode_keeps_passivity_where_the_paper_rule_fails() {
     // The tanks' books balance: T(0) + filled - paid - spilled = T(end); nothing spills here.
     assert!(f(&t["spilled"]).abs() < 1e-9, "{t}");
     assert!(s["modes"]["nominal"]["energy"]["tanks"].is_null());
+}
+
+/// On paper-64 the margin from H_s(0) (6,582 J, nearly all of it α_0 V(R) in some 2,000 pairs
+/// beyond R) passes in every mode; the slack tells the modes apart: the paper's rule injects
+/// more in a stretch of ticks than the group dissipates meanwhile, α fixed and guarded do not.
+#[test]
+fn on_the_paper_experiment_the_slack_fails_for_the_papers_rule_only() {
+    let scenario = protocol::Scenario::default();
+    let slack = |mode| {
+        let e = launch::inprocess::run_mode(&scenario, mode, None, 0)
+            .unwrap()
+            .summary
+            .energy;
+        assert!(e.passivity_margin_min > 1000.0, "{mode}: {e:?}");
+        (e.passivity_slack_min, e.ledger_residual_max)
+    };
+    let (tunable, _) = slack(protocol::Mode::Tunable);
+    assert!(tunable < -1.0, "tunable slack {tunable}");
+    for mode in [protocol::Mode::Nominal, protocol::Mode::Guarded] {
+        let (s, residual) = slack(mode);
+        assert!(
+            s >= -2.0 * residual,
+            "{mode} slack {s} (residual {residual})"
+        );
+    }
 }
 
 #[test]
@@ -234,8 +275,33 @@ fn a_wall_puts_many_robots_in_contact_and_guarded_mode_still_pays_for_every_chan
     }
     let median = |m: &str| f(&s["modes"][m]["cost"]["median"]);
     assert!(median("nominal") / median("tunable") >= 100.0);
-    assert!(median("nominal") / median("guarded") >= 100.0);
+    // With 1 J tanks a robot lowers α only as far as its tank covers the reserve for its
+    // weakened edges: closer to κ_d than nominal, far from tunable.
+    assert!(median("nominal") / median("guarded") >= 2.0);
     let t = &s["modes"]["guarded"]["energy"]["tanks"];
     assert!(f(&t["unpaid_max"]) < 1e-9, "{t}");
-    assert!(f(&t["min_level"]) > -1e-6, "{t}");
+    assert!(f(&t["min_level"]) >= 0.0, "{t}");
+    assert!(f(&t["limited_robot_ticks"]) > 0.0, "{t}");
+    // Lowering α from 30 to about 0.4 on some 12 edges needs about 40 J in reserve: with 20 J
+    // tanks at the start the robots reach it, and the cost falls as far as tunable's.
+    let rich = tempfile::tempdir().unwrap();
+    let o = Command::new(tests::bin("launch"))
+        .args(["run", "--transport", "in-process", "--preset", "wall"])
+        .args(["--mode", "guarded", "-q", "--duration", "70"])
+        .args(["--set", "tank_initial=20", "--out"])
+        .arg(rich.path())
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let r: Value =
+        serde_json::from_str(&std::fs::read_to_string(rich.path().join("summary.json")).unwrap())
+            .unwrap();
+    let g = &r["modes"]["guarded"];
+    assert!(
+        median("nominal") / f(&g["cost"]["median"]) >= 100.0,
+        "{}",
+        g["cost"]
+    );
+    assert!(f(&g["energy"]["tanks"]["min_level"]) >= 0.0);
+    assert!(f(&g["energy"]["tanks"]["unpaid_max"]) < 1e-9);
 }
