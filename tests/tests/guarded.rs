@@ -239,7 +239,11 @@ fn tank_dips_are_integration_error_and_shrink_with_dt() {
             .fold(0.0, f64::min)
     };
     let (coarse, fine) = (worst(0.002).min(worst(0.001)), worst(0.0005));
-    assert!(coarse < 0.0, "the cases dip at the coarse steps: {coarse}");
+    assert!(
+        coarse < 0.0,
+        "none of the cases dips at 1-2 ms any more ({coarse}): if the reserve's prediction got \
+         better, take new cases from the property test's dips to show the trend"
+    );
     assert!(
         fine > 0.25 * coarse,
         "dip {fine} at 0.5 ms against {coarse} at 1-2 ms"
