@@ -17,6 +17,9 @@
 //! own scale before (α_0 when it did not publish), and a crossing by (α_0 − α)⁺ V(R) leaving and
 //! (α − α_0)⁺ V(R) entering, with α its own scale in effect. The tank reserves exactly these.
 
+use crate::message::Scale;
+use crate::model::edge_scale;
+
 /// One end's own published α at k and at k+1 (None: not publishing).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Own {
@@ -24,14 +27,11 @@ pub struct Own {
     pub after: Option<f64>,
 }
 
-/// α_ij: the lower of the published α of both ends, the one published if only one end
-/// publishes, α_0 if neither does.
+/// α_ij from each end's own published α: [`edge_scale`]'s rule (the lower of those published,
+/// α_0 if neither publishes), for α alone.
 pub fn edge_alpha(a: Option<f64>, b: Option<f64>, alpha_0: f64) -> f64 {
-    match (a, b) {
-        (None, None) => alpha_0,
-        (Some(x), None) | (None, Some(x)) => x,
-        (Some(x), Some(y)) => x.min(y),
-    }
+    let scale = |alpha| Scale { alpha, gamma: 1.0 };
+    edge_scale(a.map(scale), b.map(scale), alpha_0).alpha
 }
 
 /// A change on a pair within R at k+1: (α_ij(k+1) − α_ij(k)) V(r_ij(k+1)).

@@ -239,11 +239,6 @@ impl Ledger {
         self.slack_min = self.slack_min.min(slack - self.slack_peak);
     }
 
-    /// The least slack over any stretch of ticks so far.
-    pub fn slack_min(&self) -> f64 {
-        self.slack_min
-    }
-
     /// Counts the tanks' initial energy in the storage of the passivity margin.
     pub fn with_tanks(mut self, initial_total: f64) -> Self {
         self.margin_offset = initial_total;
