@@ -7,16 +7,14 @@ use std::path::Path;
 use std::process::Command;
 
 fn run(dir: &Path, extra: &[&str]) -> Value {
+    run_preset("pump", dir, extra)
+}
+
+/// `launch run --transport in-process --preset <preset> -q --out <dir> <extra>`, its summary.
+fn run_preset(preset: &str, dir: &Path, extra: &[&str]) -> Value {
     let o = Command::new(tests::bin("launch"))
-        .args([
-            "run",
-            "--transport",
-            "in-process",
-            "--preset",
-            "pump",
-            "-q",
-            "--out",
-        ])
+        .args(["run", "--transport", "in-process", "--preset", preset])
+        .args(["-q", "--out"])
         .arg(dir)
         .args(extra)
         .output()
@@ -236,25 +234,7 @@ fn guarded_mode_never_breaks_passivity_under_random_schedules_and_environments()
 #[test]
 fn a_wall_puts_many_robots_in_contact_and_guarded_mode_still_pays_for_every_change() {
     let dir = tempfile::tempdir().unwrap();
-    let o = Command::new(tests::bin("launch"))
-        .args([
-            "run",
-            "--transport",
-            "in-process",
-            "--preset",
-            "wall",
-            "--mode",
-            "all",
-            "-q",
-        ])
-        .args(["--duration", "70", "--out"])
-        .arg(dir.path())
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let s: Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.path().join("summary.json")).unwrap())
-            .unwrap();
+    let s = run_preset("wall", dir.path(), &["--mode", "all", "--duration", "70"]);
     let f = |v: &Value| v.as_f64().unwrap();
     for mode in ["nominal", "tunable", "guarded"] {
         let m = &s["modes"][mode];
@@ -285,17 +265,18 @@ fn a_wall_puts_many_robots_in_contact_and_guarded_mode_still_pays_for_every_chan
     // Lowering α from 30 to about 0.4 on some 12 edges needs about 40 J in reserve: with 20 J
     // tanks at the start the robots reach it, and the cost falls as far as tunable's.
     let rich = tempfile::tempdir().unwrap();
-    let o = Command::new(tests::bin("launch"))
-        .args(["run", "--transport", "in-process", "--preset", "wall"])
-        .args(["--mode", "guarded", "-q", "--duration", "70"])
-        .args(["--set", "tank_initial=20", "--out"])
-        .arg(rich.path())
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let r: Value =
-        serde_json::from_str(&std::fs::read_to_string(rich.path().join("summary.json")).unwrap())
-            .unwrap();
+    let r = run_preset(
+        "wall",
+        rich.path(),
+        &[
+            "--mode",
+            "guarded",
+            "--duration",
+            "70",
+            "--set",
+            "tank_initial=20",
+        ],
+    );
     let g = &r["modes"]["guarded"];
     assert!(
         median("nominal") / f(&g["cost"]["median"]) >= 100.0,
