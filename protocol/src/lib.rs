@@ -24,6 +24,7 @@ pub mod model;
 pub mod near;
 pub mod scenario;
 pub mod shm;
+pub mod wake;
 
 pub use message::{ControlInput, Member, RobotState, Scale, ScaleBroadcast, Sensed};
 pub use model::{Coupling, ObstacleField, Scales, edge_scale};
