@@ -1,11 +1,11 @@
 //! One robot as its own OS process: it reads the world's snapshot from shared memory, computes
-//! its input with [`Agent::step`], and publishes it with its α broadcast. It sleeps in a WaitSet
-//! until the world notifies, so a waiting agent uses no CPU.
+//! its input with [`Agent::step`], and publishes it with its α broadcast. It sleeps on the run's
+//! bell until the world rings it, so a waiting agent uses no CPU.
 
 use crate::Agent;
 use iceoryx2::prelude::*;
-use iceoryx2::waitset::WaitSetRunResult;
 use protocol::shm::{self, IpcError, RunId, Services, SnapshotHeader, Uplink};
+use protocol::wake::{Bell, WakeCounts, WakeError, Woke};
 use protocol::{Member, Mode, ScaleBroadcast, Scales, ScenarioArgs, ScenarioError};
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
@@ -44,6 +44,8 @@ pub enum AgentError {
     Scenario(ScenarioError),
     #[error(transparent)]
     Ipc(#[from] IpcError),
+    #[error(transparent)]
+    Wake(#[from] WakeError),
     #[error("robot {robot} does not exist in a run of {robots} robots")]
     NoSuchRobot { robot: usize, robots: usize },
     #[error("the world speaks protocol version {world}, this agent {ours}")]
@@ -150,40 +152,22 @@ fn attach(
         .subscriber_builder()
         .create()
         .map_err(port("alpha subscriber"))?;
-    let listener = services
-        .state_event
-        .listener_builder()
-        .create()
-        .map_err(port("state listener"))?;
     let input = services
         .input_of(i)?
         .publisher_builder()
         .create()
         .map_err(port("input publisher"))?;
-    let notifier = services
-        .input_event
-        .notifier_builder()
-        .create()
-        .map_err(port("input notifier"))?;
-    // The world drains the input groups named by the event ids it is notified with.
-    let group = EventId::new(shm::input_group(i));
+    let bell = Bell::open_or_create(run)?;
     // The world may not be listening yet: the hello is repeated until its first snapshot comes.
     let hello = || -> Result<(), AgentError> {
         input
             .send_copy(Uplink::hello(i as u32, hash))
             .map_err(port("sending hello"))?;
-        notifier
-            .notify_with_custom_event_id(group)
-            .map_err(port("notifying the world"))?;
+        bell.arrived(1);
         Ok(())
     };
     hello()?;
     tracing::debug!(robot = i, run = %run, "agent announced");
-
-    let waitset = shm::waitset()?;
-    let guard = waitset
-        .attach_notification(&listener)
-        .map_err(port("attaching listener"))?;
 
     let mut handle = Handler {
         agent: None,
@@ -203,7 +187,8 @@ fn attach(
         near: &near,
         alpha: &alpha,
         input: &input,
-        notifier: &notifier,
+        bell: &bell,
+        wakeups: WakeCounts::default(),
     };
     let mut last_heard = Instant::now();
     let silence = Duration::from_secs_f64(args.world_timeout);
@@ -212,34 +197,20 @@ fn attach(
     let mut hello_every = Duration::from_millis(100);
     let appear = Duration::from_secs_f64(args.startup_timeout.max(0.0));
 
+    let mut last: Option<Woke> = None;
     loop {
-        let mut woke = false;
-        let started = handle.started();
-        let result = waitset
-            .wait_and_process_once_with_timeout(
-                |id| {
-                    if id.has_event_from(&guard) {
-                        woke = true;
-                        let _ = listener.try_wait(|_| {});
-                    }
-                    CallbackProgression::Continue
-                },
-                if !started {
-                    hello_every.min(Duration::from_millis(500))
-                } else {
-                    Duration::from_millis(500)
-                },
-            )
-            .map_err(port("waiting for the world"))?;
-        // Other signals (a stop and continue, a debugger attaching) only cut a wait short.
-        if matches!(result, WaitSetRunResult::TerminationRequest) {
-            return Ok(AgentExit::Stopped);
-        }
+        // The tick word is read before the look, so that a tick issued after it rings anew.
+        let seen = bell.tick();
         let before = handle.expected();
-        if let Some(ticks) = handle.handle()? {
+        let done = handle.handle()?;
+        let news = done.is_some() || handle.expected() != before;
+        if let Some(w) = last.take() {
+            handle.wakeups.record(w, news);
+        }
+        if let Some(ticks) = done {
             return Ok(AgentExit::Finished { ticks });
         }
-        if woke || handle.expected() != before {
+        if news {
             last_heard = Instant::now();
         }
         // Until the first snapshot, repeat the hello with an exponential backoff (100 ms to 2 s):
@@ -249,6 +220,19 @@ fn attach(
             last_hello = Instant::now();
             hello_every = (hello_every * 2).min(Duration::from_secs(2));
         }
+        let nap = if handle.started() {
+            Duration::from_millis(500)
+        } else {
+            hello_every.min(Duration::from_millis(500))
+        };
+        let w = bell.wait_tick(seen, nap);
+        if w != Woke::Hinted && stop_requested(&node) {
+            return Ok(AgentExit::Stopped);
+        }
+        if w == Woke::Hinted {
+            last_heard = Instant::now();
+        }
+        last = Some(w);
         if last_heard.elapsed() > silence {
             // The world's registry entry names its pid: one system call, where listing the
             // run's nodes would read a file per agent (from every agent: N² at start-up).
@@ -277,6 +261,14 @@ fn attach(
             }
         }
     }
+}
+
+/// Whether SIGINT or SIGTERM asked this process to stop.
+fn stop_requested(node: &Node<ipc::Service>) -> bool {
+    matches!(
+        node.wait(Duration::ZERO),
+        Err(iceoryx2::node::NodeWaitFailure::TerminationRequest)
+    )
 }
 
 type Sub<P, H> = iceoryx2::port::subscriber::Subscriber<ipc::Service, P, H>;
@@ -332,7 +324,9 @@ struct Handler<'a> {
     near: &'a Sub<[u32], shm::NearHeader>,
     alpha: &'a Sub<[ScaleBroadcast], shm::AlphaHeader>,
     input: &'a iceoryx2::port::publisher::Publisher<ipc::Service, Uplink, ()>,
-    notifier: &'a iceoryx2::port::notifier::Notifier<ipc::Service>,
+    bell: &'a Bell,
+    /// This process's waits for a wake-up, reported in every uplink.
+    wakeups: WakeCounts,
 }
 
 impl Handler<'_> {
@@ -565,10 +559,9 @@ impl Handler<'_> {
         }
         let mut up = Uplink::input(step.input, step.broadcast, self.hash);
         up.attempt = h.attempt;
+        up.wakeups = self.wakeups;
         self.input.send_copy(up).map_err(port("sending input"))?;
-        self.notifier
-            .notify_with_custom_event_id(EventId::new(shm::input_group(self.id)))
-            .map_err(port("notifying the world"))?;
+        self.bell.arrived(1);
         self.agent = Some(next);
         self.answered = Some((h.tick, h.attempt, agent));
         self.relay.retain(|&t, _| t >= h.tick);

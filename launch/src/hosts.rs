@@ -16,6 +16,7 @@ use protocol::hosts::{
     keys,
 };
 use protocol::shm::{self, IpcError, RunEntry, RunId, Services, Uplink};
+use protocol::wake::{Bell, WakeError};
 use protocol::{Mode, Scenario};
 use serde::Serialize;
 use serde::de::DeserializeOwned;
@@ -37,6 +38,8 @@ pub enum BridgeError {
     Zenoh(String),
     #[error(transparent)]
     Ipc(#[from] IpcError),
+    #[error(transparent)]
+    Wake(#[from] WakeError),
     #[error(transparent)]
     Hosts(#[from] protocol::hosts::HostsError),
     #[error("host '{host}': {detail}")]
@@ -431,15 +434,7 @@ fn world_down(
         .subscriber_builder()
         .create()
         .map_err(ipc("bridge alpha subscriber"))?;
-    let listener = services
-        .state_event
-        .listener_builder()
-        .create()
-        .map_err(ipc("bridge state listener"))?;
-    let waitset = shm::quiet_waitset()?;
-    let guard = waitset
-        .attach_notification(&listener)
-        .map_err(ipc("attaching the bridge listener"))?;
+    let bell = Bell::open_or_create(run)?;
     // One sender per host, so that a host whose link is down holds up no other; its oldest
     // frames are dropped while its queue is full (its robots are declared gone meanwhile), and
     // the newest, the run's end among them, go out once the link is back.
@@ -466,12 +461,12 @@ fn world_down(
     }
     let _ = ready.send(());
     let mut done = false;
-    let mut nap = Nap::default();
     let mut sent = Instant::now();
+    let mut seen = bell.tick();
     while !done && !shared.stop.load(Ordering::SeqCst) {
-        let Some(notified) = wait_for(&waitset, &guard, &listener, &nap, "the world")? else {
-            break;
-        };
+        bell.wait_tick(seen, NAP);
+        // Read before the look: a tick published after it moves the word again.
+        seen = bell.tick();
         // Snapshots first: what the world published before a snapshot (its lists, its relay)
         // is then visible too, and goes out in the same frame.
         let mut frame = Downlink::default();
@@ -486,7 +481,6 @@ fn world_down(
             frame.near.push((*s.user_header(), s.payload().to_vec()));
         }
         let news = !frame.is_empty();
-        nap.after(notified, news, "the world");
         // While the world sends nothing (before tick 0, held or paused), an empty frame now
         // and then tells the hosts that it lives.
         if !news && sent.elapsed() < KEEPALIVE {
@@ -544,66 +538,9 @@ impl Frames {
     }
 }
 
-/// How long a bridge sleeps between looks at its shared memory when nothing notifies it. A look
-/// that finds news nobody notified of means notifications are not arriving (seen rarely, as
-/// runs of 100 ms ticks, cause not found): the bridge then looks every few ms until one comes.
-#[derive(Default)]
-struct Nap {
-    missed: bool,
-    warned: bool,
-}
-
-impl Nap {
-    const IDLE: Duration = Duration::from_millis(100);
-    const MISSED: Duration = Duration::from_millis(2);
-
-    fn timeout(&self) -> Duration {
-        if self.missed {
-            Self::MISSED
-        } else {
-            Self::IDLE
-        }
-    }
-
-    /// After a wake: whether a notification came, and whether there was news.
-    fn after(&mut self, notified: bool, news: bool, from: &str) {
-        if notified {
-            self.missed = false;
-        } else if news {
-            self.missed = true;
-            if !std::mem::replace(&mut self.warned, true) {
-                tracing::warn!(
-                    "news from {from} without a notification: looking every 2 ms until one comes"
-                );
-            }
-        }
-    }
-}
-
-/// Sleeps until `listener` is notified or the nap ends: whether it was notified, None when the
-/// wait set was told to stop.
-fn wait_for(
-    waitset: &iceoryx2::waitset::WaitSet<iceoryx2::service::ipc::Service>,
-    guard: &iceoryx2::waitset::WaitSetGuard<'_, '_, iceoryx2::service::ipc::Service>,
-    listener: &iceoryx2::port::listener::Listener<iceoryx2::service::ipc::Service>,
-    nap: &Nap,
-    from: &str,
-) -> Result<Option<bool>, BridgeError> {
-    let mut notified = false;
-    let r = waitset
-        .wait_and_process_once_with_timeout(
-            |id| {
-                if id.has_event_from(guard) {
-                    notified = true;
-                    let _ = listener.try_wait(|_| {});
-                }
-                iceoryx2::prelude::CallbackProgression::Continue
-            },
-            nap.timeout(),
-        )
-        .map_err(|e| BridgeError::Ipc(shm::port_error(format!("bridge waiting for {from}"))(e)))?;
-    Ok((!matches!(r, iceoryx2::waitset::WaitSetRunResult::TerminationRequest)).then_some(notified))
-}
+/// The longest a bridge sleeps between looks at its shared memory: every wait is bounded, and
+/// the run's bell wakes it as soon as there is news.
+const NAP: Duration = Duration::from_millis(100);
 
 enum FromHost {
     Up(u32, Vec<u8>),
@@ -639,11 +576,7 @@ fn world_up(
             .map_err(ipc("bridge input publisher"))?;
         publishers.insert(robot, p);
     }
-    let notifier = services
-        .input_event
-        .notifier_builder()
-        .create()
-        .map_err(ipc("bridge input notifier"))?;
+    let bell = Bell::open_or_create(run)?;
     let (tx, rx) = mpsc::channel::<FromHost>();
     let remote = plan.remote_hosts();
     let mut subscribers = Vec::new();
@@ -677,7 +610,8 @@ fn world_up(
     let mut last_seen: BTreeMap<u32, Instant> = BTreeMap::new();
     let mut pid_of: Vec<Option<u32>> = vec![None; n];
     let mut gone_sent: HashSet<(usize, u32)> = HashSet::new();
-    let mut fired: BTreeSet<usize> = BTreeSet::new();
+    // Uplinks published since the world's bell was last told.
+    let mut fired = 0u32;
     let mut last_check = Instant::now();
     loop {
         match rx.recv_timeout(Duration::from_millis(20)) {
@@ -698,7 +632,7 @@ fn world_up(
                     publishers[&robot]
                         .send_copy(u)
                         .map_err(ipc("bridge publishing an uplink"))?;
-                    fired.insert(shm::input_group(robot));
+                    fired += 1;
                 }
             }
             Ok(FromHost::Status(h, bytes)) => {
@@ -747,10 +681,8 @@ fn world_up(
                 }
             }
         }
-        for g in std::mem::take(&mut fired) {
-            notifier
-                .notify_with_custom_event_id(iceoryx2::prelude::EventId::new(g))
-                .map_err(ipc("bridge notifying the world"))?;
+        if fired > 0 {
+            bell.arrived(std::mem::take(&mut fired));
         }
         if shared.stop.load(Ordering::SeqCst) {
             break;
@@ -778,7 +710,7 @@ fn gone(
     hash: u64,
     publishers: &BTreeMap<usize, shm::InputPublisher>,
     sent: &mut HashSet<(usize, u32)>,
-    fired: &mut BTreeSet<usize>,
+    fired: &mut u32,
 ) -> Result<(), BridgeError> {
     if !sent.insert((robot, pid)) {
         return Ok(());
@@ -796,7 +728,7 @@ fn gone(
     publishers[&robot]
         .send_copy(u)
         .map_err(ipc("bridge publishing a gone"))?;
-    fired.insert(shm::input_group(robot));
+    *fired += 1;
     Ok(())
 }
 
@@ -1270,7 +1202,7 @@ fn relay_and_supervise(
     }
 }
 
-/// A host, downstream: publishes the world's frames on this host's shared memory and notifies.
+/// A host, downstream: publishes the world's frames on this host's shared memory and rings its bell.
 #[allow(clippy::too_many_arguments)]
 fn host_down(
     session: &zenoh::Session,
@@ -1291,6 +1223,7 @@ fn host_down(
         .map_err(zerr("declaring the downlink subscriber"))?;
     // Sized as the world sizes its own, and made before any agent starts, as on its host.
     let ports = services.world_ports(n, 2 * near_words)?;
+    let bell = Bell::open_or_create(run)?;
     let _ = ready.send(());
     while !stop.load(Ordering::SeqCst) {
         let sample = match subscriber.recv_timeout(Duration::from_millis(100)) {
@@ -1343,7 +1276,11 @@ fn host_down(
                 .map_err(ipc("sending snapshot"))?;
             last |= h.done();
         }
-        ports.notifier.notify().map_err(ipc("notifying agents"))?;
+        bell.ring();
+        ports
+            .notifier
+            .notify()
+            .map_err(ipc("notifying listeners"))?;
         if last {
             done.store(true, Ordering::SeqCst);
         }
@@ -1381,15 +1318,7 @@ fn host_up(
                 .map_err(ipc("bridge input subscriber"))?,
         );
     }
-    let listener = services
-        .input_event
-        .listener_builder()
-        .create()
-        .map_err(ipc("bridge input listener"))?;
-    let waitset = shm::quiet_waitset()?;
-    let guard = waitset
-        .attach_notification(&listener)
-        .map_err(ipc("attaching the bridge listener"))?;
+    let bell = Bell::open_or_create(run)?;
     let publisher = session
         .declare_publisher(keys::up(run.as_str(), name))
         .congestion_control(CongestionControl::Block)
@@ -1399,11 +1328,11 @@ fn host_up(
     let _ = ready.send(());
     let mine: HashSet<u32> = robots.iter().copied().collect();
     let mut batch = UplinkBatch::default();
-    let mut nap = Nap::default();
+    // This bridge is its host's collector: it sleeps until an agent's uplink is in.
+    let mut seen = bell.arrivals();
     while !stop.load(Ordering::SeqCst) {
-        let Some(notified) = wait_for(&waitset, &guard, &listener, &nap, "the agents")? else {
-            break;
-        };
+        bell.wait_arrivals(seen, 1, NAP);
+        seen = bell.arrivals();
         batch.uplinks.clear();
         for s in &subs {
             while let Some(u) = s.receive().map_err(ipc("bridge receiving inputs"))? {
@@ -1415,7 +1344,6 @@ fn host_up(
                 }
             }
         }
-        nap.after(notified, !batch.uplinks.is_empty(), "the agents");
         if !batch.uplinks.is_empty() {
             publisher
                 .put(encode(&batch))

@@ -6,9 +6,9 @@
 use iceoryx2::node::NodeView;
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::PortFactory;
-use iceoryx2::waitset::WaitSetRunResult;
 use protocol::Member;
 use protocol::shm::{self, IpcError, RunEntry, RunId, Services};
+use protocol::wake::{Bell, WakeError, Woke};
 use serde_json::{Value, json};
 use std::time::{Duration, Instant};
 
@@ -25,6 +25,10 @@ pub enum InspectError {
     UnknownService(String),
     #[error(transparent)]
     Ipc(#[from] IpcError),
+    #[error(transparent)]
+    Wake(#[from] WakeError),
+    #[error("run {run} did not start within {waited:.0} s of the resume (is its world stuck?)")]
+    NotStarted { run: String, waited: f64 },
 }
 
 fn port<E: std::fmt::Debug>(what: &str) -> impl FnOnce(E) -> InspectError + '_ {
@@ -87,6 +91,8 @@ pub struct Inspector {
     pub entry: RunEntry,
     pub run: RunId,
     pub services: Services,
+    /// The run's bell: an inspector waits on its tick word, as agents do.
+    pub bell: Bell,
     latest: std::cell::OnceCell<StateSubscriber>,
     pub node: Node<ipc::Service>,
 }
@@ -96,10 +102,12 @@ impl Inspector {
         let run = entry.run()?;
         let node = run.node(&format!("inspector-{}", std::process::id()), false)?;
         let services = Services::open_existing(&node, &run, entry.robots)?;
+        let bell = Bell::open(&run)?;
         Ok(Self {
             entry,
             run,
             services,
+            bell,
             latest: std::cell::OnceCell::new(),
             node,
         })
@@ -110,6 +118,17 @@ type StateSubscriber =
     iceoryx2::port::subscriber::Subscriber<ipc::Service, [shm::SnapshotEntry], shm::SnapshotHeader>;
 
 impl Inspector {
+    /// Sleeps until the world issues a tick after `seen`, at most `timeout`: false when a
+    /// signal asked this process to stop.
+    pub fn wait_tick(&self, seen: protocol::wake::Stamp, timeout: Duration) -> bool {
+        let w = self.bell.wait_tick(seen, timeout);
+        w == Woke::Hinted
+            || !matches!(
+                self.node.wait(Duration::ZERO),
+                Err(iceoryx2::node::NodeWaitFailure::TerminationRequest)
+            )
+    }
+
     /// The tick of the newest snapshot, without waiting (for progress display).
     pub fn latest_tick(&self) -> Option<u64> {
         if self.latest.get().is_none() {
@@ -160,7 +179,7 @@ impl Topic {
     }
 }
 
-/// Subscribes to one topic and wakes on its paired event; yields decoded messages as JSON.
+/// Subscribes to one topic and wakes on the run's tick; yields decoded messages as JSON.
 pub struct Tap<'a> {
     topic: Topic,
     robot: Option<usize>,
@@ -181,7 +200,6 @@ pub struct Tap<'a> {
     >,
     /// One subscriber per input group.
     input: Vec<iceoryx2::port::subscriber::Subscriber<ipc::Service, shm::Uplink, ()>>,
-    listener: iceoryx2::port::listener::Listener<ipc::Service>,
 }
 
 /// What waiting on a tap gave.
@@ -201,7 +219,7 @@ impl<'a> Tap<'a> {
     ) -> Result<Self, InspectError> {
         let s = &insp.services;
         let (mut state, mut alpha, mut input) = (None, None, Vec::new());
-        let event = match topic {
+        match topic {
             Topic::State => {
                 state = Some(
                     s.state
@@ -209,7 +227,6 @@ impl<'a> Tap<'a> {
                         .create()
                         .map_err(port("state subscriber"))?,
                 );
-                &s.state_event
             }
             Topic::Alpha => {
                 alpha = Some(
@@ -218,7 +235,6 @@ impl<'a> Tap<'a> {
                         .create()
                         .map_err(port("alpha subscriber"))?,
                 );
-                &s.state_event
             }
             Topic::Input => {
                 input = s
@@ -226,13 +242,8 @@ impl<'a> Tap<'a> {
                     .map(|(_, g)| g.subscriber_builder().create())
                     .collect::<Result<_, _>>()
                     .map_err(port("input subscriber"))?;
-                &s.input_event
             }
-        };
-        let listener = event
-            .listener_builder()
-            .create()
-            .map_err(port("listener"))?;
+        }
         Ok(Self {
             topic,
             robot,
@@ -240,7 +251,6 @@ impl<'a> Tap<'a> {
             state,
             alpha,
             input,
-            listener,
         })
     }
 
@@ -307,35 +317,15 @@ impl<'a> Tap<'a> {
         Ok(out)
     }
 
-    /// Waits up to `timeout` for messages.
-    pub fn next(
-        &self,
-        waitset: &WaitSet<ipc::Service>,
-        timeout: Duration,
-    ) -> Result<Next, InspectError> {
+    /// Waits up to `timeout` for messages. The inputs of a tick are in once the next tick is
+    /// issued, so every topic wakes on the run's tick.
+    pub fn next(&self, timeout: Duration) -> Result<Next, InspectError> {
+        let seen = self.insp.bell.tick();
         let now = self.drain()?;
         if !now.is_empty() {
             return Ok(Next::Messages(now));
         }
-        let guard = waitset
-            .attach_notification(&self.listener)
-            .map_err(port("attach"))?;
-        let r = waitset
-            .wait_and_process_once_with_timeout(
-                |id| {
-                    if id.has_event_from(&guard) {
-                        let _ = self.listener.try_wait(|_| {});
-                    }
-                    CallbackProgression::Continue
-                },
-                timeout,
-            )
-            .map_err(port("waiting"))?;
-        drop(guard);
-        if matches!(
-            r,
-            WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
-        ) {
+        if !self.insp.wait_tick(seen, timeout) {
             return Ok(Next::Stopped);
         }
         let msgs = self.drain()?;
@@ -393,7 +383,6 @@ pub struct ServiceRow {
 /// Every service of a live run, with its rate measured over `window`.
 pub fn list_services(insp: &Inspector, window: Duration) -> Result<Vec<ServiceRow>, InspectError> {
     let s = &insp.services;
-    let waitset = shm::waitset()?;
     let taps: Vec<Tap> = [Topic::State, Topic::Alpha, Topic::Input]
         .into_iter()
         .map(|t| Tap::new(insp, t, None))
@@ -401,26 +390,11 @@ pub fn list_services(insp: &Inspector, window: Duration) -> Result<Vec<ServiceRo
     let mut counts = [0usize; 3];
     let started = Instant::now();
     while started.elapsed() < window {
-        let guards: Vec<_> = taps
-            .iter()
-            .map(|t| waitset.attach_notification(&t.listener))
-            .collect::<Result<_, _>>()
-            .map_err(port("attach"))?;
-        let r = waitset
-            .wait_and_process_once_with_timeout(
-                |_| CallbackProgression::Continue,
-                window.saturating_sub(started.elapsed()),
-            )
-            .map_err(port("waiting"))?;
-        drop(guards);
+        let seen = insp.bell.tick();
         for (c, t) in counts.iter_mut().zip(&taps) {
-            let _ = t.listener.try_wait(|_| {});
             *c += t.drain()?.len();
         }
-        if matches!(
-            r,
-            WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
-        ) {
+        if !insp.wait_tick(seen, window.saturating_sub(started.elapsed())) {
             break;
         }
     }
@@ -472,28 +446,16 @@ pub fn list_services(insp: &Inspector, window: Duration) -> Result<Vec<ServiceRo
         subscribers: inputs.1.saturating_sub(s.inputs().count()),
         ..pubsub(shm::INPUT, "swarm::Uplink", inputs.0, 0, counts[2])
     });
-    for (name, ev) in [
-        (shm::STATE, &s.state_event),
-        (shm::INPUT, &s.input_event),
-        (shm::CONTROL, s.control().map_err(InspectError::from)?),
-    ] {
-        let d = ev.dynamic_config();
-        // This inspector listens twice on world/state (state and α taps), once on agent/input.
-        let ours = match name {
-            shm::STATE => 2,
-            shm::INPUT => 1,
-            _ => 0,
-        };
-        rows.push(ServiceRow {
-            run: insp.entry.run_id.clone(),
-            service: format!("{}/{name}", insp.entry.run_id),
-            pattern: "event",
-            message_type: "-".into(),
-            publishers: d.number_of_notifiers(),
-            subscribers: d.number_of_listeners().saturating_sub(ours),
-            rate_hz: None,
-        });
-    }
+    let d = s.state_event.dynamic_config();
+    rows.push(ServiceRow {
+        run: insp.entry.run_id.clone(),
+        service: format!("{}/{}", insp.entry.run_id, shm::STATE),
+        pattern: "event",
+        message_type: "-".into(),
+        publishers: d.number_of_notifiers(),
+        subscribers: d.number_of_listeners(),
+        rate_hz: None,
+    });
     Ok(rows)
 }
 
@@ -541,29 +503,21 @@ pub fn list_nodes(entry: &RunEntry) -> Result<Vec<NodeRow>, InspectError> {
     Ok(rows)
 }
 
-/// Starts a world paused before tick 0.
+/// How long `launch resume` waits for the world to take the start.
+const RESUME_TIMEOUT: Duration = Duration::from_secs(10);
+
+/// Starts a world paused before tick 0: asks for the start in the run's bell (a state the
+/// world reads on every nap, so it cannot be missed) and waits until the world has taken it.
 pub fn resume(entry: &RunEntry) -> Result<(), InspectError> {
-    let insp = Inspector::attach(entry.clone())?;
-    let notifier = insp
-        .services
-        .control()?
-        .notifier_builder()
-        .create()
-        .map_err(port("control notifier"))?;
-    // Notifications can be lost under load (iceoryx2 #925): notify until the first snapshot
-    // shows that the world started, for up to 5 s.
-    let state = insp
-        .services
-        .state
-        .subscriber_builder()
-        .create()
-        .map_err(port("state subscriber"))?;
-    let until = Instant::now() + Duration::from_secs(5);
-    loop {
-        notifier.notify().map_err(port("notifying the world"))?;
-        std::thread::sleep(Duration::from_millis(50));
-        if state.receive().map_err(port("receiving"))?.is_some() || Instant::now() > until {
-            return Ok(());
-        }
+    let run = entry.run()?;
+    let bell = Bell::open(&run)?;
+    bell.ask_start();
+    if bell.wait_started(RESUME_TIMEOUT) {
+        Ok(())
+    } else {
+        Err(InspectError::NotStarted {
+            run: entry.run_id.clone(),
+            waited: RESUME_TIMEOUT.as_secs_f64(),
+        })
     }
 }

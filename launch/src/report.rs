@@ -319,6 +319,13 @@ impl RunSummary {
                 }),
             ),
             (
+                "wake-ups: waits, hinted, found by timeout",
+                Box::new(|m| {
+                    let w = &m.faults.wakeups;
+                    format!("{}, {}, {}", w.waits, w.hinted, w.found_by_timeout)
+                }),
+            ),
+            (
                 "faults: rejected messages",
                 Box::new(|m| m.faults.rejected_total().to_string()),
             ),

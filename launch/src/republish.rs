@@ -16,6 +16,8 @@ pub enum RepublishError {
     #[error(transparent)]
     Ipc(#[from] IpcError),
     #[error(transparent)]
+    Wake(#[from] protocol::wake::WakeError),
+    #[error(transparent)]
     World(#[from] world::WorldError),
     #[error("invalid --rate {0}: must be a positive number of ticks per second")]
     Rate(f64),
@@ -59,11 +61,7 @@ pub fn republish(
             .map(|(_, g)| g.publisher_builder().max_loaned_samples(4).create())
             .collect::<Result<_, _>>()
             .map_err(port("input publisher"))?;
-        let input_note = services
-            .input_event
-            .notifier_builder()
-            .create()
-            .map_err(port("input notifier"))?;
+        let bell = protocol::wake::Bell::open_or_create(run)?;
         RunEntry::for_this_world(run, header.mode.as_str(), n, None, hash).register()?;
         let waitset = shm::waitset()?;
         let _timer = waitset
@@ -109,7 +107,6 @@ pub fn republish(
                 snap.write_from_fn(|_| entries.next().expect("one entry per robot"))
                     .send()
                     .map_err(port("send"))?;
-                state_note.notify().map_err(port("notify"))?;
                 for inp in &frame.inputs {
                     let b = frame
                         .broadcasts
@@ -121,7 +118,9 @@ pub fn republish(
                             .map_err(port("send"))?;
                     }
                 }
-                input_note.notify().map_err(port("notify"))?;
+                // The tick's inputs are out with it: one ring for both.
+                bell.ring();
+                state_note.notify().map_err(port("notify"))?;
                 Ok(())
             };
             if let Err(e) = send() {

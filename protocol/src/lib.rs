@@ -15,7 +15,8 @@
 //! | `swarm::ScaleBroadcast` | 32 | effective_tick u64 (0), sender u32 (8), reserved u32 (12), alpha f64 (16), gamma f64 (24) |
 //! | `swarm::NearHeader` | 32 | tick u64 (0), attempt u32 (8), robots u32 (12), entries u32 (16), down u32 (20), reach f64 (24) |
 //! | `swarm::AlphaHeader` | 16 | effective_tick u64 (0), count u32 (8), reserved u32 (12) |
-//! | `swarm::Uplink` | 160 | kind u32 (0), protocol_version u32 (4), scenario_hash u64 (8), robot u32 (16), pid u32 (20), has_broadcast u32 (24), attempt u32 (28), host u32 (32), reserved u32 (36), input (40), broadcast (128) |
+//! | `swarm::Uplink` | 184 | kind u32 (0), protocol_version u32 (4), scenario_hash u64 (8), robot u32 (16), pid u32 (20), has_broadcast u32 (24), attempt u32 (28), host u32 (32), reserved u32 (36), input (40), broadcast (128), wakeups (160) |
+//! | `swarm::WakeCounts` | 24 | waits u64 (0), hinted u64 (8), found_by_timeout u64 (16) |
 
 pub mod energy;
 pub mod hosts;

@@ -22,7 +22,7 @@ use serde::{Deserialize, Serialize};
 use std::path::{Path as FsPath, PathBuf};
 
 /// Bumped whenever a message layout or the meaning of a field changes.
-pub const PROTOCOL_VERSION: u32 = 5;
+pub const PROTOCOL_VERSION: u32 = 6;
 
 /// The least largest event id of the run's event services.
 pub const EVENT_ID_MAX: usize = 1;
@@ -139,6 +139,8 @@ pub struct Uplink {
     pub reserved: u32,
     pub input: ControlInput,
     pub broadcast: ScaleBroadcast,
+    /// The sender's waits for a wake-up so far (see [`crate::wake::WakeCounts`]).
+    pub wakeups: crate::wake::WakeCounts,
 }
 
 impl Uplink {
@@ -169,6 +171,7 @@ impl Uplink {
                 alpha: 0.0,
                 gamma: 0.0,
             },
+            wakeups: Default::default(),
         }
     }
 
@@ -668,15 +671,14 @@ pub type EventService = event::PortFactory<ipc::Service>;
 /// The services of one run, opened or created with capacities derived from N.
 pub struct Services {
     pub state: StateService,
+    /// `<run>/world/state` as an event, notified once per tick for iceoryx2's own tools and
+    /// bindings (the Python example); the run's processes wait on the run's bell instead
+    /// ([`crate::wake::Bell`]).
     pub state_event: EventService,
     pub near: NearService,
     pub alpha: AlphaService,
     /// `<run>/agent/input/<g>`, by group g ([`input_group`]); None for groups not opened.
     pub input: Vec<Option<InputService>>,
-    pub input_event: EventService,
-    /// `<run>/world/control`: a notification starts a world paused before tick 0 (not opened
-    /// by agents).
-    pub control: Option<EventService>,
 }
 
 /// Robots per input service. A subscriber looks through its publishers' queues from the first
@@ -705,7 +707,6 @@ pub const NEAR: &str = "world/near";
 pub const ALPHA: &str = "swarm/alpha";
 /// The prefix of the input services, `agent/input/<g>`; also the name of their event service.
 pub const INPUT: &str = "agent/input";
-pub const CONTROL: &str = "world/control";
 
 /// The run's publish-subscribe services: name, iceoryx2 type name of the payload and header.
 pub const PUBSUB: &[(&str, &str, &str)] = &[
@@ -715,7 +716,7 @@ pub const PUBSUB: &[(&str, &str, &str)] = &[
     (INPUT, "swarm::Uplink", "()"), // one service per group: agent/input/<g>
 ];
 /// The run's event services.
-pub const EVENTS: &[&str] = &[STATE, INPUT, CONTROL];
+pub const EVENTS: &[&str] = &[STATE];
 
 impl Services {
     /// Opens the run's services, creating them if this process comes first. Both sides pass
@@ -751,14 +752,6 @@ impl Services {
             .iter()
             .enumerate()
             .filter_map(|(g, s)| s.as_ref().map(|s| (g, s)))
-    }
-
-    /// The control service.
-    pub fn control(&self) -> Result<&EventService, IpcError> {
-        self.control.as_ref().ok_or_else(|| IpcError::Iceoryx {
-            what: format!("event service {CONTROL}"),
-            detail: "not opened".into(),
-        })
     }
 
     /// Opens the services of a live run without ever creating them (for inspectors).
@@ -807,43 +800,29 @@ impl Services {
                 _ => group(g).map(Some),
             })
             .collect::<Result<Vec<_>, _>>()?;
-        // A notifier visits every listener slot of its service on every notification: each
-        // event service has only as many slots as it has real listeners and notifiers (the
-        // agents' notifications would otherwise cost O(N) each).
-        // A listener drains one counter per event id on every wake-up (255 by default): only the
-        // ids in use.
-        let event = |suffix: &str,
-                     listeners: usize,
-                     notifiers: usize,
-                     ids: usize|
-         -> Result<EventService, IpcError> {
+        // A notifier visits every listener slot of its service on every notification: the
+        // event has room for a few outside listeners only.
+        let state_event = {
             let b = node
-                .service_builder(&run.service_name(suffix)?)
+                .service_builder(&run.service_name(STATE)?)
                 .event()
-                .event_id_max_value(ids.max(EVENT_ID_MAX))
-                .max_listeners(listeners + SPARE_PORTS)
-                .max_notifiers(notifiers + SPARE_PORTS)
+                .event_id_max_value(EVENT_ID_MAX)
+                .max_listeners(SPARE_PORTS)
+                .max_notifiers(1 + SPARE_PORTS)
                 .max_nodes(nodes);
-            let what = format!("event service {run}/{suffix}");
+            let what = format!("event service {run}/{STATE}");
             if create {
-                b.open_or_create().map_err(iox(what))
+                b.open_or_create().map_err(iox(what))?
             } else {
-                b.open().map_err(iox(what))
+                b.open().map_err(iox(what))?
             }
         };
         Ok(Self {
             state,
-            state_event: event(STATE, robots, 1, 0)?,
+            state_event,
             near,
             alpha,
             input,
-            // Agents notify with their input group as the event id, so that the world drains
-            // only the groups that have news.
-            input_event: event(INPUT, 1, robots, input_groups(robots) - 1)?,
-            control: match agent {
-                Some(_) => None,
-                None => Some(event(CONTROL, 1, 1, 0)?),
-            },
         })
     }
 }

@@ -19,6 +19,7 @@
 mod segment;
 
 use crate::shm::RunId;
+use iceoryx2::prelude::ZeroCopySend;
 use rustix::io::Errno;
 use rustix::thread::futex;
 use serde::{Deserialize, Serialize};
@@ -271,8 +272,11 @@ fn sleep_on(word: &std::sync::atomic::AtomicU32, value: u32, until: Instant) -> 
     }
 }
 
-/// What one process's waits for a wake-up came to: the summary's `faults.wakeups`.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+/// What one process's waits for a wake-up came to: the summary's `faults.wakeups`, and what
+/// each agent reports in its uplinks (cumulative).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, ZeroCopySend)]
+#[type_name("swarm::WakeCounts")]
 pub struct WakeCounts {
     /// Waits for a wake-up (not deliberate sleeps).
     pub waits: u64,

@@ -30,10 +30,11 @@ fn message_layouts_are_fixed() {
     layout!(SnapshotEntry, size 96, align 8, { state @ 0, sensed @ 48, status @ 88, owner @ 92 });
     layout!(NearHeader, size 32, align 8, { tick @ 0, attempt @ 8, robots @ 12, entries @ 16, down @ 20, reach @ 24 });
     layout!(AlphaHeader, size 16, align 8, { effective_tick @ 0, count @ 8, reserved @ 12 });
-    layout!(Uplink, size 160, align 8, {
+    layout!(Uplink, size 184, align 8, {
         kind @ 0, protocol_version @ 4, scenario_hash @ 8, robot @ 16, pid @ 20, has_broadcast @ 24,
-        attempt @ 28, host @ 32, reserved @ 36, input @ 40, broadcast @ 128,
+        attempt @ 28, host @ 32, reserved @ 36, input @ 40, broadcast @ 128, wakeups @ 160,
     });
+    layout!(protocol::wake::WakeCounts, size 24, align 8, { waits @ 0, hinted @ 8, found_by_timeout @ 16 });
 }
 
 #[test]

@@ -542,7 +542,7 @@ fn rogue_messages_are_refused_and_counted() {
         .publisher_builder()
         .create()
         .unwrap();
-    let notifier = services.input_event.notifier_builder().create().unwrap();
+    let bell = protocol::wake::Bell::open(&run).unwrap();
     let hash = entry.scenario_hash;
     // Once the run ticks: a hello for robot 2 before its agent's own would take the robot
     // (see the README's Security section).
@@ -576,7 +576,7 @@ fn rogue_messages_are_refused_and_counted() {
     for _ in 0..5 {
         for r in &rogues {
             publisher.send_copy(*r).unwrap();
-            notifier.notify().unwrap();
+            bell.arrived(1);
             std::thread::sleep(Duration::from_millis(10));
         }
     }
@@ -600,7 +600,6 @@ fn rogue_messages_are_refused_and_counted() {
         .initial_max_slice_len(16)
         .create()
         .unwrap();
-    let wake = services.state_event.notifier_builder().create().unwrap();
     for _ in 0..3 {
         // Neighbour lists naming robots that do not exist.
         let mut l = fake_near.loan_slice_uninit(16).unwrap();
@@ -638,11 +637,11 @@ fn rogue_messages_are_refused_and_counted() {
         })
         .send()
         .unwrap();
-        wake.notify().unwrap();
+        bell.ring();
         std::thread::sleep(Duration::from_millis(20));
     }
-    drop((fake, fake_alpha, fake_near, wake));
-    drop((publisher, notifier, services, node));
+    drop((fake, fake_alpha, fake_near));
+    drop((publisher, bell, services, node));
     let (status, err) = finish(child, Duration::from_secs(60));
     assert!(status.success(), "{err}");
     let multi = summary(&dir.path().join("multi"));

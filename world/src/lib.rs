@@ -510,6 +510,10 @@ pub struct FaultSummary {
     pub rejected: Vec<Reject>,
     /// The guarded tanks of robots that went down, lost with them, J.
     pub tank_lost: f64,
+    /// The waits for a wake-up of the world and the agents (each agent's as its last uplink
+    /// reported them); `found_by_timeout` is 0 in a healthy run. All 0 in process.
+    #[serde(default)]
+    pub wakeups: protocol::wake::WakeCounts,
 }
 
 impl FaultSummary {

@@ -120,11 +120,10 @@ impl Executable for Topics {
             } => {
                 let (insp, topic) = pick(&service, &run)?;
                 let tap = Tap::new(&insp, topic, robot)?;
-                let waitset = protocol::shm::waitset()?;
                 let limit = if once { Some(1) } else { count };
                 let mut printed = 0;
                 loop {
-                    match tap.next(&waitset, Duration::from_millis(500))? {
+                    match tap.next(Duration::from_millis(500))? {
                         Next::Stopped => return Ok(()),
                         Next::Idle => {
                             if !insp.entry.is_alive() {
@@ -155,7 +154,6 @@ impl Executable for Topics {
             } => {
                 let (insp, topic) = pick(&service, &run)?;
                 let tap = Tap::new(&insp, topic, None)?;
-                let waitset = protocol::shm::waitset()?;
                 let started = Instant::now();
                 let mut last: Option<Instant> = None;
                 let mut periods: std::collections::VecDeque<f64> = Default::default();
@@ -164,7 +162,7 @@ impl Executable for Topics {
                     if duration.is_some_and(|d| started.elapsed().as_secs_f64() >= d) {
                         return Ok(());
                     }
-                    match tap.next(&waitset, Duration::from_millis(200))? {
+                    match tap.next(Duration::from_millis(200))? {
                         Next::Stopped => return Ok(()),
                         Next::Idle if !insp.entry.is_alive() => {
                             eprintln!("the run {} has ended", insp.entry.run_id);

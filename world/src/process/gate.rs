@@ -1,0 +1,205 @@
+//! Who may speak for each robot, and where an uplink stands against the tick being collected.
+
+use crate::World;
+use protocol::shm::{self, Uplink};
+use std::time::Instant;
+
+/// Where an input stands against the tick being collected.
+pub(super) enum Timing {
+    Current,
+    /// For an earlier attempt or tick: superseded, dropped without a word.
+    Earlier,
+    Invalid(&'static str),
+}
+
+/// Who may speak for each robot: the process (pid) whose hello the world accepted.
+pub(super) struct Gate {
+    hash: u64,
+    pub(super) pids: Vec<Option<u32>>,
+    /// The host of each accepted process (0: the world's, where its pid can be checked).
+    pub(super) hosts: Vec<u32>,
+    /// The bridge of a robot's host said its process is gone.
+    gone: Vec<bool>,
+    /// The process of a robot taken down for lateness.
+    expelled: Vec<Option<u32>>,
+    /// A process announced itself for a robot after start-up (a restart).
+    pub(super) joining: Vec<bool>,
+    pub(super) heard: Vec<Instant>,
+    warned: std::collections::HashSet<(u32, u32, &'static str)>,
+}
+
+impl Gate {
+    pub(super) fn new(n: usize, hash: u64) -> Self {
+        Self {
+            hash,
+            pids: vec![None; n],
+            hosts: vec![0; n],
+            gone: vec![false; n],
+            expelled: vec![None; n],
+            joining: vec![false; n],
+            heard: vec![Instant::now(); n],
+            warned: Default::default(),
+        }
+    }
+
+    /// Counts and logs an invalid message, once per sender and reason in the log.
+    pub(super) fn reject(&mut self, world: &mut World, u: &Uplink, reason: &'static str) {
+        world.faults_mut().reject(u.robot, u.pid, reason);
+        if self.warned.insert((u.robot, u.pid, reason)) {
+            tracing::warn!(robot = u.robot, pid = u.pid, reason, "message refused");
+        }
+    }
+
+    /// Forgets the process of a robot taken down, so that only a new hello brings it back.
+    pub(super) fn expel(&mut self, robot: usize) {
+        self.expelled[robot] = self.pids[robot].take();
+    }
+
+    /// Validates a message and its sender; the robot it speaks for, None when refused.
+    pub(super) fn admit(&mut self, group: usize, u: &Uplink, world: &mut World) -> Option<usize> {
+        let n = self.pids.len();
+        if u.protocol_version != shm::PROTOCOL_VERSION {
+            self.reject(world, u, "another protocol version");
+            return None;
+        }
+        if u.scenario_hash != self.hash {
+            self.reject(world, u, "another scenario (hash)");
+            return None;
+        }
+        let robot = u.robot as usize;
+        if robot >= n {
+            self.reject(world, u, "robot id out of range");
+            return None;
+        }
+        if shm::input_group(robot) != group {
+            self.reject(world, u, "sent on another robot group's input service");
+            return None;
+        }
+        let i = &u.input;
+        let finite =
+            i.u.iter()
+                .chain([
+                    &i.s_norm, &i.d_norm, &i.tank, &i.paid, &i.refused, &i.filled,
+                ])
+                .all(|x| x.is_finite());
+        let b = &u.broadcast;
+        let scale_ok = u.has_broadcast == 0
+            || (b.alpha.is_finite() && b.alpha > 0.0 && b.gamma.is_finite() && b.gamma > 0.0);
+        if !finite || !scale_ok {
+            self.reject(world, u, "non-finite or non-positive number");
+            return None;
+        }
+        if u.kind == Uplink::HELLO {
+            match self.pids[robot] {
+                Some(p) if p == u.pid && self.hosts[robot] == u.host => {}
+                // Another process claims a robot whose process still lives: refused.
+                Some(_) if self.lives(robot) => {
+                    self.reject(world, u, "robot already run by a live process");
+                    return None;
+                }
+                _ => {
+                    self.pids[robot] = Some(u.pid);
+                    self.hosts[robot] = u.host;
+                    self.gone[robot] = false;
+                    self.joining[robot] = true;
+                }
+            }
+            self.heard[robot] = Instant::now();
+            return Some(robot);
+        }
+        if u.kind == Uplink::GONE {
+            // Only about a process of another host, and only about the one the world accepted.
+            if u.host != 0 && self.pids[robot] == Some(u.pid) && self.hosts[robot] == u.host {
+                self.gone[robot] = true;
+            } else if u.host == 0 {
+                self.reject(world, u, "gone for a process of the world's host");
+            }
+            return None;
+        }
+        if u.kind != Uplink::INPUT {
+            self.reject(world, u, "unknown message kind");
+            return None;
+        }
+        match self.pids[robot] {
+            // A robot taken down for lateness: its process's inputs no longer count.
+            None if self.expelled[robot] == Some(u.pid) => return None,
+            None => {
+                self.reject(world, u, "not the robot's process");
+                return None;
+            }
+            Some(p) if p != u.pid || self.hosts[robot] != u.host => {
+                self.reject(world, u, "not the robot's process");
+                return None;
+            }
+            Some(_) => {}
+        }
+        if u.input.robot != u.robot || (u.has_broadcast != 0 && u.broadcast.sender != u.robot) {
+            self.reject(world, u, "robot id inconsistent");
+            return None;
+        }
+        self.heard[robot] = Instant::now();
+        Some(robot)
+    }
+
+    /// Whether the accepted process of `robot` may still run: on the world's host, whether it
+    /// exists; on another host, until its bridge says it is gone.
+    pub(super) fn lives(&self, robot: usize) -> bool {
+        match self.pids[robot] {
+            Some(p) if self.hosts[robot] == 0 => process_alive(p),
+            Some(_) => !self.gone[robot],
+            None => false,
+        }
+    }
+
+    /// As [`Gate::lives`], and on the world's host not a zombie either.
+    pub(super) fn runs(&self, robot: usize) -> bool {
+        match self.pids[robot] {
+            Some(p) if self.hosts[robot] == 0 => process_running(p),
+            _ => self.lives(robot),
+        }
+    }
+
+    pub(super) fn timing(&self, u: &Uplink, k: u64, attempt: u32, realtime: bool) -> Timing {
+        let t = u.input.tick;
+        if t > k {
+            Timing::Invalid("input for a future tick")
+        } else if t == k && u.attempt == attempt {
+            if u.has_broadcast != 0 && u.broadcast.effective_tick != k + 1 {
+                Timing::Invalid("broadcast for another tick")
+            } else {
+                Timing::Current
+            }
+        } else if t == k && u.attempt < attempt {
+            Timing::Earlier
+        } else if t == k {
+            Timing::Invalid("input for an attempt not issued")
+        } else if realtime || t + 1 == k {
+            // A late input (real time), or one of the tick just before a retry.
+            Timing::Earlier
+        } else {
+            Timing::Invalid("stale tick")
+        }
+    }
+}
+
+/// Whether process `pid` runs: it exists and is not a zombie waiting to be reaped.
+pub(super) fn process_running(pid: u32) -> bool {
+    if !process_alive(pid) {
+        return false;
+    }
+    // /proc/<pid>/stat: "pid (comm) S ...", the state after the last ')'.
+    std::fs::read_to_string(format!("/proc/{pid}/stat"))
+        .ok()
+        .and_then(|t| {
+            let state = t.rsplit_once(')')?.1.trim_start().chars().next()?;
+            Some(!matches!(state, 'Z' | 'X'))
+        })
+        .unwrap_or(true)
+}
+
+pub(super) fn process_alive(pid: u32) -> bool {
+    match nix::sys::signal::kill(nix::unistd::Pid::from_raw(pid as i32), None) {
+        Ok(()) => true,
+        Err(e) => e == nix::errno::Errno::EPERM,
+    }
+}

@@ -1,0 +1,73 @@
+//! Shut down: the outcome, written even when a signal stopped the run; then, once every agent
+//! has let go of the run's services, the run's shared memory is the world's to remove.
+
+use super::{Ctx, ProcessError, WorldExit};
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::PortFactory;
+use protocol::shm::Services;
+use std::time::{Duration, Instant};
+
+/// How long the world waits for its agents to let go after the last tick.
+const LET_GO: Duration = Duration::from_secs(5);
+
+/// How many nodes have a service open (at least this one).
+fn nodes<P: PortFactory<Service = ipc::Service>>(service: &P) -> usize {
+    let mut n = 0;
+    let _ = service.nodes(|_| {
+        n += 1;
+        CallbackProgression::Continue
+    });
+    n.max(1)
+}
+
+impl Ctx<'_> {
+    /// Writes the outcome; true in the result when every agent had let go at the end.
+    pub(super) fn shut_down(mut self, stopped: bool) -> Result<(WorldExit, bool), ProcessError> {
+        let f = self.world.faults_mut();
+        f.input_latency = self.latency.summary();
+        if self.remote {
+            f.input_latency_by_host = self
+                .by_host
+                .iter()
+                .filter_map(|(&h, l)| Some((h, l.summary()?)))
+                .collect();
+        }
+        f.wakeups = self
+            .agent_wakeups
+            .iter()
+            .fold(self.wakeups, |sum, &a| sum.plus(a));
+        let outcome = self.world.finish()?;
+        if let Some(dir) = &self.args.out {
+            outcome.write(&dir.join("outcome.bin"))?;
+        }
+        if stopped {
+            tracing::warn!(run = %self.run, ticks = outcome.summary.ticks, "stopped by a signal; incomplete outcome written");
+            return Ok((WorldExit::Stopped, false));
+        }
+        tracing::info!(run = %self.run, ticks = outcome.summary.ticks, "run finished");
+        // Agents exit on the last snapshot; the world lets go last, so that it removes the services.
+        let deadline = Instant::now() + LET_GO;
+        while others(&self.services) > 0 && Instant::now() < deadline {
+            if self.node.wait(Duration::from_millis(10)).is_err() {
+                break;
+            }
+            self.run.sweep_nodes();
+        }
+        let released = others(&self.services) == 0;
+        Ok((WorldExit::Finished(Box::new(outcome)), released))
+    }
+}
+
+/// Nodes other than this one on the run's services.
+fn others(s: &Services) -> usize {
+    [
+        nodes(&s.state),
+        nodes(&s.near),
+        nodes(&s.alpha),
+        nodes(&s.state_event),
+    ]
+    .into_iter()
+    .chain(s.inputs().map(|(_, g)| nodes(g)))
+    .map(|k| k - 1)
+    .sum::<usize>()
+}
