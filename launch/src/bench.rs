@@ -1,6 +1,7 @@
 //! `launch bench`: the runtime against the compute floor (the in-process run) and the wake-up
-//! floor (two processes ping-ponging over a pipe and over an iceoryx2 event), measured in the
-//! same invocation on the same machine.
+//! floors (two processes ping-ponging over a pipe and over an iceoryx2 event; N idle processes
+//! woken over pipes and over the run's bell), measured in the same invocation on the same
+//! machine; and one real-time run at the paper's own rate.
 
 use crate::multiprocess::{self, ProcessOptions, RestartPolicy};
 use iceoryx2::prelude::*;
@@ -78,10 +79,13 @@ pub struct Row {
     pub ticks_per_s_in_process: f64,
     pub us_per_tick: f64,
     pub us_per_agent_tick: f64,
-    /// µs per agent-tick over one iceoryx2 event round trip.
+    /// Multi-process ticks/s over the better of the two fan-out floors at this N.
     pub floor_ratio: f64,
-    /// Ticks per second of the fan-out floor at this N ([`fanout`]).
+    /// Ticks per second of the fan-out floor over pipes at this N ([`fanout`]).
     pub fanout_floor_ticks_per_s: f64,
+    /// Ticks per second of the fan-out floor over the run's bell at this N ([`fanout_futex`]).
+    #[serde(default)]
+    pub futex_floor_ticks_per_s: f64,
     /// From spawning the world to tick 0 with every agent connected, s.
     pub startup_s: f64,
     /// From the last tick to every process gone, s.
@@ -99,6 +103,27 @@ pub struct Bench {
     pub mode: Mode,
     pub floor: Floor,
     pub rows: Vec<Row>,
+    /// The real-time run, when asked for.
+    #[serde(default)]
+    pub realtime: Option<RealtimeRow>,
+}
+
+/// One real-time run: the world issues tick k at k·dt on the wall clock, whoever is late.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct RealtimeRow {
+    pub robots: usize,
+    pub ticks: u64,
+    /// Ticks per wall-clock second asked for (1 / dt).
+    pub rate_hz: f64,
+    pub ticks_per_s: f64,
+    /// Ticks the world issued more than a period after they were due.
+    pub world_overruns: u64,
+    /// Inputs that missed their tick's deadline (held).
+    pub deadline_misses: u64,
+    /// From a snapshot to each input, µs.
+    pub input_latency_p50_us: f64,
+    pub input_latency_p99_us: f64,
+    pub period_us: f64,
 }
 
 /// `launch bench-peer pipe`: echo every byte from stdin to stdout until EOF.
@@ -277,6 +302,78 @@ pub fn fanout(exe: &Path, children: usize, ticks: u64) -> anyhow::Result<f64> {
     Ok(us)
 }
 
+/// `launch bench-peer futex --run RUN --round-trips T`: answer T rings of the run's bell, each
+/// by one arrival, doing nothing else.
+pub fn futex_peer(run: &str, ticks: u64) -> anyhow::Result<()> {
+    use protocol::wake::{Bell, Woke};
+    let bell = Bell::open(&RunId::new(run)?)?;
+    // The parent rings only once every child has said it is ready: an arrival before the first
+    // ring, after taking the stamp.
+    let mut seen = bell.tick();
+    bell.arrived(1);
+    for _ in 0..ticks {
+        if bell.wait_tick(seen, Duration::from_secs(10)) != Woke::Hinted {
+            anyhow::bail!("no ring for 10 s");
+        }
+        seen = bell.tick();
+        bell.arrived(1);
+    }
+    Ok(())
+}
+
+/// The fan-out floor over the runtime's own wake-up layer: N child processes asleep on the
+/// tick word of one bell, all woken by one ring; each answers with an arrival, and the last
+/// arrival wakes this process. µs per tick.
+pub fn fanout_futex(exe: &Path, children: usize, ticks: u64) -> anyhow::Result<f64> {
+    use protocol::wake::Bell;
+    let run = RunId::new(&format!("bench-futex-{}", std::process::id()))?;
+    let result = (|| -> anyhow::Result<f64> {
+        let bell = Bell::open_or_create(&run)?;
+        // Before any child can say it is ready.
+        let start = bell.arrivals();
+        let warm = ticks / 10;
+        let mut kids = Vec::with_capacity(children);
+        for _ in 0..children {
+            kids.push(
+                Command::new(exe)
+                    .args(["bench-peer", "futex", "--run", run.as_str()])
+                    .args(["--round-trips", &(ticks + warm).to_string()])
+                    .spawn()?,
+            );
+        }
+        let all = children as u32;
+        let wait_all = |base: protocol::wake::Stamp| -> anyhow::Result<()> {
+            let until = Instant::now() + Duration::from_secs(10);
+            loop {
+                let seen = bell.arrivals();
+                let have = seen.since(base);
+                if have >= all {
+                    return Ok(());
+                }
+                anyhow::ensure!(
+                    Instant::now() < until,
+                    "{} of {all} children answered",
+                    have
+                );
+                bell.wait_arrivals(seen, all - have, Duration::from_millis(100));
+            }
+        };
+        wait_all(start)?;
+        let tick = || -> anyhow::Result<()> {
+            let base = bell.arrivals();
+            bell.ring();
+            wait_all(base)
+        };
+        let us = per_call_us(warm, ticks, tick)?;
+        for mut k in kids {
+            k.wait()?;
+        }
+        Ok(us)
+    })();
+    run.remove_leftovers();
+    result
+}
+
 /// A `Key:   N kB` figure of a /proc file, bytes (0 when the process is gone).
 fn proc_kb(path: String, key: &str) -> u64 {
     std::fs::read_to_string(path)
@@ -363,17 +460,82 @@ fn sample_memory(run: String, stop: &std::sync::atomic::AtomicBool) -> (f64, f64
     (mib(mean), mib(world_peak as f64))
 }
 
-/// One N: the in-process floor, then the multi-process run with memory sampling.
-pub fn row(
+/// What every run of one benchmark shares.
+#[derive(Debug, Clone, Copy)]
+pub struct Setup<'a> {
+    /// The launch executable (the world, the agents and the peers).
+    pub exe: &'a Path,
+    pub base: &'a Scenario,
+    pub mode: Mode,
+    /// Ticks per lock-step run.
+    pub ticks: u64,
+    pub dir: &'a Path,
+}
+
+/// The options of a benchmark's multi-process run of run id `run_id`.
+fn options(
     exe: &Path,
-    base: &Scenario,
-    mode: Mode,
-    robots: usize,
-    ticks: u64,
-    dir: &Path,
-    floor: &Floor,
-) -> anyhow::Result<Row> {
+    run_id: RunId,
+    record_every: u64,
+    world_args: Vec<String>,
+) -> ProcessOptions {
+    ProcessOptions {
+        exe: exe.to_path_buf(),
+        run_id,
+        record_every,
+        hold_start: 0.0,
+        startup_timeout: 600.0,
+        world_args,
+        pause_at_start: false,
+        restart: RestartPolicy::Never,
+        max_restarts: 0,
+        hosts: None,
+        agent_args: Vec::new(),
+    }
+}
+
+/// The base scenario (the paper's, by default) with `--sync realtime` for `ticks` ticks: the
+/// world issues tick k at k·dt whoever is late.
+pub fn realtime_row(setup: &Setup, ticks: u64) -> anyhow::Result<RealtimeRow> {
+    let mut s = setup.base.clone();
+    s.duration = ticks as f64 * s.dt;
+    s.validate()?;
+    let out = setup.dir.join("realtime");
+    std::fs::create_dir_all(&out)?;
+    let file = out.join("scenario.toml");
+    std::fs::write(&file, toml::to_string(&s)?)?;
+    let run_id = RunId::new(&format!("bench-rt-{}", std::process::id()))?;
+    let world_args = ["--no-run-log", "--sync", "realtime"]
+        .map(String::from)
+        .to_vec();
+    let opts = options(setup.exe, run_id, ticks.max(1), world_args);
+    let outcome = multiprocess::run_mode(&file, s.robots, setup.mode, &out, &opts)?;
+    let m = &outcome.summary;
+    let latency = m.faults.input_latency;
+    Ok(RealtimeRow {
+        robots: s.robots,
+        ticks: m.ticks,
+        rate_hz: 1.0 / s.dt,
+        ticks_per_s: m.ticks_per_s,
+        world_overruns: m.faults.world_overruns,
+        deadline_misses: m.faults.deadline_misses.values().sum(),
+        input_latency_p50_us: latency.map_or(0.0, |l| l.p50_us),
+        input_latency_p99_us: latency.map_or(0.0, |l| l.p99_us),
+        period_us: s.dt * 1e6,
+    })
+}
+
+/// One N: the in-process floor, then the multi-process run with memory sampling.
+pub fn row(setup: &Setup, robots: usize) -> anyhow::Result<Row> {
+    let Setup {
+        exe,
+        base,
+        mode,
+        ticks,
+        dir,
+    } = *setup;
     let fanout_floor_ticks_per_s = 1e6 / fanout(exe, robots, ticks.min(1000))?;
+    let futex_floor_ticks_per_s = 1e6 / fanout_futex(exe, robots, ticks.min(1000))?;
     let mut s = base.clone();
     s.robots = robots;
     s.duration = ticks as f64 * s.dt;
@@ -388,19 +550,12 @@ pub fn row(
     let file = out.join("scenario.toml");
     std::fs::write(&file, toml::to_string(&s)?)?;
     let run_id = RunId::new(&format!("bench{robots}-{}", std::process::id()))?;
-    let opts = ProcessOptions {
-        exe: exe.to_path_buf(),
-        run_id: run_id.clone(),
-        record_every: ticks.max(1),
-        hold_start: 0.0,
-        startup_timeout: 600.0,
-        world_args: vec!["--no-run-log".into()],
-        pause_at_start: false,
-        restart: RestartPolicy::Never,
-        max_restarts: 0,
-        hosts: None,
-        agent_args: Vec::new(),
-    };
+    let opts = options(
+        exe,
+        run_id.clone(),
+        ticks.max(1),
+        vec!["--no-run-log".into()],
+    );
     let stop = std::sync::atomic::AtomicBool::new(false);
     let run_name = run_id.child(mode.as_str())?.to_string();
     let began = Instant::now();
@@ -427,8 +582,9 @@ pub fn row(
         ticks_per_s_in_process,
         us_per_tick,
         us_per_agent_tick,
-        floor_ratio: us_per_agent_tick / floor.iceoryx2_event_round_trip_us,
+        floor_ratio: m.ticks_per_s / fanout_floor_ticks_per_s.max(futex_floor_ticks_per_s),
         fanout_floor_ticks_per_s,
+        futex_floor_ticks_per_s,
         startup_s,
         shutdown_s: (total - startup_s - m.wall_s).max(0.0),
         pss_per_agent_mib: pss_mib,
@@ -454,16 +610,17 @@ pub fn table(b: &Bench) -> String {
     let _ = writeln!(out, "mode {}, lock-step, paper-64 physics", b.mode.as_str());
     let _ = writeln!(
         out,
-        "fan-out floor: ticks/s of N idle processes woken over pipes and answering, no work"
+        "fan-out floors: ticks/s of N idle processes woken over pipes / over one shared futex word (the run's bell), answering, no work; /floor against the better"
     );
     let _ = writeln!(
         out,
-        "{:>6} {:>7} {:>12} {:>12} {:>13} {:>10} {:>12} {:>7} {:>9} {:>10} {:>11} {:>10}",
+        "{:>6} {:>7} {:>12} {:>12} {:>10} {:>11} {:>10} {:>12} {:>7} {:>9} {:>10} {:>11} {:>10}",
         "N",
         "ticks",
         "ticks/s mp",
         "ticks/s ip",
-        "fan-out floor",
+        "pipe floor",
+        "futex floor",
         "µs/tick",
         "µs/agent-tick",
         "/floor",
@@ -475,12 +632,13 @@ pub fn table(b: &Bench) -> String {
     for r in &b.rows {
         let _ = writeln!(
             out,
-            "{:>6} {:>7} {:>12.0} {:>12.0} {:>13.0} {:>10.1} {:>12.2} {:>7.2} {:>9.2} {:>10.2} {:>7.2} MiB {:>6.1} MiB",
+            "{:>6} {:>7} {:>12.0} {:>12.0} {:>10.0} {:>11.0} {:>10.1} {:>12.2} {:>7.2} {:>9.2} {:>10.2} {:>7.2} MiB {:>6.1} MiB",
             r.robots,
             r.ticks,
             r.ticks_per_s_multi_process,
             r.ticks_per_s_in_process,
             r.fanout_floor_ticks_per_s,
+            r.futex_floor_ticks_per_s,
             r.us_per_tick,
             r.us_per_agent_tick,
             r.floor_ratio,
@@ -488,6 +646,22 @@ pub fn table(b: &Bench) -> String {
             r.shutdown_s,
             r.pss_per_agent_mib,
             r.world_peak_rss_mib
+        );
+    }
+    if let Some(r) = &b.realtime {
+        let _ = writeln!(
+            out,
+            "real time: N = {}, {} ticks at {:.0} ticks/s asked: {:.1} ticks/s, {} world overruns, {} deadline misses, input latency p50 {:.0} µs, p99 {:.0} µs ({:.2} of the {:.0} µs period)",
+            r.robots,
+            r.ticks,
+            r.rate_hz,
+            r.ticks_per_s,
+            r.world_overruns,
+            r.deadline_misses,
+            r.input_latency_p50_us,
+            r.input_latency_p99_us,
+            r.input_latency_p99_us / r.period_us,
+            r.period_us
         );
     }
     out

@@ -60,6 +60,13 @@ pub enum Woke {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Stamp(u32);
 
+impl Stamp {
+    /// How often the word moved from `earlier` to this value (modulo 2³²).
+    pub fn since(self, earlier: Stamp) -> u32 {
+        self.0.wrapping_sub(earlier.0)
+    }
+}
+
 /// A run's bell, mapped into this process.
 #[derive(Debug)]
 pub struct Bell {

@@ -73,7 +73,7 @@ pub fn cpu_seconds(pid: u32) -> f64 {
 }
 
 /// The figures of a mode's summary that must not depend on the transport (all but timings:
-/// wall time, ticks per second, start-up, input latency).
+/// wall time, ticks per second, start-up, input latency, the processes' wake-ups).
 pub fn physics(mode: &serde_json::Value) -> serde_json::Value {
     let mut m = mode.clone();
     if let Some(o) = m.as_object_mut() {
@@ -83,6 +83,7 @@ pub fn physics(mode: &serde_json::Value) -> serde_json::Value {
         if let Some(f) = o.get_mut("faults").and_then(|f| f.as_object_mut()) {
             f.remove("input_latency");
             f.remove("input_latency_by_host");
+            f.remove("wakeups");
         }
     }
     m

@@ -16,6 +16,8 @@ fn bench_prints_its_table_and_writes_bench_json() {
             "100",
             "--round-trips",
             "200",
+            "--realtime-ticks",
+            "200",
         ])
         .arg("--out")
         .arg(dir.path())
@@ -28,7 +30,9 @@ fn bench_prints_its_table_and_writes_bench_json() {
         "pipe",
         "iceoryx2 event",
         "ticks/s mp",
+        "futex floor",
         "PSS/agent",
+        "real time: N = 64, 200 ticks at 200 ticks/s",
     ] {
         assert!(out.contains(needle), "{needle} missing from:\n{out}");
     }
@@ -49,10 +53,31 @@ fn bench_prints_its_table_and_writes_bench_json() {
             "us_per_agent_tick",
             "floor_ratio",
             "fanout_floor_ticks_per_s",
+            "futex_floor_ticks_per_s",
             "startup_s",
             "pss_per_agent_mib",
         ] {
             assert!(row[f].as_f64().unwrap() > 0.0, "N = {n}, {f}: {row:#}");
         }
+        // The ratio is against the better floor.
+        let better = row["fanout_floor_ticks_per_s"]
+            .as_f64()
+            .unwrap()
+            .max(row["futex_floor_ticks_per_s"].as_f64().unwrap());
+        let ratio = row["ticks_per_s_multi_process"].as_f64().unwrap() / better;
+        assert!(
+            (row["floor_ratio"].as_f64().unwrap() - ratio).abs() < 1e-9,
+            "{row:#}"
+        );
+    }
+    let rt = &b["realtime"];
+    assert_eq!(rt["robots"], 64, "{rt:#}");
+    assert_eq!(rt["ticks"], 200);
+    assert_eq!(rt["rate_hz"], 200.0);
+    for f in ["ticks_per_s", "input_latency_p99_us", "period_us"] {
+        assert!(rt[f].as_f64().unwrap() > 0.0, "{f}: {rt:#}");
+    }
+    for f in ["world_overruns", "deadline_misses"] {
+        assert!(rt[f].as_u64().is_some(), "{f}: {rt:#}");
     }
 }

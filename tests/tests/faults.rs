@@ -726,23 +726,9 @@ fn clean_removes_crashed_runs_only() {
     let live = tests::run_id("alive");
     let short = ["-n", "4", "--mode", "tunable", "--pause-at-start"];
     let a = launch(&dir.path().join("a"), &crashed, &short);
-    // The live run ticks all along (4000 ticks paced at 500 Hz: 8 s).
-    let b = launch(
-        &dir.path().join("b"),
-        &live,
-        &[
-            "-n",
-            "4",
-            "--mode",
-            "tunable",
-            "--duration",
-            "20",
-            "--sync",
-            "paced",
-            "--rate",
-            "500",
-        ],
-    );
+    // The live run waits paused for its resume all along (the resume is a state in the run's
+    // bell: it cannot be missed, however busy the machine).
+    let b = launch(&dir.path().join("b"), &live, &short);
     wait_live(&format!("{crashed}-tunable"));
     wait_live(&format!("{live}-tunable"));
     let crashed_run = RunId::new(&crashed).unwrap().child("tunable").unwrap();
@@ -801,6 +787,7 @@ fn clean_removes_crashed_runs_only() {
     );
     let live_run = RunId::new(&live).unwrap().child("tunable").unwrap();
     assert!(!live_run.leftovers().is_empty(), "the live run was touched");
+    resume(live_run.as_str());
     let (status, err) = finish(b, Duration::from_secs(60));
     assert!(status.success(), "the live run still completes: {err}");
     assert_clean(&live, &["tunable"]);

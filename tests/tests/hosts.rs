@@ -4,8 +4,7 @@
 //! publisher, had the bridge one publisher for them all.) Lock-step and real time give the one-host trajectory; a cut link takes the
 //! host's robots down within the link timeout, and they rejoin when it is back.
 //!
-//! Network namespaces need root: where they cannot be made, each test says so (past the
-//! harness's capture) and is skipped.
+//! Network namespaces need root: where they cannot be made, each test fails and says why.
 
 use serde_json::Value;
 use std::path::Path;
@@ -27,12 +26,8 @@ fn sim_with(test: &str, name: &str, host_args: &[&str]) -> Option<Sim> {
             Ok(()) => Some(s),
             Err(e) => panic!("{e}"),
         },
-        Err(why) => {
-            say(&format!(
-                "SKIPPED {test}: network namespaces are not permitted here ({why})"
-            ));
-            None
-        }
+        // Never a pass that did not run: a machine without namespaces fails the test.
+        Err(why) => panic!("{test} cannot run here: network namespaces are not permitted ({why})"),
     }
 }
 

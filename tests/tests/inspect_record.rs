@@ -430,10 +430,11 @@ fn the_python_example_attaches_to_a_live_run() {
             .args(["-m", "venv"])
             .arg(&venv)
             .status();
-        if !made.is_ok_and(|s| s.success()) {
-            eprintln!("SKIPPED: python3 -m venv is not available here");
-            return;
-        }
+        // Never a pass that did not run: without Python the test fails and says why.
+        assert!(
+            made.is_ok_and(|s| s.success()),
+            "cannot run here: python3 -m venv is not available"
+        );
     }
     let pip = Command::new(&python)
         .args([
@@ -446,16 +447,14 @@ fn the_python_example_attaches_to_a_live_run() {
         ])
         .output()
         .unwrap();
-    if !pip.status.success() {
-        eprintln!(
-            "SKIPPED: PyPI could not be reached to install iceoryx2==0.10.0: {}",
-            String::from_utf8_lossy(&pip.stderr)
-                .lines()
-                .last()
-                .unwrap_or_default()
-        );
-        return;
-    }
+    assert!(
+        pip.status.success(),
+        "cannot run here: PyPI could not be reached to install iceoryx2==0.10.0: {}",
+        String::from_utf8_lossy(&pip.stderr)
+            .lines()
+            .last()
+            .unwrap_or_default()
+    );
     let dir = tempfile::tempdir().unwrap();
     let id = tests::run_id("python");
     let run = format!("{id}-tunable");

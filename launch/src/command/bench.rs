@@ -21,6 +21,9 @@ pub struct BenchCmd {
     /// Round trips of each wake-up floor measurement.
     #[arg(long, default_value_t = 20_000, value_parser = clap::value_parser!(u64).range(100..))]
     pub round_trips: u64,
+    /// Ticks of the real-time run (the scenario as given, `--sync realtime`); 0 for none.
+    #[arg(long, default_value_t = 4000)]
+    pub realtime_ticks: u64,
     /// Output directory for bench.json and the runs' logs (default runs/bench-<UTC timestamp>).
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -49,19 +52,34 @@ impl Executable for BenchCmd {
             iceoryx2_event_round_trip_us: bench::event_round_trip(&exe, self.round_trips)
                 .context("iceoryx2 event ping-pong")?,
         };
+        let setup = bench::Setup {
+            exe: &exe,
+            base: &base,
+            mode: self.mode,
+            ticks: self.ticks,
+            dir: &out,
+        };
         let mut rows = Vec::new();
         for &n in &self.robots {
-            eprintln!("N = {n}: in process, then {} processes...", n + 1);
-            rows.push(
-                bench::row(&exe, &base, self.mode, n, self.ticks, &out, &floor)
-                    .with_context(|| format!("benchmark at N = {n}"))?,
+            eprintln!(
+                "N = {n}: the fan-out floors, in process, then {} processes...",
+                n + 1
             );
+            rows.push(bench::row(&setup, n).with_context(|| format!("benchmark at N = {n}"))?);
         }
+        let realtime = match self.realtime_ticks {
+            0 => None,
+            t => {
+                eprintln!("real time: N = {}, {t} ticks...", base.robots);
+                Some(bench::realtime_row(&setup, t).context("the real-time run")?)
+            }
+        };
         let b = Bench {
             machine,
             mode: self.mode,
             floor,
             rows,
+            realtime,
         };
         print!("{}", bench::table(&b));
         let path = out.join("bench.json");
@@ -77,10 +95,10 @@ impl Executable for BenchCmd {
 pub struct BenchPeer {
     #[arg(value_enum)]
     pub kind: PeerKind,
-    /// The namespace of the event services (event).
+    /// The namespace of the event services (event) or of the bell (futex).
     #[arg(long, default_value = "bench")]
     pub run: String,
-    /// Notifications to answer (event).
+    /// Notifications (event) or rings (futex) to answer.
     #[arg(long, default_value_t = 1000)]
     pub round_trips: u64,
 }
@@ -89,6 +107,7 @@ pub struct BenchPeer {
 pub enum PeerKind {
     Pipe,
     Event,
+    Futex,
 }
 
 impl Executable for BenchPeer {
@@ -96,6 +115,7 @@ impl Executable for BenchPeer {
         match self.kind {
             PeerKind::Pipe => Ok(bench::pipe_peer()?),
             PeerKind::Event => bench::event_peer(&self.run, self.round_trips),
+            PeerKind::Futex => bench::futex_peer(&self.run, self.round_trips),
         }
     }
 }

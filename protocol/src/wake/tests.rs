@@ -102,7 +102,7 @@ fn many_notifiers_one_collector_lose_no_round() {
             loop {
                 // The stamp is read before counting what is there, as every collector does.
                 let seen = collector.arrivals();
-                let have = seen.0.wrapping_sub(base.0) as usize;
+                let have = seen.since(base) as usize;
                 if have >= K {
                     break;
                 }

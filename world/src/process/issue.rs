@@ -178,10 +178,15 @@ mod tests {
     #[test]
     fn a_deadline_is_the_next_tick_but_never_less_than_a_period_after_the_snapshot() {
         let p = pacing(Sync::Realtime, Some(100.0));
-        let on_time = p.clock + Duration::from_millis(1);
         assert_eq!(
-            p.deadline(0, on_time),
+            p.deadline(0, p.clock),
             Some(p.clock + Duration::from_millis(10))
+        );
+        // Asked 1 ms late: a full period from the snapshot.
+        let a_little_late = p.clock + Duration::from_millis(1);
+        assert_eq!(
+            p.deadline(0, a_little_late),
+            Some(p.clock + Duration::from_millis(11))
         );
         // The world itself issued tick 5 late (at 58 ms instead of 50): the agents still get
         // a full period.
@@ -202,7 +207,7 @@ mod tests {
     fn a_rate_that_is_not_a_positive_number_is_refused() {
         let args = <WorldArgs as clap::FromArgMatches>::from_arg_matches(
             &<WorldArgs as clap::Args>::augment_args(clap::Command::new("world"))
-                .try_get_matches_from(["world", "--run-id", "x", "--sync", "paced", "--rate", "-1"])
+                .try_get_matches_from(["world", "--run-id", "x", "--sync", "paced", "--rate=-1"])
                 .unwrap(),
         )
         .unwrap();
