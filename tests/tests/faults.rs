@@ -732,6 +732,16 @@ fn clean_removes_crashed_runs_only() {
     wait_live(&format!("{crashed}-tunable"));
     wait_live(&format!("{live}-tunable"));
     let crashed_run = RunId::new(&crashed).unwrap().child("tunable").unwrap();
+    // Every process of the crashed run is up before the crash: an agent spawned after it
+    // would outlive it and, finding no world, clean up what this test looks for.
+    let started = Instant::now();
+    while tests::processes_with(&["agent", crashed_run.as_str()]).len() < 4 {
+        assert!(
+            started.elapsed() < Duration::from_secs(30),
+            "agents never started"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
     let mut pids = tests::processes_with(&[crashed_run.as_str()]);
     pids.push(a.id());
     for p in pids {
