@@ -439,8 +439,9 @@ impl Handler<'_> {
     }
 
     fn handle_newest(&mut self) -> Result<Handled, AgentError> {
-        self.receive_relays()?;
-        self.receive_lists()?;
+        // The snapshot first: a tick's lists and relay are published before it, so they are
+        // visible once it is, and read only when it is answered (each receive costs, even an
+        // empty one).
         let mut newest = None;
         while let Some(sample) = self.state.receive().map_err(port("receiving snapshot"))? {
             let h: SnapshotHeader = *sample.user_header();
@@ -479,7 +480,7 @@ impl Handler<'_> {
         let h: SnapshotHeader = *sample.user_header();
         let entries = sample.payload();
         let me = &entries[self.id];
-        if !me.up() || me.owner != std::process::id() {
+        if !me.up() || me.owner != shm::own_pid() {
             if self.started() {
                 return Err(AgentError::TakenDown {
                     tick: h.tick,

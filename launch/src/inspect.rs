@@ -446,7 +446,7 @@ pub fn list_services(insp: &Inspector, window: Duration) -> Result<Vec<ServiceRo
         subscribers: inputs.1.saturating_sub(s.inputs().count()),
         ..pubsub(shm::INPUT, "swarm::Uplink", inputs.0, 0, counts[2])
     });
-    let d = s.state_event.dynamic_config();
+    let d = s.state_event()?.dynamic_config();
     rows.push(ServiceRow {
         run: insp.entry.run_id.clone(),
         service: format!("{}/{}", insp.entry.run_id, shm::STATE),

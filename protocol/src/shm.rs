@@ -158,7 +158,7 @@ impl Uplink {
             protocol_version: PROTOCOL_VERSION,
             scenario_hash,
             robot,
-            pid: std::process::id(),
+            pid: own_pid(),
             has_broadcast: 0,
             attempt: 0,
             host: 0,
@@ -196,6 +196,13 @@ impl Uplink {
     pub fn broadcast(&self) -> Option<ScaleBroadcast> {
         (self.has_broadcast != 0).then_some(self.broadcast)
     }
+}
+
+/// This process's id, read once: `getpid` is a system call, and an agent names itself in
+/// every uplink.
+pub fn own_pid() -> u32 {
+    static PID: std::sync::OnceLock<u32> = std::sync::OnceLock::new();
+    *PID.get_or_init(std::process::id)
 }
 
 /// Why a shared-memory resource could not be set up.
@@ -673,8 +680,8 @@ pub struct Services {
     pub state: StateService,
     /// `<run>/world/state` as an event, notified once per tick for iceoryx2's own tools and
     /// bindings (the Python example); the run's processes wait on the run's bell instead
-    /// ([`crate::wake::Bell`]).
-    pub state_event: EventService,
+    /// ([`crate::wake::Bell`]). None for an agent, which never opens it.
+    pub state_event: Option<EventService>,
     pub near: NearService,
     pub alpha: AlphaService,
     /// `<run>/agent/input/<g>`, by group g ([`input_group`]); None for groups not opened.
@@ -754,6 +761,14 @@ impl Services {
             .filter_map(|(g, s)| s.as_ref().map(|s| (g, s)))
     }
 
+    /// The event service of `world/state` (not opened by agents).
+    pub fn state_event(&self) -> Result<&EventService, IpcError> {
+        self.state_event.as_ref().ok_or_else(|| IpcError::Iceoryx {
+            what: format!("event service {STATE}"),
+            detail: "not opened".into(),
+        })
+    }
+
     /// Opens the services of a live run without ever creating them (for inspectors).
     pub fn open_existing(
         node: &Node<ipc::Service>,
@@ -802,7 +817,9 @@ impl Services {
             .collect::<Result<Vec<_>, _>>()?;
         // A notifier visits every listener slot of its service on every notification: the
         // event has room for a few outside listeners only.
-        let state_event = {
+        let state_event = if agent.is_some() {
+            None
+        } else {
             let b = node
                 .service_builder(&run.service_name(STATE)?)
                 .event()
@@ -811,11 +828,11 @@ impl Services {
                 .max_notifiers(1 + SPARE_PORTS)
                 .max_nodes(nodes);
             let what = format!("event service {run}/{STATE}");
-            if create {
+            Some(if create {
                 b.open_or_create().map_err(iox(what))?
             } else {
                 b.open().map_err(iox(what))?
-            }
+            })
         };
         Ok(Self {
             state,
@@ -927,7 +944,7 @@ impl Services {
                 .create()
                 .map_err(iox("alpha publisher"))?,
             notifier: self
-                .state_event
+                .state_event()?
                 .notifier_builder()
                 .create()
                 .map_err(iox("state notifier"))?,

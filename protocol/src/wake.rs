@@ -147,6 +147,9 @@ impl Bell {
     /// Sleeps until the tick word differs from `seen`, at most `timeout`.
     pub fn wait_tick(&self, seen: Stamp, timeout: Duration) -> Woke {
         let w = &self.words().tick.0;
+        if w.load(SeqCst) != seen.0 {
+            return Woke::Hinted;
+        }
         let until = Instant::now() + timeout;
         loop {
             if w.load(SeqCst) != seen.0 {

@@ -207,3 +207,72 @@ impl Ctx<'_> {
         true
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::super::fixture::{Agents, TestRun, args};
+    use super::*;
+
+    /// A world past start-up, with tick 0 issued.
+    fn issued<'a>(run: &'a TestRun, a: &'a super::super::WorldArgs) -> (Ctx<'a>, Agents) {
+        let mut ctx = Ctx::open(a, &run.0).unwrap();
+        let agents = Agents::new(&run.0, a);
+        agents.hello(0);
+        agents.hello(1);
+        assert_eq!(ctx.start_up().unwrap(), State::Hold);
+        assert_eq!(ctx.hold().unwrap(), State::Issue { attempt: 0 });
+        assert_eq!(ctx.issue(0).unwrap(), State::Collect { attempt: 0 });
+        (ctx, agents)
+    }
+
+    #[test]
+    fn a_tick_is_complete_once_every_input_is_in() {
+        let run = TestRun::new("collect");
+        let a = args(&run.0, &[]);
+        let (mut ctx, _agents) = issued(&run, &a);
+        let (done, collected) = std::sync::mpsc::channel::<()>();
+        std::thread::scope(|s| {
+            // Ports stay in the thread that made them: the late inputs come from ports of
+            // their own (the same process, so the same pid the gate took), which live until
+            // the world has them (a publisher's samples go with it).
+            let (run, a) = (&run, &a);
+            s.spawn(move || {
+                let late = Agents::new(&run.0, a);
+                std::thread::sleep(Duration::from_millis(30));
+                late.input(1, 0, 0);
+                late.input(0, 0, 0);
+                let _ = collected.recv();
+            });
+            let state = ctx.collect(0);
+            let _ = done.send(());
+            assert_eq!(state.unwrap(), State::Advance);
+        });
+        assert!(ctx.ticks.slots.iter().all(Option::is_some));
+        // The world slept until the inputs woke it, and no wait ran out with them there.
+        assert!(ctx.wakeups.hinted >= 1, "{:?}", ctx.wakeups);
+        assert_eq!(ctx.wakeups.found_by_timeout, 0);
+        assert_eq!(ctx.advance().unwrap(), State::Issue { attempt: 0 });
+        assert_eq!(ctx.world.tick(), 1);
+    }
+
+    #[test]
+    fn inputs_for_an_attempt_not_issued_are_refused_and_the_timeout_names_who_is_missing() {
+        let run = TestRun::new("timeout");
+        let a = args(&run.0, &["--tick-timeout", "0.3"]);
+        let (mut ctx, agents) = issued(&run, &a);
+        agents.input(0, 0, 5);
+        let e = ctx.collect(0).unwrap_err();
+        assert!(
+            matches!(&e, ProcessError::InputTimeout { tick: 0, missing, .. } if missing == &[0, 1]),
+            "{e}"
+        );
+        let refused: Vec<_> = ctx
+            .world
+            .faults()
+            .rejected
+            .iter()
+            .map(|r| r.reason.as_str())
+            .collect();
+        assert_eq!(refused, ["input for an attempt not issued"]);
+    }
+}

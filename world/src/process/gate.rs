@@ -203,3 +203,134 @@ pub(super) fn process_alive(pid: u32) -> bool {
         Err(e) => e == nix::errno::Errno::EPERM,
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use protocol::{ControlInput, Mode, Scenario};
+
+    const HASH: u64 = 0x5eed;
+
+    fn world() -> World {
+        let s = Scenario {
+            robots: 40,
+            ..Scenario::default()
+        };
+        World::new(&s, Mode::Tunable).unwrap()
+    }
+
+    fn hello(robot: u32, pid: u32) -> Uplink {
+        Uplink {
+            pid,
+            ..Uplink::hello(robot, HASH)
+        }
+    }
+
+    fn input(robot: u32, pid: u32, tick: u64, attempt: u32) -> Uplink {
+        let c = ControlInput {
+            tick,
+            robot,
+            ..ControlInput::default()
+        };
+        Uplink {
+            pid,
+            attempt,
+            ..Uplink::input(c, None, HASH)
+        }
+    }
+
+    fn reasons(w: &World) -> Vec<String> {
+        w.faults()
+            .rejected
+            .iter()
+            .map(|r| r.reason.clone())
+            .collect()
+    }
+
+    #[test]
+    fn a_hello_takes_a_free_robot_and_its_inputs_are_admitted() {
+        let (mut g, mut w) = (Gate::new(40, HASH), world());
+        assert_eq!(g.admit(0, &hello(3, 1000), &mut w), Some(3));
+        assert_eq!(g.pids[3], Some(1000));
+        assert!(g.joining[3]);
+        assert_eq!(g.admit(0, &input(3, 1000, 0, 0), &mut w), Some(3));
+        assert!(reasons(&w).is_empty());
+    }
+
+    #[test]
+    fn another_process_cannot_speak_for_a_robot_whose_process_lives() {
+        let (mut g, mut w) = (Gate::new(40, HASH), world());
+        // This test's own pid: a process that certainly lives.
+        let me = std::process::id();
+        g.admit(0, &hello(3, me), &mut w);
+        assert_eq!(g.admit(0, &hello(3, me + 1), &mut w), None);
+        assert_eq!(g.admit(0, &input(3, me + 1, 0, 0), &mut w), None);
+        assert_eq!(
+            reasons(&w),
+            [
+                "robot already run by a live process",
+                "not the robot's process"
+            ]
+        );
+    }
+
+    #[test]
+    fn messages_of_another_scenario_group_or_protocol_are_refused() {
+        let (mut g, mut w) = (Gate::new(40, HASH), world());
+        let other_hash = Uplink::hello(1, HASH ^ 1);
+        let other_version = Uplink {
+            protocol_version: 0,
+            ..hello(1, 7)
+        };
+        assert_eq!(g.admit(0, &other_hash, &mut w), None);
+        assert_eq!(g.admit(0, &other_version, &mut w), None);
+        // Robot 35 publishes on group 1, not 0.
+        assert_eq!(g.admit(0, &hello(35, 7), &mut w), None);
+        assert_eq!(g.admit(1, &hello(99, 7), &mut w), None);
+        assert_eq!(
+            reasons(&w),
+            [
+                "another scenario (hash)",
+                "another protocol version",
+                "sent on another robot group's input service",
+                "robot id out of range"
+            ]
+        );
+    }
+
+    #[test]
+    fn an_expelled_process_is_silenced_until_it_says_hello_again() {
+        let (mut g, mut w) = (Gate::new(40, HASH), world());
+        g.admit(0, &hello(2, 500), &mut w);
+        g.expel(2);
+        assert_eq!(g.admit(0, &input(2, 500, 9, 0), &mut w), None);
+        assert!(
+            reasons(&w).is_empty(),
+            "an expelled robot's inputs are dropped quietly"
+        );
+        assert_eq!(g.admit(0, &hello(2, 500), &mut w), Some(2));
+        assert_eq!(g.admit(0, &input(2, 500, 9, 0), &mut w), Some(2));
+    }
+
+    #[test]
+    fn timing_sorts_inputs_against_the_tick_and_attempt_collected() {
+        let g = Gate::new(40, HASH);
+        let t = |tick, attempt, realtime| match g.timing(
+            &input(1, 5, tick, attempt),
+            10,
+            1,
+            realtime,
+        ) {
+            Timing::Current => "current",
+            Timing::Earlier => "earlier",
+            Timing::Invalid(why) => why,
+        };
+        assert_eq!(t(10, 1, false), "current");
+        assert_eq!(t(10, 0, false), "earlier");
+        assert_eq!(t(10, 2, false), "input for an attempt not issued");
+        assert_eq!(t(11, 0, false), "input for a future tick");
+        assert_eq!(t(9, 0, false), "earlier", "the tick before a retry");
+        assert_eq!(t(7, 0, false), "stale tick");
+        assert_eq!(t(7, 0, true), "earlier", "a late input in real time");
+    }
+}

@@ -304,3 +304,98 @@ fn seconds(field: &'static str, value: f64) -> Result<Duration, ProcessError> {
         Err(ProcessError::Duration { field, value })
     }
 }
+
+/// What the phases' tests share: a world's context on a run of its own, and agents played by
+/// the test through the run's real services.
+#[cfg(test)]
+mod fixture {
+    use super::*;
+    use clap::{Args, FromArgMatches};
+    use protocol::ControlInput;
+    use protocol::shm::InputPublisher;
+
+    /// `world --run-id <run> -n 2 --duration 0.05 <extra>`, parsed as the world parses it.
+    pub(super) fn args(run: &RunId, extra: &[&str]) -> WorldArgs {
+        let cmd = WorldArgs::augment_args(clap::Command::new("world"));
+        let base = [
+            "world",
+            "--run-id",
+            run.as_str(),
+            "-n",
+            "2",
+            "--duration",
+            "0.05",
+        ];
+        let m = cmd.try_get_matches_from(base.iter().chain(extra)).unwrap();
+        WorldArgs::from_arg_matches(&m).unwrap()
+    }
+
+    /// The run's id, unregistered and its files removed when dropped.
+    pub(super) struct TestRun(pub(super) RunId);
+
+    impl TestRun {
+        pub(super) fn new(name: &str) -> Self {
+            Self(RunId::new(&format!("unit-{name}-{}", std::process::id())).unwrap())
+        }
+    }
+
+    impl Drop for TestRun {
+        fn drop(&mut self) {
+            RunEntry::unregister(self.0.as_str());
+            self.0.remove_leftovers();
+        }
+    }
+
+    /// Two robots' agents, as the test plays them.
+    pub(super) struct Agents {
+        _node: Node<ipc::Service>,
+        publishers: Vec<InputPublisher>,
+        pub(super) bell: Bell,
+        hash: u64,
+    }
+
+    impl Agents {
+        pub(super) fn new(run: &RunId, args: &WorldArgs) -> Self {
+            let s = args.scenario.build().unwrap();
+            let node = run.quiet_node("test-agents", false).unwrap();
+            let services = Services::open(&node, run, s.robots).unwrap();
+            let publishers = (0..s.robots)
+                .map(|i| {
+                    services
+                        .input_of(i)
+                        .unwrap()
+                        .publisher_builder()
+                        .create()
+                        .unwrap()
+                })
+                .collect();
+            Self {
+                _node: node,
+                publishers,
+                bell: Bell::open_or_create(run).unwrap(),
+                hash: s.hash(),
+            }
+        }
+
+        pub(super) fn send(&self, u: Uplink) {
+            self.publishers[u.robot as usize].send_copy(u).unwrap();
+            self.bell.arrived(1);
+        }
+
+        pub(super) fn hello(&self, robot: u32) {
+            self.send(Uplink::hello(robot, self.hash));
+        }
+
+        pub(super) fn input(&self, robot: u32, tick: u64, attempt: u32) {
+            let c = ControlInput {
+                tick,
+                robot,
+                ..ControlInput::default()
+            };
+            self.send(Uplink {
+                attempt,
+                ..Uplink::input(c, None, self.hash)
+            });
+        }
+    }
+}

@@ -60,14 +60,32 @@ impl Ctx<'_> {
 
 /// Nodes other than this one on the run's services.
 fn others(s: &Services) -> usize {
-    [
-        nodes(&s.state),
-        nodes(&s.near),
-        nodes(&s.alpha),
-        nodes(&s.state_event),
-    ]
-    .into_iter()
-    .chain(s.inputs().map(|(_, g)| nodes(g)))
-    .map(|k| k - 1)
-    .sum::<usize>()
+    [nodes(&s.state), nodes(&s.near), nodes(&s.alpha)]
+        .into_iter()
+        .chain(s.state_event.iter().map(nodes))
+        .chain(s.inputs().map(|(_, g)| nodes(g)))
+        .map(|k| k - 1)
+        .sum::<usize>()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::fixture::{TestRun, args};
+    use super::*;
+
+    #[test]
+    fn a_stopped_run_writes_its_incomplete_outcome_and_keeps_its_memory() {
+        let run = TestRun::new("shutdown");
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().to_str().unwrap().to_string();
+        let a = args(&run.0, &["--out", &out]);
+        let ctx = Ctx::open(&a, &run.0).unwrap();
+        let (exit, released) = ctx.shut_down(true).unwrap();
+        assert!(matches!(exit, WorldExit::Stopped));
+        assert!(
+            !released,
+            "a stopped world leaves the memory to `launch clean`"
+        );
+        assert!(dir.path().join("outcome.bin").exists());
+    }
 }

@@ -92,3 +92,51 @@ impl Ctx<'_> {
         Ok(State::Issue { attempt: 0 })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::super::fixture::{Agents, TestRun, args};
+    use super::*;
+
+    #[test]
+    fn every_hello_admits_its_robot_and_the_start_up_ends() {
+        let run = TestRun::new("startup");
+        let a = args(&run.0, &[]);
+        let mut ctx = Ctx::open(&a, &run.0).unwrap();
+        let agents = Agents::new(&run.0, &a);
+        agents.hello(1);
+        agents.hello(0);
+        assert_eq!(ctx.start_up().unwrap(), State::Hold);
+        assert_eq!(ctx.gate.pids, [Some(std::process::id()); 2]);
+        assert_eq!(ctx.wakeups.found_by_timeout, 0);
+    }
+
+    #[test]
+    fn a_missing_agent_is_named_once_the_start_up_times_out() {
+        let run = TestRun::new("missing");
+        let a = args(&run.0, &["--startup-timeout", "0.3"]);
+        let mut ctx = Ctx::open(&a, &run.0).unwrap();
+        let agents = Agents::new(&run.0, &a);
+        agents.hello(0);
+        let e = ctx.start_up().unwrap_err();
+        assert!(
+            matches!(&e, ProcessError::MissingAgents { missing, .. } if missing == &[1]),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn a_start_asked_before_the_paused_world_looks_is_taken() {
+        let run = TestRun::new("paused");
+        let a = args(&run.0, &["--pause-at-start"]);
+        let mut ctx = Ctx::open(&a, &run.0).unwrap();
+        let agents = Agents::new(&run.0, &a);
+        agents.hello(0);
+        agents.hello(1);
+        assert_eq!(ctx.start_up().unwrap(), State::Hold);
+        // `launch resume` came first: the start is a state, not an event to be caught.
+        agents.bell.ask_start();
+        assert_eq!(ctx.hold().unwrap(), State::Issue { attempt: 0 });
+        assert!(agents.bell.started());
+    }
+}
