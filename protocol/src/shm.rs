@@ -419,7 +419,14 @@ impl RunId {
             .signal_handling_mode(signals)
             .create::<ipc::Service>()
             .map_err(iox(format!("creating node {name}")))
-            .inspect(|_| self.restrict_global_segment())
+            // Only the run's owners (the world, a host's bridge: the nodes that clean up dead
+            // ones) look for the segment: it takes a scan of /dev/shm, which from every agent
+            // would make start-up O(N²) in directory entries.
+            .inspect(|_| {
+                if cleanup_dead_nodes {
+                    self.restrict_global_segment()
+                }
+            })
     }
 
     /// iceoryx2 creates its node counter (`<prefix>node.<version>.global_mgmt`) readable and
