@@ -190,7 +190,9 @@ fn attach(
         bell: &bell,
         wakeups: WakeCounts::default(),
     };
-    let mut last_heard = Instant::now();
+    // How long the world has been silent: the naps that ended without a word, added up (no
+    // clock is read on the way of a tick).
+    let mut silent = Duration::ZERO;
     let silence = Duration::from_secs_f64(args.world_timeout);
     let since_start = Instant::now();
     let mut last_hello = Instant::now();
@@ -211,7 +213,7 @@ fn attach(
             return Ok(AgentExit::Finished { ticks });
         }
         if news {
-            last_heard = Instant::now();
+            silent = Duration::ZERO;
         }
         // Until the first snapshot, repeat the hello with an exponential backoff (100 ms to 2 s):
         // a world that starts late hears it soon, and a holding world is not kept awake.
@@ -229,20 +231,21 @@ fn attach(
         if w != Woke::Hinted && stop_requested(&node) {
             return Ok(AgentExit::Stopped);
         }
-        if w == Woke::Hinted {
-            last_heard = Instant::now();
+        match w {
+            Woke::Hinted => silent = Duration::ZERO,
+            Woke::TimedOut | Woke::Interrupted => silent += nap,
         }
         last = Some(w);
-        if last_heard.elapsed() > silence {
+        if silent > silence {
             // The world's registry entry names its pid: one system call, where listing the
             // run's nodes would read a file per agent (from every agent: N² at start-up).
             let world = shm::RunEntry::find(run.as_str()).map(|e| e.world_process_alive());
             match world {
-                Some(true) => last_heard = Instant::now(),
+                Some(true) => silent = Duration::ZERO,
                 Some(false) => {
-                    return Err(AgentError::WorldDead(last_heard.elapsed().as_secs_f64()));
+                    return Err(AgentError::WorldDead(silent.as_secs_f64()));
                 }
-                None if since_start.elapsed() < appear => last_heard = Instant::now(),
+                None if since_start.elapsed() < appear => silent = Duration::ZERO,
                 None => {
                     let live: Vec<String> = shm::RunEntry::live()
                         .into_iter()
@@ -365,8 +368,10 @@ impl Handler<'_> {
         Ok(())
     }
 
-    /// Keeps this robot's part of every neighbour list visible now.
-    fn receive_lists(&mut self) -> Result<(), AgentError> {
+    /// Keeps this robot's part of the neighbour lists visible now, up to those of `upto`
+    /// (tick, attempt): a tick's lists come before its snapshot, so once they are in, the
+    /// receive that would find the queue empty is saved.
+    fn receive_lists(&mut self, upto: (u64, u32)) -> Result<(), AgentError> {
         while let Some(sample) = self
             .near
             .receive()
@@ -413,6 +418,9 @@ impl Handler<'_> {
             kept.down.clear();
             kept.down.extend_from_slice(view.down());
             self.lists.push_back(kept);
+            if (h.tick, h.attempt) == upto {
+                break;
+            }
         }
         Ok(())
     }
@@ -495,7 +503,7 @@ impl Handler<'_> {
         {
             return Ok(Handled::Waiting);
         }
-        self.receive_lists()?;
+        self.receive_lists((h.tick, h.attempt))?;
         let Some(at) = self
             .lists
             .iter()

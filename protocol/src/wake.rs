@@ -144,23 +144,14 @@ impl Bell {
         let _ = futex::wake(w, futex::Flags::empty(), i32::MAX as u32);
     }
 
-    /// Sleeps until the tick word differs from `seen`, at most `timeout`.
+    /// Sleeps until the tick word differs from `seen`, at most `timeout`. A spurious wake-up
+    /// returns Hinted too: the caller looks either way, and waits again if nothing came.
     pub fn wait_tick(&self, seen: Stamp, timeout: Duration) -> Woke {
         let w = &self.words().tick.0;
         if w.load(SeqCst) != seen.0 {
             return Woke::Hinted;
         }
-        let until = Instant::now() + timeout;
-        loop {
-            if w.load(SeqCst) != seen.0 {
-                return Woke::Hinted;
-            }
-            match sleep_on(w, seen.0, until) {
-                Some(Woke::Hinted) => continue,
-                Some(other) => return other,
-                None => return Woke::TimedOut,
-            }
-        }
+        sleep_on(w, seen.0, timeout)
     }
 
     /// The arrival count now: read it before looking for uplinks, and count from what that
@@ -199,18 +190,17 @@ impl Bell {
     pub fn wait_arrivals(&self, seen: Stamp, more: u32, timeout: Duration) -> Woke {
         let w = self.words();
         let target = seen.0.wrapping_add(more.max(1));
-        let until = Instant::now() + timeout;
         w.wake_at.0.store(target, SeqCst);
         w.collecting.0.store(1, SeqCst);
         // Arrivals counted before `collecting` was set may have seen it clear: look.
         let now = w.arrivals.0.load(SeqCst);
         let r = if reached(now, target) {
-            Some(Woke::Hinted)
+            Woke::Hinted
         } else {
-            sleep_on(&w.arrivals.0, now, until)
+            sleep_on(&w.arrivals.0, now, timeout)
         };
         w.collecting.0.store(0, SeqCst);
-        r.unwrap_or(Woke::TimedOut)
+        r
     }
 
     /// `launch resume`: asks a paused run to start.
@@ -244,15 +234,14 @@ impl Bell {
     pub fn wait_started(&self, timeout: Duration) -> bool {
         let w = &self.words().start.0;
         let until = Instant::now() + timeout;
-        loop {
+        while let Some(left) = until.checked_duration_since(Instant::now()) {
             let now = w.load(SeqCst);
             if now == START_TAKEN {
                 return true;
             }
-            if sleep_on(w, now, until).is_none() {
-                return self.started();
-            }
+            sleep_on(w, now, left);
         }
+        self.started()
     }
 }
 
@@ -261,24 +250,23 @@ fn reached(now: u32, target: u32) -> bool {
     (now.wrapping_sub(target) as i32) >= 0
 }
 
-/// One futex wait on `word` while it holds `value`, until `until`: None once `until` has
-/// passed, Hinted when woken or the word had moved.
-fn sleep_on(word: &std::sync::atomic::AtomicU32, value: u32, until: Instant) -> Option<Woke> {
-    let left = until.checked_duration_since(Instant::now())?;
-    if left.is_zero() {
-        return None;
+/// One futex wait on `word` while it holds `value`, at most `timeout` (no clock is read: a
+/// waiter woken on a cold core pays for every page it touches).
+fn sleep_on(word: &std::sync::atomic::AtomicU32, value: u32, timeout: Duration) -> Woke {
+    if timeout.is_zero() {
+        return Woke::TimedOut;
     }
     let timeout = futex::Timespec {
-        tv_sec: left.as_secs() as i64,
-        tv_nsec: left.subsec_nanos() as i64,
+        tv_sec: timeout.as_secs() as i64,
+        tv_nsec: timeout.subsec_nanos() as i64,
     };
     match futex::wait(word, futex::Flags::empty(), value, Some(&timeout)) {
-        Ok(()) | Err(Errno::AGAIN) => Some(Woke::Hinted),
-        Err(Errno::TIMEDOUT) => None,
-        Err(Errno::INTR) => Some(Woke::Interrupted),
+        Ok(()) | Err(Errno::AGAIN) => Woke::Hinted,
+        Err(Errno::TIMEDOUT) => Woke::TimedOut,
+        Err(Errno::INTR) => Woke::Interrupted,
         // Not expected from FUTEX_WAIT on a mapped word; treated as a wake so that the caller
         // looks, and the bound on the wait still holds.
-        Err(_) => Some(Woke::Hinted),
+        Err(_) => Woke::Hinted,
     }
 }
 
