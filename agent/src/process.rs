@@ -447,9 +447,9 @@ impl Handler<'_> {
     }
 
     fn handle_newest(&mut self) -> Result<Handled, AgentError> {
-        // The snapshot first: a tick's lists and relay are published before it, so they are
-        // visible once it is, and read only when it is answered (each receive costs, even an
-        // empty one).
+        // Relays are read (and checked) as they come; the lists only once a snapshot is to be
+        // answered: a tick's lists are published before it, so they are visible once it is.
+        self.receive_relays()?;
         let mut newest = None;
         while let Some(sample) = self.state.receive().map_err(port("receiving snapshot"))? {
             let h: SnapshotHeader = *sample.user_header();

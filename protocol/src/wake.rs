@@ -30,6 +30,10 @@ use std::time::{Duration, Instant};
 /// The first word of an opened bell file.
 const MAGIC: u32 = 0x5357_4231; // "SWB1"
 
+/// Wake-ups that leave the word as it was, after which a wait gives up (each restarts its
+/// timeout, to read no clock on the way of a tick).
+const SPURIOUS: usize = 4;
+
 /// Values of the start word.
 const START_ASKED: u32 = 1;
 const START_TAKEN: u32 = 2;
@@ -144,14 +148,24 @@ impl Bell {
         let _ = futex::wake(w, futex::Flags::empty(), i32::MAX as u32);
     }
 
-    /// Sleeps until the tick word differs from `seen`, at most `timeout`. A spurious wake-up
-    /// returns Hinted too: the caller looks either way, and waits again if nothing came.
+    /// Sleeps until the tick word differs from `seen`, at most `timeout` (a little more after
+    /// a spurious wake-up, which FUTEX_WAIT may return: the word decides, not the return).
     pub fn wait_tick(&self, seen: Stamp, timeout: Duration) -> Woke {
         let w = &self.words().tick.0;
-        if w.load(SeqCst) != seen.0 {
-            return Woke::Hinted;
+        for _ in 0..SPURIOUS {
+            if w.load(SeqCst) != seen.0 {
+                return Woke::Hinted;
+            }
+            match sleep_on(w, seen.0, timeout) {
+                Woke::Hinted => continue,
+                other => return other,
+            }
         }
-        sleep_on(w, seen.0, timeout)
+        if w.load(SeqCst) != seen.0 {
+            Woke::Hinted
+        } else {
+            Woke::TimedOut
+        }
     }
 
     /// The arrival count now: read it before looking for uplinks, and count from what that

@@ -3,7 +3,7 @@
 //! wait, and every wait is bounded, so that a dead agent, a deadline or a timeout is noticed.
 
 use super::gate::Timing;
-use super::{Ctx, ProcessError, State, Sync, seconds};
+use super::{Ctx, ProcessError, State, Sync};
 use protocol::shm::Uplink;
 use protocol::wake::Woke;
 use std::time::{Duration, Instant};
@@ -36,7 +36,7 @@ impl Ctx<'_> {
     }
 
     fn collect_inputs(&mut self, attempt: u32) -> Result<Collected, ProcessError> {
-        let tick_timeout = seconds("tick-timeout", self.args.tick_timeout)?;
+        let tick_timeout = self.limits.tick_timeout;
         let k = self.world.tick();
         let realtime = self.pacing.sync == Sync::Realtime;
         self.ticks.slots.iter_mut().for_each(|s| *s = None);

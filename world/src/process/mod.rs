@@ -149,6 +149,24 @@ enum State {
     Abort,
 }
 
+/// The durations of the world's arguments, checked before anything starts.
+#[derive(Debug, Clone, Copy)]
+struct Limits {
+    startup_timeout: Duration,
+    tick_timeout: Duration,
+    hold: Duration,
+}
+
+impl Limits {
+    fn new(args: &WorldArgs) -> Result<Self, ProcessError> {
+        Ok(Self {
+            startup_timeout: seconds("startup-timeout", args.startup_timeout)?,
+            tick_timeout: seconds("tick-timeout", args.tick_timeout)?,
+            hold: seconds("hold-start", args.hold_start)?,
+        })
+    }
+}
+
 /// Everything the phases of the tick loop share.
 struct Ctx<'a> {
     args: &'a WorldArgs,
@@ -164,6 +182,7 @@ struct Ctx<'a> {
     hash: u64,
     began: Instant,
     uplinks: Vec<(usize, Uplink)>,
+    limits: Limits,
     pacing: issue::Pacing,
     ticks: hold::Ticks,
     latency: LatencyHistogram,
@@ -213,6 +232,7 @@ impl<'a> Ctx<'a> {
     /// Builds the world, opens the run's services and bell, and registers the run.
     fn open(args: &'a WorldArgs, run: &'a RunId) -> Result<Self, ProcessError> {
         let began = Instant::now();
+        let limits = Limits::new(args)?;
         let scenario = args.scenario.build().map_err(WorldError::from)?;
         let n = scenario.robots;
         let hash = scenario.hash();
@@ -256,6 +276,7 @@ impl<'a> Ctx<'a> {
             hash,
             began,
             uplinks: Vec::with_capacity(n),
+            limits,
             pacing,
             ticks: hold::Ticks::new(n),
             latency: LatencyHistogram::default(),

@@ -1,7 +1,7 @@
 //! Start-up: every agent announces itself; then the hold (`--hold-start`) or the pause
 //! (`--pause-at-start`) before tick 0.
 
-use super::{Ctx, ProcessError, State, seconds};
+use super::{Ctx, ProcessError, State};
 use protocol::wake::Woke;
 use std::time::{Duration, Instant};
 
@@ -13,7 +13,7 @@ impl Ctx<'_> {
     /// Waits for every agent's hello. Hellos of another scenario or protocol are refused (the
     /// agent sees the same mismatch in the snapshot and exits).
     pub(super) fn start_up(&mut self) -> Result<State, ProcessError> {
-        let timeout = seconds("startup-timeout", self.args.startup_timeout)?;
+        let timeout = self.limits.startup_timeout;
         let started = Instant::now();
         let mut last: Option<Woke> = None;
         loop {
@@ -57,7 +57,7 @@ impl Ctx<'_> {
     /// for the start. The start is a state in the run's bell, read on every nap: a resume
     /// asked at any time, even before this process looked, is never missed.
     pub(super) fn hold(&mut self) -> Result<State, ProcessError> {
-        let hold = seconds("hold-start", self.args.hold_start)?;
+        let hold = self.limits.hold;
         let held = Instant::now();
         let mut last: Option<Woke> = None;
         loop {
