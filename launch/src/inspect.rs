@@ -27,7 +27,9 @@ pub enum InspectError {
     Ipc(#[from] IpcError),
     #[error(transparent)]
     Wake(#[from] WakeError),
-    #[error("run {run} did not start within {waited:.0} s of the resume (is its world stuck?)")]
+    #[error(
+        "run {run} did not start within {waited:.1} s of the resume (is its world holding or stuck?)"
+    )]
     NotStarted { run: String, waited: f64 },
 }
 
@@ -503,21 +505,19 @@ pub fn list_nodes(entry: &RunEntry) -> Result<Vec<NodeRow>, InspectError> {
     Ok(rows)
 }
 
-/// How long `launch resume` waits for the world to take the start.
-const RESUME_TIMEOUT: Duration = Duration::from_secs(10);
-
 /// Starts a world paused before tick 0: asks for the start in the run's bell (a state the
 /// world reads on every nap, so it cannot be missed) and waits until the world has taken it.
-pub fn resume(entry: &RunEntry) -> Result<(), InspectError> {
+/// Fails when the world has not taken it within `timeout`.
+pub fn resume(entry: &RunEntry, timeout: Duration) -> Result<(), InspectError> {
     let run = entry.run()?;
     let bell = Bell::open(&run)?;
     bell.ask_start();
-    if bell.wait_started(RESUME_TIMEOUT) {
+    if bell.wait_started(timeout) {
         Ok(())
     } else {
         Err(InspectError::NotStarted {
             run: entry.run_id.clone(),
-            waited: RESUME_TIMEOUT.as_secs_f64(),
+            waited: timeout.as_secs_f64(),
         })
     }
 }

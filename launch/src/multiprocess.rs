@@ -533,7 +533,7 @@ fn resume_when_ready(base: &str) {
             .collect();
         if !live.is_empty() {
             for e in live {
-                if let Err(err) = crate::inspect::resume(&e) {
+                if let Err(err) = crate::inspect::resume(&e, Duration::from_secs(60)) {
                     eprintln!("resuming {}: {err}", e.run_id);
                 }
             }

@@ -236,6 +236,26 @@ fn a_paused_run_waits_for_resume() {
     assert_eq!(s["modes"]["tunable"]["ticks"], 3000);
 }
 
+/// `launch resume` fails, naming the run, when the world does not take the start: here a world
+/// still holding before tick 0 (`--hold-start`).
+#[test]
+fn a_resume_nobody_takes_is_reported() {
+    let dir = tempfile::tempdir().unwrap();
+    let id = tests::run_id("untaken");
+    let run = format!("{id}-tunable");
+    let child = live_run(dir.path(), &id, "2000", &["--hold-start", "4"]);
+    wait_live(&run);
+    let o = launch(&["resume", "--run", &id, "--timeout", "0.5"]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains(&format!("run {run} did not start within 0.5 s")),
+        "{err}"
+    );
+    let o = child.wait_with_output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
 fn short_run(dir: &Path) -> Value {
     ok(launch(&[
         "run",

@@ -8,6 +8,9 @@ pub struct Resume {
     /// A live run's id or a prefix of it; every run it matches is resumed.
     #[arg(long)]
     pub run: Option<String>,
+    /// Fail when the world has not taken the start after this long, seconds.
+    #[arg(long, default_value_t = 10.0)]
+    pub timeout: f64,
 }
 
 impl Executable for Resume {
@@ -22,10 +25,16 @@ impl Executable for Resume {
         anyhow::ensure!(
             !entries.is_empty(),
             "no live run matches '{}'",
-            self.run.unwrap_or_default()
+            self.run.clone().unwrap_or_default()
         );
+        anyhow::ensure!(
+            self.timeout.is_finite() && self.timeout >= 0.0,
+            "invalid --timeout {}: must be a non-negative number of seconds",
+            self.timeout
+        );
+        let timeout = std::time::Duration::from_secs_f64(self.timeout);
         for e in entries {
-            inspect::resume(&e)?;
+            inspect::resume(&e, timeout)?;
             println!("resumed {}", e.run_id);
         }
         Ok(())
