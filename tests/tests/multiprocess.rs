@@ -80,7 +80,10 @@ fn same_as_in_process(robots: usize) {
         // No wait ran out its timeout with its data already there: no lost wake-up.
         let w = &multi["modes"][mode]["faults"]["wakeups"];
         assert_eq!(w["found_by_timeout"], 0, "N = {robots}, {mode}: {w}");
-        assert!(w["hinted"].as_u64().unwrap() > 0, "N = {robots}, {mode}: {w}");
+        assert!(
+            w["hinted"].as_u64().unwrap() > 0,
+            "N = {robots}, {mode}: {w}"
+        );
     }
     assert!(
         multi["modes"]["tunable"]["cost"]["samples"]
