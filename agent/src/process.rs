@@ -228,7 +228,7 @@ fn attach(
             hello_every.min(Duration::from_millis(500))
         };
         let w = bell.wait_tick(seen, nap);
-        if w != Woke::Hinted && stop_requested(&node) {
+        if w != Woke::Hinted && shm::stop_requested(&node) {
             return Ok(AgentExit::Stopped);
         }
         match w {
@@ -264,14 +264,6 @@ fn attach(
             }
         }
     }
-}
-
-/// Whether SIGINT or SIGTERM asked this process to stop.
-fn stop_requested(node: &Node<ipc::Service>) -> bool {
-    matches!(
-        node.wait(Duration::ZERO),
-        Err(iceoryx2::node::NodeWaitFailure::TerminationRequest)
-    )
 }
 
 type Sub<P, H> = iceoryx2::port::subscriber::Subscriber<ipc::Service, P, H>;

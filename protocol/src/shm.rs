@@ -198,6 +198,20 @@ impl Uplink {
     }
 }
 
+/// Sleeps `d` on `node` (zero: only looks): false when SIGINT or SIGTERM asked this process to
+/// stop (a node of [`RunId::node`] takes those over).
+pub fn sleep_unless_stopped(node: &Node<ipc::Service>, d: std::time::Duration) -> bool {
+    !matches!(
+        node.wait(d),
+        Err(iceoryx2::node::NodeWaitFailure::TerminationRequest)
+    )
+}
+
+/// Whether SIGINT or SIGTERM asked this process to stop.
+pub fn stop_requested(node: &Node<ipc::Service>) -> bool {
+    !sleep_unless_stopped(node, std::time::Duration::ZERO)
+}
+
 /// This process's id, read once: `getpid` is a system call, and an agent names itself in
 /// every uplink.
 pub fn own_pid() -> u32 {

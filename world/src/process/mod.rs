@@ -289,19 +289,13 @@ impl<'a> Ctx<'a> {
 
     /// Whether SIGINT or SIGTERM asked this process to stop.
     fn stop_requested(&self) -> bool {
-        matches!(
-            self.node.wait(Duration::ZERO),
-            Err(iceoryx2::node::NodeWaitFailure::TerminationRequest)
-        )
+        shm::stop_requested(&self.node)
     }
 
     /// A deliberate sleep (pacing, the hold, waiting for agents to let go): false when a
     /// signal asked to stop.
     fn sleep(&self, d: Duration) -> bool {
-        !matches!(
-            self.node.wait(d),
-            Err(iceoryx2::node::NodeWaitFailure::TerminationRequest)
-        )
+        shm::sleep_unless_stopped(&self.node, d)
     }
 
     /// Every uplink visible now, admitted or refused by the gate: the robots that said hello.
