@@ -24,7 +24,7 @@ use std::path::{Path as FsPath, PathBuf};
 /// Bumped whenever a message layout or the meaning of a field changes.
 pub const PROTOCOL_VERSION: u32 = 6;
 
-/// The least largest event id of the run's event services.
+/// The largest event id of `world/state`'s event service.
 pub const EVENT_ID_MAX: usize = 1;
 
 /// Extra subscriber, publisher, listener and node slots for inspectors beyond the run's own ports.
@@ -733,7 +733,7 @@ pub fn input_name(group: usize) -> String {
 pub const STATE: &str = "world/state";
 pub const NEAR: &str = "world/near";
 pub const ALPHA: &str = "swarm/alpha";
-/// The prefix of the input services, `agent/input/<g>`; also the name of their event service.
+/// The prefix of the input services, `agent/input/<g>`.
 pub const INPUT: &str = "agent/input";
 
 /// The run's publish-subscribe services: name, iceoryx2 type name of the payload and header.
@@ -898,15 +898,8 @@ where
     }
 }
 
-/// A WaitSet that leaves signals to the process (see [`RunId::quiet_node`]).
-pub fn quiet_waitset() -> Result<WaitSet<ipc::Service>, IpcError> {
-    WaitSetBuilder::new()
-        .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<ipc::Service>()
-        .map_err(iox("creating a waitset"))
-}
-
-/// A WaitSet that returns on SIGINT/SIGTERM, so that a waiting process can clean up.
+/// A WaitSet that returns on SIGINT/SIGTERM, so that a waiting process can clean up (the
+/// replay's pacing timer; the run's processes wait on [`crate::wake::Bell`]).
 pub fn waitset() -> Result<WaitSet<ipc::Service>, IpcError> {
     WaitSetBuilder::new()
         .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
