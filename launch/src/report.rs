@@ -319,11 +319,15 @@ impl RunSummary {
                 }),
             ),
             (
-                "wake-ups: waits, hinted, found by timeout",
+                "wake-ups: waits, hinted",
                 Box::new(|m| {
                     let w = &m.faults.wakeups;
-                    format!("{}, {}, {}", w.waits, w.hinted, w.found_by_timeout)
+                    format!("{}, {}", w.waits, w.hinted)
                 }),
+            ),
+            (
+                "wake-ups: found by timeout",
+                Box::new(|m| m.faults.wakeups.found_by_timeout.to_string()),
             ),
             (
                 "faults: rejected messages",
