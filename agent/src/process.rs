@@ -177,6 +177,8 @@ fn attach(
         robots: n,
         hash,
         answered: None,
+        spare: None,
+        pid: shm::own_pid(),
         relay: BTreeMap::new(),
         delay: Duration::from_secs_f64(args.delay_ms.max(0.0) / 1e3),
         world: None,
@@ -291,6 +293,10 @@ enum Handled {
 /// the world may issue further ticks (or attempts) before the agent reads them.
 const KEPT_LISTS: usize = 4;
 
+/// On ticks without broadcasts, the α relay queue is read only every this many ticks (it
+/// holds 4 samples; the world publishes there only on ticks that announce broadcasts).
+const RELAY_SWEEP: u64 = 64;
+
 /// One agent's state across ticks, with the ports it reads and writes.
 struct Handler<'a> {
     /// None until the first snapshot in which this robot is up: a robot that joins late (a
@@ -304,6 +310,10 @@ struct Handler<'a> {
     /// The tick and attempt last answered, and the agent as it was before that tick, to redo
     /// it when the world issues the tick again.
     answered: Option<(u64, u32, Agent)>,
+    /// A state no longer needed, kept for its memory.
+    spare: Option<Agent>,
+    /// This process's id, which the world names as the robot's owner.
+    pid: u32,
     /// α relays by the tick they take effect.
     relay: BTreeMap<u64, Vec<ScaleBroadcast>>,
     /// Test-only: sleep this long before answering each tick.
@@ -439,9 +449,10 @@ impl Handler<'_> {
     }
 
     fn handle_newest(&mut self) -> Result<Handled, AgentError> {
-        // Relays are read (and checked) as they come; the lists only once a snapshot is to be
-        // answered: a tick's lists are published before it, so they are visible once it is.
-        self.receive_relays()?;
+        // The relay and the lists are read only once a snapshot is to be answered: the world
+        // publishes a tick's relay (announced by the snapshot) and lists before the snapshot, so
+        // they are visible once it is. A tick without broadcasts reads no relay, except every
+        // RELAY_SWEEP-th, so that whatever else was published there is seen (and refused).
         let mut newest = None;
         while let Some(sample) = self.state.receive().map_err(port("receiving snapshot"))? {
             let h: SnapshotHeader = *sample.user_header();
@@ -480,7 +491,7 @@ impl Handler<'_> {
         let h: SnapshotHeader = *sample.user_header();
         let entries = sample.payload();
         let me = &entries[self.id];
-        if !me.up() || me.owner != shm::own_pid() {
+        if !me.up() || me.owner != self.pid {
             if self.started() {
                 return Err(AgentError::TakenDown {
                     tick: h.tick,
@@ -524,14 +535,24 @@ impl Handler<'_> {
             return Ok(Handled::Waiting);
         }
         let agent = match self.answered.take() {
-            Some((t, _, before)) if t == h.tick => before,
-            _ => match self.agent.take() {
-                Some(agent) => agent,
-                None if h.tick == 0 => Agent::new(self.id, self.scenario, self.mode),
-                None => Agent::joining(self.id, self.scenario, self.mode),
-            },
+            Some((t, _, before)) if t == h.tick => {
+                // Redo the tick from the state before it; the attempt's result is spare.
+                self.spare = self.agent.take();
+                before
+            }
+            answered => {
+                self.spare = answered.map(|(_, _, before)| before);
+                match self.agent.take() {
+                    Some(agent) => agent,
+                    None if h.tick == 0 => Agent::new(self.id, self.scenario, self.mode),
+                    None => Agent::joining(self.id, self.scenario, self.mode),
+                }
+            }
         };
         let scales = if h.broadcasts == 0 {
+            if h.tick % RELAY_SWEEP == 0 {
+                self.receive_relays()?;
+            }
             Scales::none(self.robots)
         } else {
             if !self.relay.contains_key(&h.tick) {
@@ -553,7 +574,14 @@ impl Handler<'_> {
             entries,
             protocol::NearView::one(self.id, &lists.list, &lists.down),
         );
-        let mut next = agent.clone();
+        // A copy into the spare state reuses its memory: no allocation on the way of a tick.
+        let mut next = match self.spare.take() {
+            Some(mut spare) => {
+                spare.clone_from(&agent);
+                spare
+            }
+            None => agent.clone(),
+        };
         let step = next.step(h.tick, group, &me.sensed, &scales);
         if !self.delay.is_zero() {
             std::thread::sleep(self.delay);

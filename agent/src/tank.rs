@@ -12,7 +12,7 @@ use protocol::{Group, Member, Scale, Scales};
 pub use protocol::near::ENTRY_MARGIN;
 
 /// What robot i remembers of the previous tick to settle the change to this one.
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 struct Previous {
     v: Vector3<f64>,
     scales: Scales,
@@ -20,6 +20,25 @@ struct Previous {
     in_range: Vec<u32>,
     /// Every robot down, ascending.
     down: Vec<u32>,
+}
+
+/// `clone_from` reuses the lists' memory: an agent process copies its state every tick.
+impl Clone for Previous {
+    fn clone(&self) -> Self {
+        Self {
+            v: self.v,
+            scales: self.scales.clone(),
+            in_range: self.in_range.clone(),
+            down: self.down.clone(),
+        }
+    }
+
+    fn clone_from(&mut self, source: &Self) {
+        self.v = source.v;
+        self.scales.clone_from(&source.scales);
+        self.in_range.clone_from(&source.in_range);
+        self.down.clone_from(&source.down);
+    }
 }
 
 /// Tank parameters.
@@ -32,7 +51,7 @@ pub struct TankParams {
 }
 
 /// One robot's tank and its books.
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 pub struct Tank {
     pub params: TankParams,
     /// T_i.
@@ -49,6 +68,34 @@ pub struct Tank {
     /// energy back (v_k·v̄ < 0) is paid from the next fills, never from the tank.
     owed: f64,
     prev: Option<Previous>,
+}
+
+/// `clone_from` reuses the memory of what the tank remembers.
+impl Clone for Tank {
+    fn clone(&self) -> Self {
+        let mut t = Self {
+            prev: None,
+            ..*self
+        };
+        t.prev.clone_from(&self.prev);
+        t
+    }
+
+    fn clone_from(&mut self, source: &Self) {
+        let Self {
+            params,
+            level,
+            paid,
+            refused,
+            filled,
+            spilled,
+            owed,
+            prev,
+        } = source;
+        (self.params, self.level, self.paid, self.refused) = (*params, *level, *paid, *refused);
+        (self.filled, self.spilled, self.owed) = (*filled, *spilled, *owed);
+        self.prev.clone_from(prev);
+    }
 }
 
 /// The robots in both ascending lists, ascending, each with whether it is in the first.

@@ -135,10 +135,25 @@ impl ObstacleField {
 
 /// The scales every robot has in effect at one tick: `None` where it publishes none. Only the
 /// few robots that publish are stored, by robot, so that a tick costs nothing per robot.
-#[derive(Debug, Clone, PartialEq, Default)]
+#[derive(Debug, PartialEq, Default)]
 pub struct Scales {
     robots: usize,
     own: Vec<(u32, Scale)>,
+}
+
+/// `clone_from` reuses the memory of the published scales.
+impl Clone for Scales {
+    fn clone(&self) -> Self {
+        Self {
+            robots: self.robots,
+            own: self.own.clone(),
+        }
+    }
+
+    fn clone_from(&mut self, source: &Self) {
+        self.robots = source.robots;
+        self.own.clone_from(&source.own);
+    }
 }
 
 impl Scales {
