@@ -5,6 +5,8 @@
 pub mod process;
 pub mod tank;
 
+include!(concat!(env!("OUT_DIR"), "/build_id.rs"));
+
 use tank::{Tank, TankParams};
 
 use nalgebra::Vector3;
@@ -232,13 +234,30 @@ impl ScaleSchedule {
 }
 
 /// One robot's controller state across ticks.
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 pub struct Agent {
     pub id: usize,
     pub mode: Mode,
     pub params: ControlParams,
     schedule: ScaleSchedule,
     tank: Tank,
+}
+
+/// `clone_from` reuses the tank's memory: an agent process keeps the state from before each
+/// tick, to redo the tick if the world issues it again.
+impl Clone for Agent {
+    fn clone(&self) -> Self {
+        Self {
+            tank: self.tank.clone(),
+            ..*self
+        }
+    }
+
+    fn clone_from(&mut self, source: &Self) {
+        (self.id, self.mode, self.params) = (source.id, source.mode, source.params);
+        self.schedule = source.schedule;
+        self.tank.clone_from(&source.tank);
+    }
 }
 
 /// What an agent sends after one tick: its input to the world, and its broadcast if it publishes.

@@ -7,11 +7,31 @@ use std::process::ExitCode;
 #[derive(Debug, Parser)]
 #[command(name = "agent", version, about)]
 struct Cli {
+    /// Print the hash of the sources this executable was built from, and exit (`launch` asks
+    /// before it runs robots with this executable).
+    #[arg(long)]
+    build_id: bool,
     #[command(flatten)]
     args: agent::process::AgentArgs,
 }
 
+/// `--build-id` alone, before the robot's arguments are required.
+#[derive(Debug, Parser)]
+#[command(
+    ignore_errors = true,
+    disable_help_flag = true,
+    disable_version_flag = true
+)]
+struct Query {
+    #[arg(long)]
+    build_id: bool,
+}
+
 fn main() -> ExitCode {
+    if Query::parse().build_id {
+        println!("{:016x}", agent::BUILD_ID);
+        return ExitCode::SUCCESS;
+    }
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()

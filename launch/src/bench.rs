@@ -417,10 +417,11 @@ fn processes(run: &str) -> (Option<u32>, Vec<u32>) {
         if !has(run) {
             continue;
         }
-        match args.get(1) {
-            Some(v) if *v == b"world" => world = Some(pid),
-            Some(v) if *v == b"agent" => agents.push(pid),
-            _ => {}
+        // An agent runs as `launch agent` or as the `agent` executable; both name a robot.
+        if has("--robot") {
+            agents.push(pid);
+        } else if args.get(1) == Some(&&b"world"[..]) {
+            world = Some(pid);
         }
     }
     (world, agents)

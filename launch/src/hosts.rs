@@ -11,6 +11,7 @@
 //! has its robots' processes declared gone to the world ([`Uplink::GONE`]), which takes them
 //! down as it does dead local agents.
 
+use crate::agent_program::AgentProgram;
 use protocol::hosts::{
     Downlink, HostEvent, HostStatus, HostsFile, HostsPlan, StartReply, StartRequest, UplinkBatch,
     keys,
@@ -22,7 +23,7 @@ use serde::Serialize;
 use serde::de::DeserializeOwned;
 use std::collections::{BTreeMap, BTreeSet, HashSet};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Child, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
@@ -1030,14 +1031,15 @@ fn relay_and_supervise(
         what: "creating agents.log".into(),
         source: e,
     })?;
+    let program = AgentProgram::find(&opts.exe);
     let spawn = |robot: u32| -> Result<Child, BridgeError> {
         let extra = req
             .agent_args
             .iter()
             .filter(|(r, _)| *r == robot)
             .flat_map(|(_, a)| a);
-        Command::new(&opts.exe)
-            .arg("agent")
+        program
+            .command()
             .args(["--run-id", run.as_str(), "--mode", req.mode.as_str()])
             .args(["--robot", &robot.to_string()])
             .arg("--scenario")

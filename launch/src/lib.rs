@@ -1,5 +1,6 @@
 //! The user's entry point: resolves a scenario, runs it on a transport, writes and reports results.
 
+pub mod agent_program;
 pub mod bench;
 pub mod command;
 pub mod export;

@@ -2,6 +2,7 @@
 //! `launch` runs itself as those processes (`launch world`, `launch agent`), so what it spawns is
 //! always the build that runs.
 
+use crate::agent_program::AgentProgram;
 use protocol::shm::{IpcError, RunId};
 use protocol::{Mode, Scenario};
 use std::fs::File;
@@ -229,14 +230,15 @@ pub fn run_mode(
         world,
         agents: Vec::with_capacity(robots),
     };
+    let program = AgentProgram::find(&opts.exe);
     let spawn_agent = |i: usize| -> Result<Child, LaunchError> {
         let extra = opts
             .agent_args
             .iter()
             .filter(|(r, _)| *r == i)
             .flat_map(|(_, a)| a);
-        let child = Command::new(&opts.exe)
-            .arg("agent")
+        let child = program
+            .command()
             .args(["--run-id", run_id, "--mode", mode_name])
             .args(["--robot", &i.to_string()])
             .arg("--scenario")

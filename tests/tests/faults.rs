@@ -923,7 +923,7 @@ fn machine_limits_and_a_bad_output_directory_are_reported_up_front() {
         err.contains("open files") && err.contains("ulimit -n"),
         "{err}"
     );
-    assert!(tests::processes_with(&[" agent ", "--robot 63 "]).is_empty());
+    assert!(tests::processes_with(&["--robot 63 "]).is_empty());
     let o = Command::new(tests::bin("launch"))
         .args(["run", "-q", "-n", "4", "--out", "/proc/version/out"])
         .output()

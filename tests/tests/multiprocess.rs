@@ -145,11 +145,13 @@ fn agents_are_separate_processes_and_a_waiting_run_is_idle() {
     .spawn()
     .unwrap();
     let tag = format!("{id}-tunable");
+    // The robots run the workspace's `agent` executable (of this build), not `launch agent`.
+    let agent_exe = format!("{} ", tests::bin("agent").display());
     let started = Instant::now();
     let mut agents = Vec::new();
     while agents.len() < robots && started.elapsed() < Duration::from_secs(20) {
         std::thread::sleep(Duration::from_millis(20));
-        agents = tests::processes_with(&[" agent ", &tag]);
+        agents = tests::processes_with(&[&agent_exe, &tag]);
     }
     assert_eq!(agents.len(), robots, "agent processes alive for {tag}");
     let world = tests::processes_with(&[" world ", &tag]);
@@ -185,7 +187,7 @@ fn agents_are_separate_processes_and_a_waiting_run_is_idle() {
     std::thread::sleep(Duration::from_millis(1000));
     let (c1, t1) = (cpu(&pids), t0.elapsed().as_secs_f64());
     assert!(
-        tests::processes_with(&[" agent ", &tag]).len() == robots,
+        tests::processes_with(&[&agent_exe, &tag]).len() == robots,
         "the run was still holding while measured"
     );
     let share = (c1 - c0) / t1;
@@ -254,7 +256,7 @@ fn interrupting_launch_stops_every_process_and_cleans_up() {
         .spawn()
         .unwrap();
     let started = Instant::now();
-    while tests::processes_with(&[" agent ", &id]).len() < 16
+    while tests::processes_with(&["--robot ", &id]).len() < 16
         && started.elapsed() < Duration::from_secs(20)
     {
         std::thread::sleep(Duration::from_millis(20));
@@ -308,7 +310,7 @@ fn a_run_id_in_use_is_refused_without_touching_the_live_run() {
         .spawn()
         .unwrap();
     let started = Instant::now();
-    while tests::processes_with(&[" agent ", &id]).len() < 4
+    while tests::processes_with(&["--robot ", &id]).len() < 4
         && started.elapsed() < Duration::from_secs(20)
     {
         std::thread::sleep(Duration::from_millis(20));

@@ -1,0 +1,136 @@
+//! Which program runs a robot. The workspace's `agent` executable, when it sits beside `launch`
+//! and was built from the same sources, is preferred to `launch agent`: it is a quarter of the
+//! size, so an agent's tick touches fewer code pages (with a thousand processes taking turns on
+//! two cores, nothing of one agent is still cached when its next tick comes). Any doubt (no
+//! such file, it does not answer, another build id) falls back to `launch agent`, which is
+//! always the code this `launch` was built with.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+
+/// The program and leading argument that run one robot.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct AgentProgram {
+    exe: PathBuf,
+    /// Whether the program is `launch` itself, which needs the `agent` subcommand.
+    subcommand: bool,
+}
+
+impl AgentProgram {
+    /// The `agent` executable beside `launch_exe` if its build id is this build's, else
+    /// `launch_exe agent`.
+    pub fn find(launch_exe: &Path) -> Self {
+        let sibling = launch_exe.with_file_name("agent");
+        match build_id_of(&sibling) {
+            Some(id) if id == agent::BUILD_ID => {
+                tracing::debug!(exe = %sibling.display(), "robots run the agent executable");
+                Self {
+                    exe: sibling,
+                    subcommand: false,
+                }
+            }
+            other => {
+                if let Some(id) = other {
+                    tracing::debug!(
+                        exe = %sibling.display(),
+                        theirs = format_args!("{id:016x}"),
+                        ours = format_args!("{:016x}", agent::BUILD_ID),
+                        "the agent executable is of another build: robots run `launch agent`"
+                    );
+                }
+                Self::launch(launch_exe)
+            }
+        }
+    }
+
+    /// `launch_exe agent`.
+    pub fn launch(launch_exe: &Path) -> Self {
+        Self {
+            exe: launch_exe.to_path_buf(),
+            subcommand: true,
+        }
+    }
+
+    /// The program that runs robots.
+    pub fn exe(&self) -> &Path {
+        &self.exe
+    }
+
+    /// A command that runs one robot once given the agent's arguments.
+    pub fn command(&self) -> Command {
+        let mut c = Command::new(&self.exe);
+        if self.subcommand {
+            c.arg("agent");
+        }
+        c
+    }
+}
+
+/// What `exe --build-id` prints, if it runs and prints a build id.
+fn build_id_of(exe: &Path) -> Option<u64> {
+    if !exe.is_file() {
+        return None;
+    }
+    let out = Command::new(exe)
+        .arg("--build-id")
+        .stdin(Stdio::null())
+        .stderr(Stdio::null())
+        .output()
+        .ok()?;
+    if !out.status.success() {
+        return None;
+    }
+    u64::from_str_radix(std::str::from_utf8(&out.stdout).ok()?.trim(), 16).ok()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::os::unix::fs::PermissionsExt;
+
+    /// A stand-in `agent` beside a stand-in `launch` in a fresh directory.
+    fn sibling(script: &str) -> (tempfile::TempDir, PathBuf) {
+        let dir = tempfile::tempdir().unwrap();
+        let launch = dir.path().join("launch");
+        std::fs::write(&launch, "").unwrap();
+        let agent = dir.path().join("agent");
+        std::fs::write(&agent, format!("#!/bin/sh\n{script}\n")).unwrap();
+        std::fs::set_permissions(&agent, std::fs::Permissions::from_mode(0o755)).unwrap();
+        (dir, launch)
+    }
+
+    #[test]
+    fn an_agent_of_this_build_is_chosen() {
+        let (_dir, launch) = sibling(&format!("echo {:016x}", agent::BUILD_ID));
+        let p = AgentProgram::find(&launch);
+        assert_eq!(p.exe(), launch.with_file_name("agent"));
+        assert_eq!(p.command().get_args().count(), 0);
+    }
+
+    #[test]
+    fn an_agent_of_another_build_is_not() {
+        let (_dir, launch) = sibling(&format!("echo {:016x}", agent::BUILD_ID ^ 1));
+        assert_eq!(AgentProgram::find(&launch), AgentProgram::launch(&launch));
+        let p = AgentProgram::find(&launch);
+        assert_eq!(p.command().get_args().collect::<Vec<_>>(), ["agent"]);
+    }
+
+    #[test]
+    fn an_agent_that_fails_or_babbles_is_not() {
+        for script in ["exit 3", "echo hello", "echo"] {
+            let (_dir, launch) = sibling(script);
+            assert_eq!(
+                AgentProgram::find(&launch),
+                AgentProgram::launch(&launch),
+                "{script}"
+            );
+        }
+    }
+
+    #[test]
+    fn no_agent_beside_launch_means_launch_agent() {
+        let dir = tempfile::tempdir().unwrap();
+        let launch = dir.path().join("launch");
+        assert_eq!(AgentProgram::find(&launch), AgentProgram::launch(&launch));
+    }
+}
