@@ -103,6 +103,9 @@ pub struct Bench {
     pub mode: Mode,
     pub floor: Floor,
     pub rows: Vec<Row>,
+    /// The program the robots ran as (the `agent` executable of this build, or `launch`).
+    #[serde(default)]
+    pub agent_exe: String,
     /// The real-time run, when asked for.
     #[serde(default)]
     pub realtime: Option<RealtimeRow>,
@@ -608,7 +611,12 @@ pub fn table(b: &Bench) -> String {
         "wake-up floor ({} round trips): pipe {:.1} µs, iceoryx2 event {:.1} µs per round trip",
         b.floor.round_trips, b.floor.pipe_round_trip_us, b.floor.iceoryx2_event_round_trip_us
     );
-    let _ = writeln!(out, "mode {}, lock-step, paper-64 physics", b.mode.as_str());
+    let _ = writeln!(
+        out,
+        "mode {}, lock-step, paper-64 physics; robots run as {}",
+        b.mode.as_str(),
+        b.agent_exe
+    );
     let _ = writeln!(
         out,
         "fan-out floors: ticks/s of N idle processes woken over pipes / over one shared futex word (the run's bell), answering, no work; /floor against the better"

@@ -40,6 +40,12 @@ fn bench_prints_its_table_and_writes_bench_json() {
         serde_json::from_str(&std::fs::read_to_string(dir.path().join("bench.json")).unwrap())
             .unwrap();
     assert!(b["machine"]["cores"].as_u64().unwrap() >= 1);
+    // The robots ran as the agent executable of this build (the PSS column counts them).
+    assert_eq!(
+        b["agent_exe"].as_str().unwrap(),
+        tests::bin("agent").display().to_string(),
+        "{b:#}"
+    );
     for f in ["pipe_round_trip_us", "iceoryx2_event_round_trip_us"] {
         assert!(b["floor"][f].as_f64().unwrap() > 0.0, "{f}: {b:#}");
     }

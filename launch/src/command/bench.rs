@@ -79,6 +79,10 @@ impl Executable for BenchCmd {
             mode: self.mode,
             floor,
             rows,
+            agent_exe: crate::agent_program::AgentProgram::find(setup.exe)
+                .exe()
+                .display()
+                .to_string(),
             realtime,
         };
         print!("{}", bench::table(&b));
