@@ -1,40 +1,89 @@
-//! The wire layout of every message, as documented in the protocol crate and the README. Other
+//! The wire layout of every message, as the protocol crate's documentation states it. Other
 //! programs (the Python example, iceoryx2's tools) rely on it: a change here is a protocol change.
 
 use protocol::shm::{AlphaHeader, NearHeader, SnapshotEntry, SnapshotHeader, Uplink};
 use protocol::{ControlInput, RobotState, Scale, ScaleBroadcast, Sensed};
 use std::mem::{align_of, offset_of, size_of};
 
+/// One message as the compiler lays it out: type name, size, and each field with its offset.
+type Layout = (&'static str, usize, Vec<(&'static str, usize)>);
+
 macro_rules! layout {
-    ($t:ty, size $size:expr, align $align:expr, { $($field:ident @ $off:expr),* $(,)? }) => {{
-        assert_eq!(size_of::<$t>(), $size, "size of {}", stringify!($t));
-        assert_eq!(align_of::<$t>(), $align, "alignment of {}", stringify!($t));
-        $(assert_eq!(offset_of!($t, $field), $off, "offset of {}::{}", stringify!($t), stringify!($field));)*
+    ($name:literal, $t:ty, { $($field:ident),* $(,)? }) => {{
+        assert_eq!(align_of::<$t>(), 8, "alignment of {}", stringify!($t));
+        let fields = vec![$((stringify!($field), offset_of!($t, $field))),*];
+        ($name, size_of::<$t>(), fields)
     }};
 }
 
+/// Every message type, with every field, in declaration order.
+fn compiled() -> Vec<Layout> {
+    vec![
+        layout!("swarm::RobotState", RobotState, { x, v }),
+        layout!("swarm::Sensed", Sensed, { fe, obstacle_distance, in_contact, reserved }),
+        layout!("swarm::SnapshotEntry", SnapshotEntry, { state, sensed, status, owner }),
+        layout!("swarm::SnapshotHeader", SnapshotHeader, {
+            protocol_version, flags, tick, t, scenario_hash, robots, broadcasts, attempt, down,
+        }),
+        layout!("swarm::ControlInput", ControlInput, {
+            tick, robot, limited, u, s_norm, d_norm, tank, paid, refused, filled,
+        }),
+        layout!("swarm::Scale", Scale, { alpha, gamma }),
+        layout!("swarm::ScaleBroadcast", ScaleBroadcast, { effective_tick, sender, reserved, alpha, gamma }),
+        layout!("swarm::NearHeader", NearHeader, { tick, attempt, robots, entries, down, reach }),
+        layout!("swarm::AlphaHeader", AlphaHeader, { effective_tick, count, reserved }),
+        layout!("swarm::Uplink", Uplink, {
+            kind, protocol_version, scenario_hash, robot, pid, has_broadcast, attempt, host,
+            reserved, input, broadcast, wakeups,
+        }),
+        layout!("swarm::WakeCounts", protocol::wake::WakeCounts, { waits, hinted, found_by_timeout }),
+    ]
+}
+
+/// One row of the documented table: type name, size, and each field with its offset.
+type Documented = (String, usize, Vec<(String, usize)>);
+
+/// The wire layout table of the protocol crate's documentation (`src/lib.rs`).
+fn documented() -> Vec<Documented> {
+    let doc = include_str!("../src/lib.rs");
+    doc.lines()
+        .filter_map(|l| l.strip_prefix("//! | `swarm::"))
+        .map(|row| {
+            let cells: Vec<&str> = row.split(" | ").collect();
+            let name = format!("swarm::{}", cells[0].trim_end_matches('`'));
+            let size = cells[1]
+                .parse()
+                .unwrap_or_else(|_| panic!("size of {name}"));
+            let fields = cells[2]
+                .split("), ")
+                .map(|f| {
+                    let (decl, off) = f.trim_end_matches(')').rsplit_once(" (").expect(f);
+                    let field = decl.split_whitespace().next().expect(f).to_string();
+                    (field, off.parse().unwrap_or_else(|_| panic!("{name}: {f}")))
+                })
+                .collect();
+            (name, size, fields)
+        })
+        .collect()
+}
+
 #[test]
-fn message_layouts_are_fixed() {
-    layout!(RobotState, size 48, align 8, { x @ 0, v @ 24 });
-    layout!(Sensed, size 40, align 8, { fe @ 0, obstacle_distance @ 24, in_contact @ 32, reserved @ 36 });
-    layout!(ControlInput, size 88, align 8, {
-        tick @ 0, robot @ 8, limited @ 12, u @ 16, s_norm @ 40, d_norm @ 48, tank @ 56, paid @ 64,
-        refused @ 72, filled @ 80,
-    });
-    layout!(Scale, size 16, align 8, { alpha @ 0, gamma @ 8 });
-    layout!(ScaleBroadcast, size 32, align 8, { effective_tick @ 0, sender @ 8, reserved @ 12, alpha @ 16, gamma @ 24 });
-    layout!(SnapshotHeader, size 48, align 8, {
-        protocol_version @ 0, flags @ 4, tick @ 8, t @ 16, scenario_hash @ 24, robots @ 32, broadcasts @ 36,
-        attempt @ 40, down @ 44,
-    });
-    layout!(SnapshotEntry, size 96, align 8, { state @ 0, sensed @ 48, status @ 88, owner @ 92 });
-    layout!(NearHeader, size 32, align 8, { tick @ 0, attempt @ 8, robots @ 12, entries @ 16, down @ 20, reach @ 24 });
-    layout!(AlphaHeader, size 16, align 8, { effective_tick @ 0, count @ 8, reserved @ 12 });
-    layout!(Uplink, size 184, align 8, {
-        kind @ 0, protocol_version @ 4, scenario_hash @ 8, robot @ 16, pid @ 20, has_broadcast @ 24,
-        attempt @ 28, host @ 32, reserved @ 36, input @ 40, broadcast @ 128, wakeups @ 160,
-    });
-    layout!(protocol::wake::WakeCounts, size 24, align 8, { waits @ 0, hinted @ 8, found_by_timeout @ 16 });
+fn message_layouts_are_those_documented() {
+    let doc = documented();
+    let code = compiled();
+    assert_eq!(
+        doc.iter().map(|d| d.0.as_str()).collect::<Vec<_>>(),
+        code.iter().map(|c| c.0).collect::<Vec<_>>(),
+        "the documented types"
+    );
+    for ((name, size, fields), (_, real_size, real_fields)) in doc.iter().zip(&code) {
+        assert_eq!(size, real_size, "size of {name}");
+        let real: Vec<(String, usize)> = real_fields
+            .iter()
+            .map(|(f, o)| (f.to_string(), *o))
+            .collect();
+        assert_eq!(fields, &real, "fields and offsets of {name}");
+    }
 }
 
 #[test]
