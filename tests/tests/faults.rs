@@ -545,7 +545,7 @@ fn rogue_messages_are_refused_and_counted() {
     let bell = protocol::wake::Bell::open(&run).unwrap();
     let hash = entry.scenario_hash;
     // Once the run ticks: a hello for robot 2 before its agent's own would take the robot
-    // (see the README's Security section).
+    // (see docs/security.md).
     let watch = services.state.subscriber_builder().create().unwrap();
     let started = Instant::now();
     while watch.receive().unwrap().is_none() {
@@ -936,7 +936,8 @@ fn machine_limits_and_a_bad_output_directory_are_reported_up_front() {
 /// A stop and continue (Ctrl-Z then fg) and a tracer seizing and leaving the world and an agent
 /// do not disturb the run: it completes with the trajectory of an undisturbed run. (`strace -c
 /// -p <world>` used to end a run, "stopped by a signal", through an EINTR that this sequence of
-/// ptrace calls does not reproduce; the README names the fix.)
+/// ptrace calls does not reproduce; an interrupted wait is a `Woke::Interrupted` that looks
+/// again, `protocol::wake`.)
 #[test]
 fn a_stopped_and_continued_run_completes_undisturbed() {
     let (dir, _id, run, child) =

@@ -88,7 +88,7 @@ pub struct Run {
     #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u32).range(1..))]
     pub max_misses: u32,
     /// iceoryx2: run some robots on other hosts, as this hosts file says (each other host runs
-    /// `launch host --hosts FILE --name NAME`); see the README's "Several machines".
+    /// `launch host --hosts FILE --name NAME`); see docs/hosts.md.
     #[arg(long, value_name = "FILE")]
     pub hosts: Option<PathBuf>,
     /// With --hosts: a host silent this long has its robots taken down, seconds.
