@@ -70,6 +70,8 @@ pub fn republish(
         let mut count = 0u64;
         let mut relay: Vec<protocol::ScaleBroadcast> = Vec::new();
         let mut stop: Option<RepublishError> = None;
+        // A signal ends the replay early: the observer says so here, and stops the reading.
+        let mut signalled = false;
         let result = world::runlog::replay_observed(log, |w, frame| {
             let r = waitset
                 .wait_and_process_once(|_| CallbackProgression::Continue)
@@ -78,7 +80,11 @@ pub fn republish(
                 r,
                 WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
             ) {
-                return Err(std::io::Error::other("stopped by a signal"));
+                signalled = true;
+                return Err(std::io::Error::new(
+                    std::io::ErrorKind::Interrupted,
+                    "stopped by a signal",
+                ));
             }
             let send = || -> Result<(), RepublishError> {
                 if !relay.is_empty() {
@@ -137,11 +143,7 @@ pub fn republish(
         }
         match result {
             Ok(_) => count,
-            Err(world::runlog::RunLogError::Io { source, .. })
-                if source.to_string() == "stopped by a signal" =>
-            {
-                count
-            }
+            Err(world::runlog::RunLogError::Io { .. }) if signalled => count,
             Err(e) => {
                 RunEntry::unregister(run.as_str());
                 return Err(e.into());
