@@ -95,7 +95,9 @@ pub enum AgentExit {
     Stopped,
 }
 
-fn port<E: std::fmt::Debug>(what: &str) -> impl FnOnce(E) -> AgentError + '_ {
+fn port<E: std::error::Error + Send + Sync + 'static>(
+    what: &str,
+) -> impl FnOnce(E) -> AgentError + '_ {
     move |e| AgentError::Ipc(shm::port_error(what)(e))
 }
 

@@ -13,8 +13,8 @@
 
 use crate::agent_program::AgentProgram;
 use protocol::hosts::{
-    Downlink, HostEvent, HostStatus, HostsFile, HostsPlan, StartReply, StartRequest, UplinkBatch,
-    keys,
+    Downlink, HostEvent, HostEventKind, HostStatus, HostsFile, HostsPlan, StartReply, StartRequest,
+    UplinkBatch, keys,
 };
 use protocol::shm::{self, IpcError, RunEntry, RunId, Services, Uplink};
 use protocol::wake::{Bell, WakeError};
@@ -35,8 +35,13 @@ use zenoh::qos::CongestionControl;
 /// Why a bridge or a host agent failed.
 #[derive(Debug, thiserror::Error)]
 pub enum BridgeError {
-    #[error("zenoh: {0}")]
-    Zenoh(String),
+    /// The source is Zenoh's own error, printed after `what` in an error chain.
+    #[error("zenoh: {what}")]
+    Zenoh {
+        what: String,
+        #[source]
+        source: zenoh::Error,
+    },
     #[error(transparent)]
     Ipc(#[from] IpcError),
     #[error(transparent)]
@@ -53,11 +58,16 @@ pub enum BridgeError {
     },
 }
 
-fn zerr<E: std::fmt::Display>(what: &str) -> impl FnOnce(E) -> BridgeError + '_ {
-    move |e| BridgeError::Zenoh(format!("{what}: {e}"))
+fn zerr<E: Into<zenoh::Error>>(what: &str) -> impl FnOnce(E) -> BridgeError + '_ {
+    move |e| BridgeError::Zenoh {
+        what: what.to_string(),
+        source: e.into(),
+    }
 }
 
-fn ipc<E: std::fmt::Debug>(what: &str) -> impl FnOnce(E) -> BridgeError + '_ {
+fn ipc<E: std::error::Error + Send + Sync + 'static>(
+    what: &str,
+) -> impl FnOnce(E) -> BridgeError + '_ {
     move |e| BridgeError::Ipc(shm::port_error(what)(e))
 }
 
@@ -142,7 +152,10 @@ pub fn session(file: &HostsFile, me: u32) -> Result<zenoh::Session, BridgeError>
     ];
     for (key, value) in settings {
         c.insert_json5(key, &value)
-            .map_err(|e| BridgeError::Zenoh(format!("config {key} = {value}: {e}")))?;
+            .map_err(|e| BridgeError::Zenoh {
+                what: format!("config {key} = {value}"),
+                source: e,
+            })?;
     }
     zenoh::open(c).wait().map_err(|e| BridgeError::Host {
         host: names[me].clone(),
@@ -1118,7 +1131,7 @@ fn relay_and_supervise(
             tracing::warn!(robot = *robot, pid, %s, "agent exited during the run");
             events.push(HostEvent {
                 robot: *robot,
-                kind: "exited".into(),
+                kind: HostEventKind::Exited,
                 detail: format!("host {name}, pid {pid}: {s}"),
                 unix_ms: world::unix_ms(),
             });
@@ -1132,7 +1145,7 @@ fn relay_and_supervise(
                 let c = spawn(*robot)?;
                 events.push(HostEvent {
                     robot: *robot,
-                    kind: "restarted".into(),
+                    kind: HostEventKind::Restarted,
                     detail: format!(
                         "host {name}, pid {} (restart {} of at most {})",
                         c.id(),

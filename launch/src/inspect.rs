@@ -33,7 +33,9 @@ pub enum InspectError {
     NotStarted { run: String, waited: f64 },
 }
 
-fn port<E: std::fmt::Debug>(what: &str) -> impl FnOnce(E) -> InspectError + '_ {
+fn port<E: std::error::Error + Send + Sync + 'static>(
+    what: &str,
+) -> impl FnOnce(E) -> InspectError + '_ {
     move |e| InspectError::Ipc(shm::port_error(what)(e))
 }
 

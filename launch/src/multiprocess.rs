@@ -3,6 +3,7 @@
 //! always the build that runs.
 
 use crate::agent_program::AgentProgram;
+use protocol::hosts::HostEventKind;
 use protocol::shm::{IpcError, RunId};
 use protocol::{Mode, Scenario};
 use std::fs::File;
@@ -395,10 +396,9 @@ pub fn run_mode(
     if let Some(b) = bridge {
         let (reported, failed) = b.finish(grace)?;
         events.extend(reported.into_iter().map(|e| FaultEvent {
-            kind: if e.kind == "restarted" {
-                FaultKind::Restarted
-            } else {
-                FaultKind::Exited
+            kind: match e.kind {
+                HostEventKind::Exited => FaultKind::Exited,
+                HostEventKind::Restarted => FaultKind::Restarted,
             },
             robot: e.robot as usize,
             tick: None,

@@ -27,7 +27,9 @@ pub enum RepublishError {
     Io(#[from] std::io::Error),
 }
 
-fn port<E: std::fmt::Debug>(what: &str) -> impl FnOnce(E) -> RepublishError + '_ {
+fn port<E: std::error::Error + Send + Sync + 'static>(
+    what: &str,
+) -> impl FnOnce(E) -> RepublishError + '_ {
     move |e| RepublishError::Ipc(shm::port_error(what)(e))
 }
 

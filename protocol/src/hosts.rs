@@ -313,12 +313,21 @@ pub struct HostStatus {
     pub failed: Vec<String>,
 }
 
+/// What a host's supervisor saw of one of its agents.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum HostEventKind {
+    /// The agent's process exited during the run.
+    Exited,
+    /// The host started the agent's process again.
+    Restarted,
+}
+
 /// An agent of a host exited during the run, or was restarted.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct HostEvent {
     pub robot: u32,
-    /// "exited" or "restarted".
-    pub kind: String,
+    pub kind: HostEventKind,
     pub detail: String,
     pub unix_ms: u64,
 }

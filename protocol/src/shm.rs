@@ -224,14 +224,23 @@ pub fn own_pid() -> u32 {
 pub enum IpcError {
     #[error("run id '{0}' is invalid: use 1 to 48 letters, digits or '-'")]
     RunId(String),
-    #[error("{what}: {detail}")]
-    Iceoryx { what: String, detail: String },
+    /// The source is iceoryx2's own error, printed after `what` in an error chain.
+    #[error("{what}")]
+    Iceoryx {
+        what: String,
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync>,
+    },
+    #[error("{what}: not opened")]
+    NotOpened { what: String },
 }
 
-fn iox<E: std::fmt::Debug>(what: impl Into<String>) -> impl FnOnce(E) -> IpcError {
+fn iox<E: std::error::Error + Send + Sync + 'static>(
+    what: impl Into<String>,
+) -> impl FnOnce(E) -> IpcError {
     move |e| IpcError::Iceoryx {
         what: what.into(),
-        detail: format!("{e:?}"),
+        source: Box::new(e),
     }
 }
 
@@ -768,9 +777,8 @@ impl Services {
         self.input
             .get(input_group(robot))
             .and_then(Option::as_ref)
-            .ok_or_else(|| IpcError::Iceoryx {
+            .ok_or_else(|| IpcError::NotOpened {
                 what: format!("input service of robot {robot}"),
-                detail: "not opened".into(),
             })
     }
 
@@ -784,10 +792,11 @@ impl Services {
 
     /// The event service of `world/state` (not opened by agents).
     pub fn state_event(&self) -> Result<&EventService, IpcError> {
-        self.state_event.as_ref().ok_or_else(|| IpcError::Iceoryx {
-            what: format!("event service {STATE}"),
-            detail: "not opened".into(),
-        })
+        self.state_event
+            .as_ref()
+            .ok_or_else(|| IpcError::NotOpened {
+                what: format!("event service {STATE}"),
+            })
     }
 
     /// Opens the services of a live run without ever creating them (for inspectors).
@@ -1004,13 +1013,29 @@ impl WorldPorts {
 }
 
 /// Converts an iceoryx2 port or call error into an [`IpcError`].
-pub fn port_error<E: std::fmt::Debug>(what: impl Into<String>) -> impl FnOnce(E) -> IpcError {
+pub fn port_error<E: std::error::Error + Send + Sync + 'static>(
+    what: impl Into<String>,
+) -> impl FnOnce(E) -> IpcError {
     iox(what)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn iceoryx2_errors_are_kept_as_the_source() {
+        let run = RunId::new(&format!("no-such-run-{}", std::process::id())).unwrap();
+        let node = run.node("probe", false).unwrap();
+        let Err(e) = Services::open_existing(&node, &run, 2) else {
+            panic!("a run that does not exist has services");
+        };
+        let source = std::error::Error::source(&e).expect("iceoryx2's error as the source");
+        assert!(!e.to_string().contains(&source.to_string()), "{e}");
+        assert!(e.to_string().contains(STATE), "{e}");
+        drop(node);
+        run.remove_leftovers();
+    }
 
     #[test]
     fn run_ids_are_checked_and_prefixes_never_nest() {

@@ -308,7 +308,9 @@ impl<'a> Ctx<'a> {
     }
 }
 
-fn port<E: std::fmt::Debug>(what: &str) -> impl FnOnce(E) -> ProcessError + '_ {
+fn port<E: std::error::Error + Send + std::marker::Sync + 'static>(
+    what: &str,
+) -> impl FnOnce(E) -> ProcessError + '_ {
     move |e| ProcessError::Ipc(shm::port_error(what)(e))
 }
 
