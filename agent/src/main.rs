@@ -48,3 +48,15 @@ fn main() -> ExitCode {
         }
     }
 }
+
+#[cfg(test)]
+mod cli_tests {
+    use super::*;
+
+    /// clap's own check of the definition: names, conflicts, defaults, value parsers.
+    #[test]
+    fn the_command_line_is_well_formed() {
+        <Cli as clap::CommandFactory>::command().debug_assert();
+        <Query as clap::CommandFactory>::command().debug_assert();
+    }
+}

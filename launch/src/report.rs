@@ -9,7 +9,7 @@ use world::{ModeOutcome, ModeSummary};
 mod table;
 
 /// How the world and the agents talk.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Transport {
     /// One world process and one process per robot, over iceoryx2 shared memory.

@@ -44,3 +44,14 @@ fn result_line(s: &world::ModeSummary) -> String {
         s.ticks, s.trajectory_hash, s.cost.median, s.wall_s
     )
 }
+
+#[cfg(test)]
+mod cli_tests {
+    use super::*;
+
+    /// clap's own check of the definition: names, conflicts, defaults, value parsers.
+    #[test]
+    fn the_command_line_is_well_formed() {
+        <Cli as clap::CommandFactory>::command().debug_assert();
+    }
+}

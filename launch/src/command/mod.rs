@@ -107,3 +107,14 @@ impl Executable for Command {
         }
     }
 }
+
+#[cfg(test)]
+mod cli_tests {
+    use super::*;
+
+    /// clap's own check of the definition: names, conflicts, defaults, value parsers.
+    #[test]
+    fn the_command_line_is_well_formed() {
+        <Cli as clap::CommandFactory>::command().debug_assert();
+    }
+}

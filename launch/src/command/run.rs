@@ -43,11 +43,29 @@ impl ModeChoice {
     }
 }
 
+/// The transports `launch run` can run on (a recording is re-run by `launch replay`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum RunTransport {
+    /// One world process and one process per robot, over iceoryx2 shared memory.
+    Iceoryx2,
+    /// World and agents in one process.
+    InProcess,
+}
+
+impl From<RunTransport> for Transport {
+    fn from(t: RunTransport) -> Self {
+        match t {
+            RunTransport::Iceoryx2 => Transport::Iceoryx2,
+            RunTransport::InProcess => Transport::InProcess,
+        }
+    }
+}
+
 #[derive(Debug, Clone, Args)]
 pub struct Run {
     /// How the world and the agents talk.
     #[arg(long, value_enum, default_value = "iceoryx2")]
-    pub transport: Transport,
+    pub transport: RunTransport,
     /// Which modes to run: a list such as nominal,guarded; both = nominal,tunable; all = the three.
     #[arg(long, value_enum, value_delimiter = ',', default_value = "all")]
     pub mode: Vec<ModeChoice>,
@@ -160,7 +178,7 @@ impl Executable for Run {
         let out = self.out_dir(&scenario)?;
         let modes = modes_of(&self.mode);
         crate::limits::check_output(&out, scenario.robots, scenario.ticks(), modes.len())?;
-        if self.transport == Transport::Iceoryx2 {
+        if self.transport == RunTransport::Iceoryx2 {
             crate::limits::Machine::read().check(scenario.robots, modes.len())?;
         }
         tracing::info!(
@@ -174,7 +192,7 @@ impl Executable for Run {
         let hosts = match &self.hosts {
             Some(path) => {
                 anyhow::ensure!(
-                    self.transport == Transport::Iceoryx2,
+                    self.transport == RunTransport::Iceoryx2,
                     "--hosts runs agents as processes: it needs --transport iceoryx2"
                 );
                 anyhow::ensure!(
@@ -196,15 +214,14 @@ impl Executable for Run {
         let plan = hosts.as_ref().map(|h| h.plan.clone());
         let progress = crate::progress::Progress::new(&scenario, &modes, self.quiet);
         let outcomes = match self.transport {
-            Transport::InProcess => inprocess::run_modes_with_progress(
+            RunTransport::InProcess => inprocess::run_modes_with_progress(
                 &scenario,
                 &modes,
                 Some(&out),
                 self.record_every,
                 Some(&progress),
             )?,
-            Transport::Replay => anyhow::bail!("--transport replay: use `launch replay DIR`"),
-            Transport::Iceoryx2 => {
+            RunTransport::Iceoryx2 => {
                 multiprocess::install_signal_forwarding();
                 for (run, files) in super::stale() {
                     tracing::info!(namespace = %run.tag(), files = files.len(), "removing the shared memory of a crashed run");
@@ -253,7 +270,7 @@ impl Executable for Run {
             }
         };
         progress.finish();
-        let mut summary = RunSummary::new(scenario, self.transport, &outcomes);
+        let mut summary = RunSummary::new(scenario, self.transport.into(), &outcomes);
         if let Some(plan) = &plan {
             summary = summary.with_hosts(plan);
         }
