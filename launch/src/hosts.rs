@@ -1375,6 +1375,24 @@ pub fn host_dir() -> PathBuf {
 }
 
 /// Reads and checks a hosts file for a run of N robots.
+impl HostsRun {
+    /// Reads the hosts file at `path`, plans which host runs which of `robots`, and opens the
+    /// world's host's Zenoh session.
+    pub fn connect(
+        path: &Path,
+        robots: usize,
+        link_timeout: Duration,
+    ) -> Result<Self, BridgeError> {
+        let (file, plan) = plan(path, robots)?;
+        let session = session(&file, 0)?;
+        Ok(Self {
+            plan,
+            session,
+            link_timeout,
+        })
+    }
+}
+
 pub fn plan(path: &Path, robots: usize) -> Result<(HostsFile, HostsPlan), BridgeError> {
     let file = HostsFile::read(path)?;
     let plan = file.plan(robots)?;

@@ -5,6 +5,10 @@ pub mod bench;
 pub mod command;
 pub mod export;
 pub mod figures;
+#[cfg(feature = "hosts")]
+pub mod hosts;
+#[cfg(not(feature = "hosts"))]
+#[path = "hosts_off.rs"]
 pub mod hosts;
 pub mod inprocess;
 pub mod inspect;

@@ -2,10 +2,14 @@
 //! world's host to ask, starts its agents, bridges their services over Zenoh, and reports them.
 
 use super::Executable;
+#[cfg(feature = "hosts")]
 use anyhow::Context;
 use std::path::PathBuf;
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+#[cfg(feature = "hosts")]
+use std::sync::{
+    Arc,
+    atomic::{AtomicBool, Ordering},
+};
 
 #[derive(Debug, Clone, clap::Args)]
 pub struct Host {
@@ -24,6 +28,14 @@ pub struct Host {
     pub world_timeout: f64,
 }
 
+#[cfg(not(feature = "hosts"))]
+impl Executable for Host {
+    fn execute(self) -> anyhow::Result<()> {
+        Err(crate::hosts::BridgeError::NotBuilt.into())
+    }
+}
+
+#[cfg(feature = "hosts")]
 impl Executable for Host {
     fn execute(self) -> anyhow::Result<()> {
         anyhow::ensure!(
@@ -53,6 +65,7 @@ impl Executable for Host {
     }
 }
 
+#[cfg(feature = "hosts")]
 fn launch_host_options(h: &Host) -> anyhow::Result<crate::hosts::HostOptions> {
     Ok(crate::hosts::HostOptions {
         exe: std::env::current_exe().context("locating the launch executable")?,

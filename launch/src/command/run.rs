@@ -200,14 +200,11 @@ impl Executable for Run {
                     "invalid --link-timeout {}: must be a positive number of seconds",
                     self.link_timeout
                 );
-                let (file, plan) = crate::hosts::plan(path, scenario.robots)
-                    .with_context(|| format!("the hosts file {}", path.display()))?;
-                let session = crate::hosts::session(&file, 0)?;
-                Some(crate::hosts::HostsRun {
-                    plan,
-                    session,
-                    link_timeout: std::time::Duration::from_secs_f64(self.link_timeout),
-                })
+                let link_timeout = std::time::Duration::from_secs_f64(self.link_timeout);
+                Some(
+                    crate::hosts::HostsRun::connect(path, scenario.robots, link_timeout)
+                        .with_context(|| format!("the hosts file {}", path.display()))?,
+                )
             }
             None => None,
         };
