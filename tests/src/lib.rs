@@ -103,3 +103,65 @@ pub fn worst_oversleep(probe: std::time::Duration) -> std::time::Duration {
     }
     worst
 }
+
+/// `DIR/summary.json`, parsed.
+pub fn summary(dir: &std::path::Path) -> serde_json::Value {
+    let path = dir.join("summary.json");
+    let text = std::fs::read_to_string(&path)
+        .unwrap_or_else(|e| panic!("reading {}: {e}", path.display()));
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+/// One test at a time within a test binary, for the tests that time or count what the machine
+/// does: the guard holds the others back until it is dropped.
+pub fn serial() -> std::sync::MutexGuard<'static, ()> {
+    static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// Waits until run `run` is in the registry of live runs; fails after 30 s.
+pub fn wait_live(run: &str) {
+    let started = std::time::Instant::now();
+    while !protocol::shm::RunEntry::live()
+        .iter()
+        .any(|e| e.run_id == run)
+    {
+        assert!(
+            started.elapsed() < std::time::Duration::from_secs(30),
+            "{run} never went live"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+}
+
+/// No file and no process of the given modes of run id `id` remain (they get 5 s to go).
+pub fn assert_clean(id: &str, modes: &[&str]) {
+    for m in modes {
+        let run = protocol::shm::RunId::new(id).unwrap().child(m).unwrap();
+        let started = std::time::Instant::now();
+        while !run.leftovers().is_empty() && started.elapsed() < std::time::Duration::from_secs(5) {
+            std::thread::sleep(std::time::Duration::from_millis(50));
+        }
+        assert!(
+            run.leftovers().is_empty(),
+            "{run} left {:?}",
+            run.leftovers()
+        );
+        assert!(
+            processes_with(&[run.as_str()]).is_empty(),
+            "processes of {run} remain"
+        );
+    }
+}
+
+/// `launch run --transport in-process -q --out OUT ARGS...`, which must succeed; its summary.
+pub fn in_process(out: &std::path::Path, args: &[&str]) -> serde_json::Value {
+    let o = std::process::Command::new(bin("launch"))
+        .args(["run", "--transport", "in-process", "-q", "--out"])
+        .arg(out)
+        .args(args)
+        .output()
+        .expect("launch runs");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    summary(out)
+}

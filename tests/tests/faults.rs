@@ -9,14 +9,7 @@ use protocol::shm::{RunEntry, RunId};
 use serde_json::Value;
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
-use std::sync::Mutex;
 use std::time::{Duration, Instant};
-
-static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
-
-fn serial() -> std::sync::MutexGuard<'static, ()> {
-    ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
-}
 
 /// δ_s of the default scenario.
 const DELTA_S: f64 = 5.0;
@@ -110,17 +103,6 @@ fn finish(mut launched: Launched, limit: Duration) -> (std::process::ExitStatus,
     }
 }
 
-fn wait_live(run: &str) {
-    let started = Instant::now();
-    while !RunEntry::live().iter().any(|e| e.run_id == run) {
-        assert!(
-            started.elapsed() < Duration::from_secs(30),
-            "{run} never went live"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
-}
-
 /// `launch resume --run RUN`: starts a run paused before tick 0.
 fn resume(run: &str) {
     let o = Command::new(tests::bin("launch"))
@@ -155,10 +137,6 @@ fn kill9(pid: u32) -> u64 {
     world::unix_ms()
 }
 
-fn summary(out: &Path) -> Value {
-    serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap()
-}
-
 fn events<'a>(mode: &'a Value, kind: &str, robot: usize) -> Vec<&'a Value> {
     mode["faults"]["events"]
         .as_array()
@@ -166,25 +144,6 @@ fn events<'a>(mode: &'a Value, kind: &str, robot: usize) -> Vec<&'a Value> {
         .iter()
         .filter(|e| e["kind"] == kind && e["robot"] == robot as u64)
         .collect()
-}
-
-fn assert_clean(id: &str, modes: &[&str]) {
-    for m in modes {
-        let run = RunId::new(id).unwrap().child(m).unwrap();
-        let started = Instant::now();
-        while !run.leftovers().is_empty() && started.elapsed() < Duration::from_secs(5) {
-            std::thread::sleep(Duration::from_millis(50));
-        }
-        assert!(
-            run.leftovers().is_empty(),
-            "{run} left {:?}",
-            run.leftovers()
-        );
-        assert!(
-            tests::processes_with(&[run.as_str()]).is_empty(),
-            "processes of {run} remain"
-        );
-    }
 }
 
 /// The stable figures of a faulted run: it completes, nobody crosses δ_s, the ledger closes.
@@ -204,15 +163,7 @@ fn assert_stable(mode: &Value, baseline_residual: f64) {
 
 /// One mode of a scenario run in process; its summary.json.
 fn in_process(out: &Path, mode: &str, args: &[&str]) -> Value {
-    let o = Command::new(tests::bin("launch"))
-        .args(["run", "--transport", "in-process", "-q", "--mode", mode])
-        .arg("--out")
-        .arg(out)
-        .args(args)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    summary(out)
+    tests::in_process(out, &[&["--mode", mode], args].concat())
 }
 
 /// The ledger residual of the same scenario without faults, in process.
@@ -250,7 +201,7 @@ fn paced16(
     ]
     .concat();
     let child = launch(dir.path(), &id, &args);
-    wait_live(&run);
+    tests::wait_live(&run);
     std::thread::sleep(Duration::from_millis(warm));
     (dir, id, run, child)
 }
@@ -259,7 +210,7 @@ fn paced16(
 /// agent, brakes its robot and drops its edges, and the run completes.
 #[test]
 fn a_killed_agent_is_found_and_its_robot_braked() {
-    let _one = serial();
+    let _one = tests::serial();
     let (dir, id, run, child) = paced16(
         "kill-never",
         "tunable",
@@ -269,7 +220,7 @@ fn a_killed_agent_is_found_and_its_robot_braked() {
     let killed = kill9(agent_pid(&run, 3));
     let (status, err) = finish(child, Duration::from_secs(60));
     assert!(status.success(), "{err}");
-    let s = summary(dir.path());
+    let s = tests::summary(dir.path());
     let m = &s["modes"]["tunable"];
     assert_stable(m, baseline(SIXTEEN, "tunable"));
     let down = events(m, "down", 3);
@@ -286,14 +237,14 @@ fn a_killed_agent_is_found_and_its_robot_braked() {
         m["ticks"].as_u64().unwrap() - down_at
     );
     assert!(m["energy"]["status_change"].as_f64().unwrap() != 0.0);
-    assert_clean(&id, &["tunable"]);
+    tests::assert_clean(&id, &["tunable"]);
 }
 
 /// Guarded mode with restarts: one agent, then two at once, are killed; each is restarted,
 /// rejoins with an empty tank and is taken back by its neighbours.
 #[test]
 fn killed_agents_are_restarted_and_taken_back() {
-    let _one = serial();
+    let _one = tests::serial();
     let (dir, id, run, child) = paced16("kill-restart", "guarded", &[], 1500);
     kill9(agent_pid(&run, 3));
     std::thread::sleep(Duration::from_millis(1000));
@@ -302,7 +253,7 @@ fn killed_agents_are_restarted_and_taken_back() {
     kill9(b);
     let (status, err) = finish(child, Duration::from_secs(60));
     assert!(status.success(), "{err}");
-    let s = summary(dir.path());
+    let s = tests::summary(dir.path());
     let m = &s["modes"]["guarded"];
     assert_stable(m, baseline(SIXTEEN, "guarded"));
     for robot in [3, 7, 11] {
@@ -326,13 +277,13 @@ fn killed_agents_are_restarted_and_taken_back() {
         tanks["unpaid_max"].as_f64().unwrap() <= lost + 1e-9,
         "{tanks:#}"
     );
-    assert_clean(&id, &["guarded"]);
+    tests::assert_clean(&id, &["guarded"]);
 }
 
 /// Real time: a killed agent is found within the same bound, its robot held until then.
 #[test]
 fn real_time_finds_a_killed_agent() {
-    let _one = serial();
+    let _one = tests::serial();
     let dir = tempfile::tempdir().unwrap();
     let id = tests::run_id("kill-rt");
     let run = format!("{id}-tunable");
@@ -354,12 +305,12 @@ fn real_time_finds_a_killed_agent() {
         ]
         .concat(),
     );
-    wait_live(&run);
+    tests::wait_live(&run);
     std::thread::sleep(Duration::from_millis(1500));
     let killed = kill9(agent_pid(&run, 5));
     let (status, err) = finish(child, Duration::from_secs(60));
     assert!(status.success(), "{err}");
-    let m = &summary(dir.path())["modes"]["tunable"];
+    let m = &tests::summary(dir.path())["modes"]["tunable"];
     assert_eq!(m["complete"], true);
     assert!(m["min_pair_distance"].as_f64().unwrap() > DELTA_S);
     let down = events(m, "down", 5);
@@ -369,13 +320,13 @@ fn real_time_finds_a_killed_agent() {
     assert!(detected < 2000, "detection took {detected} ms");
     let latency = &m["faults"]["input_latency"];
     assert!(latency["samples"].as_u64().unwrap() > 0, "{latency:#}");
-    assert_clean(&id, &["tunable"]);
+    tests::assert_clean(&id, &["tunable"]);
 }
 
 /// Killing the world: the agents notice and exit by themselves, and launch says what failed.
 #[test]
 fn a_killed_world_takes_its_agents_with_it() {
-    let _one = serial();
+    let _one = tests::serial();
     let (_dir, id, run, child) = paced16("kill-world", "tunable", &[], 1000);
     let world = tests::processes_with(&["world", &run])
         .into_iter()
@@ -397,14 +348,14 @@ fn a_killed_world_takes_its_agents_with_it() {
         "launch reported the dead world after {:?}",
         killed.elapsed()
     );
-    assert_clean(&id, &["tunable"]);
+    tests::assert_clean(&id, &["tunable"]);
 }
 
 /// A deliberately slow agent misses its deadlines: its last input is held, it is taken down
 /// after --max-misses in a row, restarted, and the run stays stable.
 #[test]
 fn deadline_misses_are_held_counted_and_survived() {
-    let _one = serial();
+    let _one = tests::serial();
     let dir = tempfile::tempdir().unwrap();
     let id = tests::run_id("slow");
     let short = [
@@ -434,7 +385,7 @@ fn deadline_misses_are_held_counted_and_survived() {
     );
     let (status, err) = finish(child, Duration::from_secs(60));
     assert!(status.success(), "{err}");
-    let m = &summary(dir.path())["modes"]["tunable"];
+    let m = &tests::summary(dir.path())["modes"]["tunable"];
     assert_eq!(m["complete"], true);
     assert!(m["min_pair_distance"].as_f64().unwrap() > DELTA_S);
     let misses = &m["faults"]["deadline_misses"];
@@ -452,13 +403,13 @@ fn deadline_misses_are_held_counted_and_survived() {
             .contains("deadlines missed")
     );
     assert!(events(m, "restarted", 2).len() <= 2);
-    assert_clean(&id, &["tunable"]);
+    tests::assert_clean(&id, &["tunable"]);
 }
 
 /// paper-64 in real time at a rate this machine holds: no deadline is missed.
 #[test]
 fn paper_64_in_real_time_misses_no_deadline() {
-    let _one = serial();
+    let _one = tests::serial();
     // A shared machine stalls its processes now and then (seen here: a bare 1 ms sleep
     // overslept by up to 43 ms). The rate this machine holds is one whose period exceeds the
     // stalls it shows right now, so each attempt first measures them; one of three attempts must
@@ -488,7 +439,7 @@ fn paper_64_in_real_time_misses_no_deadline() {
         );
         let (status, err) = finish(child, Duration::from_secs(60));
         assert!(status.success(), "{err}");
-        let m = &summary(dir.path())["modes"]["tunable"];
+        let m = &tests::summary(dir.path())["modes"]["tunable"];
         let f = &m["faults"];
         println!(
             "paper-64 in real time, attempt {attempt}: stalls up to {stall_ms:.1} ms, so {rate} Hz: \
@@ -496,7 +447,7 @@ fn paper_64_in_real_time_misses_no_deadline() {
             f["deadline_misses"], f["input_latency"]
         );
         assert!(f["events"].as_array().unwrap().is_empty(), "{f:#}");
-        assert_clean(&id, &["tunable"]);
+        tests::assert_clean(&id, &["tunable"]);
         if f["deadline_misses"] == serde_json::json!({}) {
             return;
         }
@@ -514,7 +465,7 @@ fn paper_64_in_real_time_misses_no_deadline() {
 fn rogue_messages_are_refused_and_counted() {
     use protocol::ControlInput;
     use protocol::shm::{Services, Uplink};
-    let _one = serial();
+    let _one = tests::serial();
     let dir = tempfile::tempdir().unwrap();
     let id = tests::run_id("rogue");
     let run_name = format!("{id}-tunable");
@@ -528,7 +479,7 @@ fn rogue_messages_are_refused_and_counted() {
         ]
         .concat(),
     );
-    wait_live(&run_name);
+    tests::wait_live(&run_name);
     let entry = RunEntry::live()
         .into_iter()
         .find(|e| e.run_id == run_name)
@@ -644,7 +595,7 @@ fn rogue_messages_are_refused_and_counted() {
     drop((publisher, bell, services, node));
     let (status, err) = finish(child, Duration::from_secs(60));
     assert!(status.success(), "{err}");
-    let multi = summary(&dir.path().join("multi"));
+    let multi = tests::summary(&dir.path().join("multi"));
     let rejected = &multi["modes"]["tunable"]["faults"]["rejected"];
     let count = |reason: &str| -> u64 {
         rejected
@@ -686,14 +637,14 @@ fn rogue_messages_are_refused_and_counted() {
         multi["modes"]["tunable"]["trajectory_hash"], single["modes"]["tunable"]["trajectory_hash"],
         "the rogue changed the trajectory"
     );
-    assert_clean(&id, &["tunable"]);
+    tests::assert_clean(&id, &["tunable"]);
 }
 
 /// SIGINT on `launch run`: every process stops, summary.json says incomplete, the recording
 /// reads up to its last whole frame, and no shared memory remains.
 #[test]
 fn ctrl_c_writes_an_incomplete_summary_and_leaves_nothing() {
-    let _one = serial();
+    let _one = tests::serial();
     let (dir, id, _run, child) = paced16("sigint", "tunable", &[], 1500);
     nix::sys::signal::kill(
         nix::unistd::Pid::from_raw(child.id() as i32),
@@ -703,7 +654,7 @@ fn ctrl_c_writes_an_incomplete_summary_and_leaves_nothing() {
     let (status, err) = finish(child, Duration::from_secs(20));
     assert!(!status.success());
     assert!(err.contains("stopped by a signal"), "{err}");
-    let m = &summary(dir.path())["modes"]["tunable"];
+    let m = &tests::summary(dir.path())["modes"]["tunable"];
     assert_eq!(m["complete"], false);
     let ticks = m["ticks"].as_u64().unwrap();
     assert!(ticks > 0 && ticks < 12_000, "stopped at tick {ticks}");
@@ -713,14 +664,14 @@ fn ctrl_c_writes_an_incomplete_summary_and_leaves_nothing() {
         frames += 1;
     }
     assert_eq!(frames, ticks, "every tick up to the stop is recorded");
-    assert_clean(&id, &["tunable"]);
+    tests::assert_clean(&id, &["tunable"]);
 }
 
 /// `launch clean --dry-run` lists what a crashed run left (here: every process of it killed);
 /// `launch run` removes it at start-up (as `launch clean` does), and leaves a live run alone.
 #[test]
 fn clean_removes_crashed_runs_only() {
-    let _one = serial();
+    let _one = tests::serial();
     let dir = tempfile::tempdir().unwrap();
     let crashed = tests::run_id("crashed");
     let live = tests::run_id("alive");
@@ -729,8 +680,8 @@ fn clean_removes_crashed_runs_only() {
     // The live run waits paused for its resume all along (the resume is a state in the run's
     // bell: it cannot be missed, however busy the machine).
     let b = launch(&dir.path().join("b"), &live, &short);
-    wait_live(&format!("{crashed}-tunable"));
-    wait_live(&format!("{live}-tunable"));
+    tests::wait_live(&format!("{crashed}-tunable"));
+    tests::wait_live(&format!("{live}-tunable"));
     let crashed_run = RunId::new(&crashed).unwrap().child("tunable").unwrap();
     // Every process of the crashed run is up before the crash: an agent spawned after it
     // would outlive it and, finding no world, clean up what this test looks for.
@@ -800,7 +751,7 @@ fn clean_removes_crashed_runs_only() {
     resume(live_run.as_str());
     let (status, err) = finish(b, Duration::from_secs(60));
     assert!(status.success(), "the live run still completes: {err}");
-    assert_clean(&live, &["tunable"]);
+    tests::assert_clean(&live, &["tunable"]);
 }
 
 /// A run's shared memory is its user's only: files 0600 or 0400, its root directory 0700. An
@@ -809,7 +760,7 @@ fn clean_removes_crashed_runs_only() {
 #[test]
 fn runs_are_private_and_strangers_are_refused() {
     use std::os::unix::fs::PermissionsExt;
-    let _one = serial();
+    let _one = tests::serial();
     let dir = tempfile::tempdir().unwrap();
     let id = tests::run_id("private");
     let run = format!("{id}-tunable");
@@ -826,7 +777,7 @@ fn runs_are_private_and_strangers_are_refused() {
             "2",
         ],
     );
-    wait_live(&run);
+    tests::wait_live(&run);
     let ns = RunId::new(&run).unwrap();
     let mode = |p: &Path| std::fs::metadata(p).unwrap().permissions().mode() & 0o777;
     let files = ns.leftovers();
@@ -883,7 +834,7 @@ fn runs_are_private_and_strangers_are_refused() {
     assert!(!lost.status.success());
     assert!(err.contains("nobody-runs-this"), "{err}");
     assert!(err.contains("no world"), "{err}");
-    assert_clean(&id, &["tunable"]);
+    tests::assert_clean(&id, &["tunable"]);
     assert!(
         RunId::new("nobody-runs-this")
             .unwrap()
@@ -907,7 +858,7 @@ fn walk(dir: &Path) -> Vec<std::path::PathBuf> {
 /// Limits are checked before anything starts, and each names the limit.
 #[test]
 fn machine_limits_and_a_bad_output_directory_are_reported_up_front() {
-    let _one = serial();
+    let _one = tests::serial();
     let o = Command::new("sh")
         .arg("-c")
         .arg(format!(
@@ -971,7 +922,7 @@ fn a_stopped_and_continued_run_completes_undisturbed() {
     }
     let (status, err) = finish(child, Duration::from_secs(90));
     assert!(status.success(), "{err}");
-    let multi = summary(dir.path());
+    let multi = tests::summary(dir.path());
     let mode = &multi["modes"]["tunable"];
     assert_eq!(mode["complete"], true);
     assert!(

@@ -4,11 +4,12 @@
 //! publisher, had the bridge one publisher for them all.) Lock-step and real time give the one-host trajectory; a cut link takes the
 //! host's robots down within the link timeout, and they rejoin when it is back.
 //!
-//! Network namespaces need root: where they cannot be made, each test fails and says why.
+//! Network namespaces need root, so the tests are ignored by `cargo test`; `.ci/run` runs them
+//! with `--include-ignored` where namespaces can be made, and fails under CI=true where they
+//! cannot. Run by hand, a test fails and says why where they cannot be made.
 
 use serde_json::Value;
 use std::path::Path;
-use std::process::Command;
 use std::time::{Duration, Instant};
 use tests::sim::{Sim, say};
 
@@ -31,28 +32,9 @@ fn sim_with(test: &str, name: &str, host_args: &[&str]) -> Option<Sim> {
     }
 }
 
-static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
-/// The tests of this file time what crosses the links: one at a time.
-fn serial() -> std::sync::MutexGuard<'static, ()> {
-    ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
-}
-
-fn summary(out: &Path) -> Value {
-    serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap()
-}
-
-/// The trajectory hashes of an in-process run of the same scenario, by mode.
+/// The summary of an in-process run of the same scenario.
 fn reference(args: &[&str]) -> Value {
-    let dir = tempfile::tempdir().unwrap();
-    let o = Command::new(tests::bin("launch"))
-        .args(["run", "--transport", "in-process", "-q", "--out"])
-        .arg(dir.path())
-        .args(args)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    summary(dir.path())
+    tests::in_process(tempfile::tempdir().unwrap().path(), args)
 }
 
 fn hash<'a>(s: &'a Value, mode: &str) -> &'a str {
@@ -60,8 +42,9 @@ fn hash<'a>(s: &'a Value, mode: &str) -> &'a str {
 }
 
 #[test]
+#[ignore = "needs root and network namespaces: .ci/run runs it where it can"]
 fn three_hosts_give_the_one_host_trajectory_in_lock_step_and_real_time() {
-    let _one = serial();
+    let _one = tests::serial();
     let Some(sim) = sim("three_hosts_give_the_one_host_trajectory", "same") else {
         return;
     };
@@ -70,7 +53,7 @@ fn three_hosts_give_the_one_host_trajectory_in_lock_step_and_real_time() {
     let out = sim.dir.path().join("lockstep");
     let (ok, err) = sim.run(&out, &lock_step, Duration::from_secs(120));
     assert!(ok, "{err}\n{}", sim.logs());
-    let s = summary(&out);
+    let s = tests::summary(&out);
     let one = reference(&lock_step);
     for mode in ["nominal", "tunable"] {
         assert_eq!(hash(&s, mode), hash(&one, mode), "{mode}");
@@ -125,7 +108,7 @@ fn three_hosts_give_the_one_host_trajectory_in_lock_step_and_real_time() {
         let out = sim.dir.path().join(format!("realtime-{attempt}"));
         let (ok, err) = sim.run(&out, &real_time, Duration::from_secs(120));
         assert!(ok, "{err}\n{}", sim.logs());
-        let s = summary(&out);
+        let s = tests::summary(&out);
         let f = &s["modes"]["tunable"]["faults"];
         let by_host = &f["input_latency_by_host"];
         let p = |h: &str, q: &str| by_host[h][q].as_f64().unwrap();
@@ -157,8 +140,9 @@ fn three_hosts_give_the_one_host_trajectory_in_lock_step_and_real_time() {
 }
 
 #[test]
+#[ignore = "needs root and network namespaces: .ci/run runs it where it can"]
 fn a_cut_link_takes_the_hosts_robots_down_and_they_rejoin() {
-    let _one = serial();
+    let _one = tests::serial();
     let Some(sim) = sim("a_cut_link_takes_the_hosts_robots_down", "cut") else {
         return;
     };
@@ -198,7 +182,7 @@ fn a_cut_link_takes_the_hosts_robots_down_and_they_rejoin() {
         );
         cutter.join().unwrap()
     });
-    let s = summary(&out);
+    let s = tests::summary(&out);
     let m = &s["modes"]["tunable"];
     assert_eq!(m["complete"], Value::Bool(true));
     let events = m["faults"]["events"].as_array().unwrap();
@@ -236,8 +220,9 @@ fn a_cut_link_takes_the_hosts_robots_down_and_they_rejoin() {
 /// goes unanswered (Zenoh's access control admits the named hosts' ids only), and no agent
 /// starts.
 #[test]
+#[ignore = "needs root and network namespaces: .ci/run runs it where it can"]
 fn a_world_host_not_named_in_the_file_is_refused() {
-    let _one = serial();
+    let _one = tests::serial();
     let Some(sim) = sim("a_world_host_not_named_in_the_file_is_refused", "stranger") else {
         return;
     };
@@ -278,8 +263,9 @@ fn a_world_host_not_named_in_the_file_is_refused() {
 /// A world held before tick 0 sends no snapshot; its host's empty frames keep the other hosts
 /// from taking it for gone (their agents would be stopped after `--world-timeout`).
 #[test]
+#[ignore = "needs root and network namespaces: .ci/run runs it where it can"]
 fn a_world_held_before_tick_0_keeps_the_remote_agents() {
-    let _one = serial();
+    let _one = tests::serial();
     let Some(sim) = sim_with(
         "a_world_held_before_tick_0_keeps_the_remote_agents",
         "held",
@@ -302,7 +288,7 @@ fn a_world_held_before_tick_0_keeps_the_remote_agents() {
     let out = sim.dir.path().join("out");
     let (ok, err) = sim.run(&out, &args, Duration::from_secs(60));
     assert!(ok, "{err}\n{}", sim.logs());
-    let s = summary(&out);
+    let s = tests::summary(&out);
     let m = &s["modes"]["tunable"];
     assert!(
         m["faults"]["events"].as_array().unwrap().is_empty(),

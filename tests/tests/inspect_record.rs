@@ -1,7 +1,6 @@
 //! Inspecting a live run, recording and replaying it, exporting it for Foxglove, its figures, and
 //! attaching from Python: each against real runs of the `launch` program.
 
-use protocol::shm::RunEntry;
 use serde_json::Value;
 use std::path::Path;
 use std::process::{Command, Output, Stdio};
@@ -22,17 +21,6 @@ fn ok(o: Output) -> String {
         String::from_utf8_lossy(&o.stderr)
     );
     String::from_utf8_lossy(&o.stdout).into_owned()
-}
-
-fn wait_live(run: &str) {
-    let started = Instant::now();
-    while !RunEntry::live().iter().any(|e| e.run_id == run) {
-        assert!(
-            started.elapsed() < Duration::from_secs(20),
-            "{run} never went live"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
 }
 
 /// The recorded frame of `tick`.
@@ -84,7 +72,7 @@ fn topics_and_nodes_of_a_live_run_show_what_was_recorded() {
     let id = tests::run_id("inspect");
     let run = format!("{id}-tunable");
     let child = live_run(dir.path(), &id, "400", &[]);
-    wait_live(&run);
+    tests::wait_live(&run);
 
     let list = ok(launch(&["topics", "list", "--run", &run]));
     for needle in [
@@ -205,7 +193,7 @@ fn a_paused_run_waits_for_resume() {
     let id = tests::run_id("pause");
     let run = format!("{id}-tunable");
     let mut child = live_run(dir.path(), &id, "2000", &["--pause-at-start"]);
-    wait_live(&run);
+    tests::wait_live(&run);
     std::thread::sleep(Duration::from_millis(500));
     assert!(child.try_wait().unwrap().is_none());
     // Paused before tick 0: no snapshot is published until the run is resumed.
@@ -244,7 +232,7 @@ fn a_resume_nobody_takes_is_reported() {
     let id = tests::run_id("untaken");
     let run = format!("{id}-tunable");
     let child = live_run(dir.path(), &id, "2000", &["--hold-start", "4"]);
-    wait_live(&run);
+    tests::wait_live(&run);
     let o = launch(&["resume", "--run", &id, "--timeout", "0.5"]);
     assert!(!o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);
@@ -479,7 +467,7 @@ fn the_python_example_attaches_to_a_live_run() {
     let id = tests::run_id("python");
     let run = format!("{id}-tunable");
     let child = live_run(dir.path(), &id, "1000", &[]);
-    wait_live(&run);
+    tests::wait_live(&run);
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/python/attach.py");
     let text = Command::new(&python)
         .arg(&script)
@@ -552,7 +540,7 @@ fn a_replay_can_be_republished_and_echoed() {
         .spawn()
         .unwrap();
     let run = format!("{id}-tunable");
-    wait_live(&run);
+    tests::wait_live(&run);
     let msg: Value = serde_json::from_str(&ok(launch(&[
         "topics",
         "echo",

@@ -1,7 +1,6 @@
 //! The decentralized runtime: one world and N agent processes over iceoryx2, bit-identical to
 //! the in-process run, isolated per run, idle when waiting, and leaving no shared memory behind.
 
-use protocol::shm::RunId;
 use serde_json::Value;
 use std::path::Path;
 use std::process::{Command, Stdio};
@@ -22,11 +21,6 @@ fn launch(out: &Path, run_id: Option<&str>, args: &[&str]) -> Command {
     c
 }
 
-fn summary(out: &Path) -> Value {
-    let text = std::fs::read_to_string(out.join("summary.json")).expect("summary.json");
-    serde_json::from_str(&text).expect("JSON")
-}
-
 fn run_ok(out: &Path, run_id: Option<&str>, args: &[&str]) -> Value {
     let o = launch(out, run_id, args).output().expect("launch runs");
     assert!(
@@ -34,18 +28,7 @@ fn run_ok(out: &Path, run_id: Option<&str>, args: &[&str]) -> Value {
         "launch {args:?} failed: {}",
         String::from_utf8_lossy(&o.stderr)
     );
-    summary(out)
-}
-
-fn assert_no_leftovers(run_id: &str) {
-    for mode in ["nominal", "tunable", "guarded"] {
-        let run = RunId::new(run_id).unwrap().child(mode).unwrap();
-        assert!(
-            run.leftovers().is_empty(),
-            "{run} left {:?}",
-            run.leftovers()
-        );
-    }
+    tests::summary(out)
 }
 
 /// Multi-process and in-process give the same figures, bit for bit, in both modes.
@@ -105,7 +88,7 @@ fn same_as_in_process(robots: usize) {
         let b = std::fs::read(dir.path().join("single/tunable").join(f)).unwrap();
         assert!(a == b, "{f} differs between transports");
     }
-    assert_no_leftovers(&id);
+    tests::assert_clean(&id, &["nominal", "tunable", "guarded"]);
 }
 
 #[test]
@@ -204,12 +187,15 @@ fn agents_are_separate_processes_and_a_waiting_run_is_idle() {
     );
     let status = child.wait().unwrap();
     assert!(status.success());
-    assert_eq!(summary(dir.path())["modes"]["tunable"]["ticks"], 1000);
+    assert_eq!(
+        tests::summary(dir.path())["modes"]["tunable"]["ticks"],
+        1000
+    );
     assert!(
         tests::processes_with(&[&tag]).is_empty(),
         "processes of {tag} outlived the run"
     );
-    assert_no_leftovers(&id);
+    tests::assert_clean(&id, &["nominal", "tunable", "guarded"]);
 }
 
 #[test]
@@ -237,14 +223,14 @@ fn two_runs_at_once_do_not_interfere() {
             "{id}: {}",
             String::from_utf8_lossy(&o.stderr)
         );
-        let s = summary(&dir.path().join(id));
+        let s = tests::summary(&dir.path().join(id));
         for mode in ["nominal", "tunable"] {
             assert_eq!(
                 s["modes"][mode]["trajectory_hash"], reference["modes"][mode]["trajectory_hash"],
                 "{id} {mode}"
             );
         }
-        assert_no_leftovers(id);
+        tests::assert_clean(id, &["nominal", "tunable", "guarded"]);
     }
 }
 
@@ -289,7 +275,7 @@ fn interrupting_launch_stops_every_process_and_cleans_up() {
         tests::processes_with(&[&id]).is_empty(),
         "processes of {id} outlived launch"
     );
-    assert_no_leftovers(&id);
+    tests::assert_clean(&id, &["nominal", "tunable", "guarded"]);
 }
 
 #[test]
@@ -329,8 +315,8 @@ fn a_run_id_in_use_is_refused_without_touching_the_live_run() {
         String::from_utf8_lossy(&first.stderr)
     );
     assert_eq!(
-        summary(&dir.path().join("first"))["modes"]["tunable"]["ticks"],
+        tests::summary(&dir.path().join("first"))["modes"]["tunable"]["ticks"],
         1000
     );
-    assert_no_leftovers(&id);
+    tests::assert_clean(&id, &["nominal", "tunable", "guarded"]);
 }

@@ -108,10 +108,6 @@ fn many_notifier_processes_and_one_collector_lose_no_round() {
     );
 }
 
-fn summary(dir: &Path) -> Value {
-    serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap()
-}
-
 /// `launch run` of 32 robots for 20,000 lock-step ticks, with extra arguments.
 fn run32(dir: &Path, extra: &[&str]) -> std::process::Child {
     Command::new(tests::bin("launch"))
@@ -189,7 +185,11 @@ fn inspectors_attaching_every_second_neither_change_nor_stall_a_run() {
         finished(child);
         stop.store(true, Ordering::Relaxed);
     });
-    let (q, w, ip) = (summary(&quiet), summary(&watched), summary(&inproc));
+    let (q, w, ip) = (
+        tests::summary(&quiet),
+        tests::summary(&watched),
+        tests::summary(&inproc),
+    );
     let mode = |v: &Value| v["modes"]["tunable"].clone();
     let (q, w, ip) = (mode(&q), mode(&w), mode(&ip));
     assert_eq!(w["ticks"], 20_000);
