@@ -282,3 +282,123 @@ impl Ledger {
 fn distance(a: &RobotState, b: &RobotState) -> f64 {
     (Vector3::from(a.x) - Vector3::from(b.x)).norm()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use protocol::ScaleBroadcast;
+    use protocol::energy::Own;
+
+    /// Two robots of the default scenario at rest, `r` apart along x; the scenario, their
+    /// states and their edges.
+    fn pair(r: f64) -> (Scenario, Vec<RobotState>, Vec<Edge>) {
+        let s = Scenario {
+            robots: 2,
+            ..Default::default()
+        };
+        let states = vec![
+            RobotState {
+                x: [0.0; 3],
+                v: [0.0; 3],
+            },
+            RobotState {
+                x: [r, 0.0, 0.0],
+                v: [0.0; 3],
+            },
+        ];
+        let (edges, _) = crate::edges(&states, &Coupling::new(&s), &[true, true]);
+        (s, states, edges)
+    }
+
+    /// Robot 0 publishing `alpha` from tick 1.
+    fn robot_0_publishes(alpha: f64) -> Scales {
+        let b = ScaleBroadcast {
+            effective_tick: 1,
+            sender: 0,
+            reserved: 0,
+            alpha,
+            gamma: 1.0,
+        };
+        Scales::from_broadcasts(2, 1, &[b])
+    }
+
+    fn at_rest(robot: u32) -> ControlInput {
+        ControlInput {
+            tick: 0,
+            robot,
+            ..ControlInput::default()
+        }
+    }
+
+    #[test]
+    fn a_coupled_pair_stores_its_scaled_potential() {
+        let (s, states, edges) = pair(loaded_spring());
+        assert_eq!(edges.len(), 1);
+        let l = Ledger::new(&s, &states, &edges, &Scales::none(2));
+        let v = Coupling::new(&s).v(edges[0].r);
+        assert_eq!(l.h0(), s.alpha_0 * v);
+    }
+
+    /// Halfway between δ_d and R of the default scenario: a loaded spring within R.
+    fn loaded_spring() -> f64 {
+        let s = Scenario::default();
+        0.5 * (s.delta_d + s.range)
+    }
+
+    #[test]
+    fn a_raise_on_a_loaded_spring_is_booked_as_injected_and_as_the_two_ends_bills() {
+        let (s, states, edges) = pair(loaded_spring());
+        let before = Scales::none(2);
+        let after = robot_0_publishes(2.0 * s.alpha_0);
+        let mut l = Ledger::new(&s, &states, &edges, &before);
+        let sensed = vec![Sensed::default(); 2];
+        l.step(
+            &states,
+            &states,
+            &sensed,
+            (&[at_rest(0), at_rest(1)], &[true, true]),
+            (&edges, &before),
+            (&edges, &after),
+        );
+        let v = edges[0].v;
+        assert!(v > 0.0, "a loaded spring: V = {v}");
+        assert_eq!(l.injected(), s.alpha_0 * v);
+        // What the two tanks would pay for the step: robot 0 alone moved, so it pays it all.
+        let own0 = Own {
+            before: None,
+            after: Some(2.0 * s.alpha_0),
+        };
+        let own1 = Own::default();
+        let v_range = Coupling::new(&s).v(s.range);
+        let bills = energy::bill(own0, own1, (true, true), (v, v_range), s.alpha_0)
+            + energy::bill(own1, own0, (true, true), (v, v_range), s.alpha_0);
+        assert!(
+            (bills - l.injected()).abs() <= 1e-12 * l.injected(),
+            "{bills}"
+        );
+        // The storage rose by exactly what was injected, and the balance closes.
+        assert!((l.h() - l.h0() - l.injected()).abs() < 1e-9);
+        assert!(l.summary().ledger_residual_max < 1e-9);
+        // Nothing crossed a port: the passivity slack is negative by what was injected.
+        l.observe_slack(0.0);
+        assert!((l.summary().passivity_slack_min + l.injected()).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_pair_at_rest_with_fixed_scales_books_nothing() {
+        let (s, states, edges) = pair(loaded_spring());
+        let scales = Scales::none(2);
+        let mut l = Ledger::new(&s, &states, &edges, &scales);
+        l.step(
+            &states,
+            &states,
+            &[Sensed::default(); 2],
+            (&[at_rest(0), at_rest(1)], &[true, true]),
+            (&edges, &scales),
+            (&edges, &scales),
+        );
+        let e = l.summary();
+        assert_eq!((e.supplied, e.dissipated, e.injected), (0.0, 0.0, 0.0));
+        assert_eq!(e.h_final, e.h0);
+    }
+}
