@@ -1,0 +1,475 @@
+//! The side of a host that runs some of a run's robots (`launch host`): it waits for the
+//! world's host, starts and supervises its agents, and reports them.
+
+use super::*;
+
+/// `launch host`: what a host that runs agents for the world's host does.
+#[derive(Debug, Clone)]
+pub struct HostOptions {
+    /// The program that acts as agent (`<exe> agent`).
+    pub exe: PathBuf,
+    /// Where the host keeps each run's scenario and agents.log.
+    pub dir: PathBuf,
+    /// Agents of a run whose world's host has been silent this long are stopped.
+    pub world_timeout: Duration,
+}
+
+/// Serves start requests until `stop` is set; each run goes on in its own threads.
+pub fn serve(
+    file: &HostsFile,
+    me: u32,
+    opts: &HostOptions,
+    stop: &AtomicBool,
+) -> Result<(), BridgeError> {
+    let name = file.names()[me as usize].clone();
+    let session = session(file, me)?;
+    let queryable = session
+        .declare_queryable(keys::start(&name))
+        .wait()
+        .map_err(zerr("declaring the start queryable"))?;
+    tracing::info!(host = %name, endpoint = %file.endpoints()[me as usize], "host ready");
+    let runs: Arc<Mutex<BTreeMap<String, HostRun>>> = Default::default();
+    while !stop.load(Ordering::SeqCst) {
+        let query = match queryable.recv_timeout(Duration::from_millis(200)) {
+            Ok(Some(q)) => q,
+            Ok(None) => {
+                reap(&runs);
+                continue;
+            }
+            Err(_) => break,
+        };
+        let reply = match query
+            .payload()
+            .and_then(|p| decode::<StartRequest>(&p.to_bytes()))
+        {
+            Some(req) => start_run(file, me, &session, opts, &runs, req),
+            None => StartReply::Refused("the request does not decode".into()),
+        };
+        if let StartReply::Refused(why) = &reply {
+            tracing::warn!(host = %name, why, "start request refused");
+        }
+        let _ = query.reply(query.key_expr().clone(), encode(&reply)).wait();
+    }
+    let all: Vec<HostRun> = std::mem::take(&mut *runs.lock().unwrap_or_else(|e| e.into_inner()))
+        .into_values()
+        .collect();
+    for r in &all {
+        r.stop.store(true, Ordering::SeqCst);
+    }
+    for r in all {
+        let _ = r.thread.join();
+    }
+    Ok(())
+}
+
+/// One run on a host.
+pub(super) struct HostRun {
+    pub(super) stop: Arc<AtomicBool>,
+    pub(super) pids: Arc<Mutex<Vec<(u32, u32)>>>,
+    pub(super) thread: JoinHandle<()>,
+}
+
+pub(super) fn reap(runs: &Mutex<BTreeMap<String, HostRun>>) {
+    let mut runs = runs.lock().unwrap_or_else(|e| e.into_inner());
+    let ended: Vec<String> = runs
+        .iter()
+        .filter(|(_, r)| r.thread.is_finished())
+        .map(|(k, _)| k.clone())
+        .collect();
+    for k in ended {
+        if let Some(r) = runs.remove(&k) {
+            let _ = r.thread.join();
+        }
+    }
+}
+
+pub(super) fn start_run(
+    file: &HostsFile,
+    me: u32,
+    session: &zenoh::Session,
+    opts: &HostOptions,
+    runs: &Arc<Mutex<BTreeMap<String, HostRun>>>,
+    req: StartRequest,
+) -> StartReply {
+    reap(runs);
+    if let Some(r) = runs
+        .lock()
+        .unwrap_or_else(|e| e.into_inner())
+        .get(&req.run_id)
+    {
+        // A repeated request (its answer was lost): the run goes on.
+        return StartReply::Started(r.pids.lock().unwrap_or_else(|e| e.into_inner()).clone());
+    }
+    if req.protocol_version != shm::PROTOCOL_VERSION {
+        return StartReply::Refused(format!(
+            "the world's host speaks protocol version {}, this host {}",
+            req.protocol_version,
+            shm::PROTOCOL_VERSION
+        ));
+    }
+    if req.host != me {
+        return StartReply::Refused(format!(
+            "the request is for host index {}, this is host {me} of its hosts file",
+            req.host
+        ));
+    }
+    let req_id = req.run_id.clone();
+    let prepared = match prepare(file, me, opts, &req) {
+        Ok(p) => p,
+        Err(e) => return StartReply::Refused(e),
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    let pids = Arc::new(Mutex::new(Vec::new()));
+    let (started_tx, started_rx) = mpsc::channel();
+    let thread = {
+        let (session, stop, pids, opts) =
+            (session.clone(), stop.clone(), pids.clone(), opts.clone());
+        let name = file.names()[me as usize].clone();
+        std::thread::spawn(move || {
+            let run_id = req.run_id.clone();
+            if let Err(e) = host_run(
+                &session, &name, &opts, req, prepared, &stop, &pids, started_tx,
+            ) {
+                tracing::error!(run = %run_id, "{e}");
+            }
+        })
+    };
+    match started_rx.recv_timeout(Duration::from_secs(30)) {
+        Ok(Ok((run_id, started))) => {
+            runs.lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .insert(run_id, HostRun { stop, pids, thread });
+            StartReply::Started(started)
+        }
+        Ok(Err(e)) => {
+            let _ = thread.join();
+            StartReply::Refused(e)
+        }
+        Err(_) => {
+            // Stopped, and joined by the next reap.
+            stop.store(true, Ordering::SeqCst);
+            runs.lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .insert(format!("{}-late", req_id), HostRun { stop, pids, thread });
+            StartReply::Refused("the run did not start within 30 s".into())
+        }
+    }
+}
+
+/// A run's id and its agents (robot, pid), once started; why not otherwise.
+pub(super) type Started = Result<(String, Vec<(u32, u32)>), String>;
+
+/// What a host checked and wrote before starting a run's agents.
+pub(super) struct Prepared {
+    pub(super) run: RunId,
+    pub(super) scenario: Scenario,
+    pub(super) scenario_file: PathBuf,
+    pub(super) dir: PathBuf,
+}
+
+pub(super) fn prepare(
+    file: &HostsFile,
+    me: u32,
+    opts: &HostOptions,
+    req: &StartRequest,
+) -> Result<Prepared, String> {
+    let run = RunId::new(&req.run_id).map_err(|e| e.to_string())?;
+    let dir = opts.dir.join(run.as_str());
+    std::fs::create_dir_all(&dir).map_err(|e| format!("creating {}: {e}", dir.display()))?;
+    let scenario_file = dir.join("scenario.toml");
+    std::fs::write(&scenario_file, &req.scenario)
+        .map_err(|e| format!("writing {}: {e}", scenario_file.display()))?;
+    let scenario = protocol::ScenarioArgs::file(&scenario_file)
+        .build()
+        .map_err(|e| format!("the scenario: {e}"))?;
+    let plan = file.plan(scenario.robots).map_err(|e| e.to_string())?;
+    let mine: Vec<u32> = plan.robots_of(me).iter().map(|&r| r as u32).collect();
+    if mine != req.robots {
+        return Err(format!(
+            "the world's host asks for robots {:?}, this host's hosts file gives it {mine:?}: the files differ",
+            req.robots
+        ));
+    }
+    if run.live_nodes() > 0 {
+        return Err(format!("run id {} is in use on this host", run.as_str()));
+    }
+    run.remove_leftovers();
+    Ok(Prepared {
+        run,
+        scenario,
+        scenario_file,
+        dir,
+    })
+}
+
+/// One run on a host: its agents, the two relays, and the reports.
+#[allow(clippy::too_many_arguments)]
+pub(super) fn host_run(
+    session: &zenoh::Session,
+    name: &str,
+    opts: &HostOptions,
+    req: StartRequest,
+    p: Prepared,
+    stop: &AtomicBool,
+    pids: &Mutex<Vec<(u32, u32)>>,
+    started: mpsc::Sender<Started>,
+) -> Result<(), BridgeError> {
+    let n = p.scenario.robots;
+    let run = &p.run;
+    // The agents look for their world's registry entry when it is silent: here, this host's
+    // bridge stands for the world.
+    let entry = RunEntry::for_this_world(run, req.mode.as_str(), n, None, p.scenario.hash());
+    entry.register().map_err(|e| BridgeError::Io {
+        what: "registering the run".into(),
+        source: e,
+    })?;
+    let result = relay_and_supervise(session, name, opts, &req, &p, stop, pids, &started);
+    if let Err(e) = &result {
+        let _ = started.send(Err(e.to_string()));
+    }
+    RunEntry::unregister(run.as_str());
+    run.remove_leftovers();
+    result
+}
+
+#[allow(clippy::too_many_arguments)]
+pub(super) fn relay_and_supervise(
+    session: &zenoh::Session,
+    name: &str,
+    opts: &HostOptions,
+    req: &StartRequest,
+    p: &Prepared,
+    stop: &AtomicBool,
+    pids: &Mutex<Vec<(u32, u32)>>,
+    started: &mpsc::Sender<Started>,
+) -> Result<(), BridgeError> {
+    let n = p.scenario.robots;
+    let run = &p.run;
+    let heard = Arc::new(Mutex::new(Instant::now()));
+    let done = Arc::new(AtomicBool::new(false));
+    let relays_stop = Arc::new(AtomicBool::new(false));
+    let (ready_tx, ready_rx) = mpsc::channel();
+    let down = {
+        let (session, run, heard, done, stop, ready) = (
+            session.clone(),
+            run.clone(),
+            heard.clone(),
+            done.clone(),
+            relays_stop.clone(),
+            ready_tx.clone(),
+        );
+        let name = name.to_string();
+        let near_words = req.near_words as usize;
+        std::thread::spawn(move || {
+            host_down(
+                &session, &run, &name, n, near_words, &heard, &done, &stop, ready,
+            )
+        })
+    };
+    let up = {
+        let (session, run, stop, ready) =
+            (session.clone(), run.clone(), relays_stop.clone(), ready_tx);
+        let (name, robots, host) = (name.to_string(), req.robots.clone(), req.host);
+        std::thread::spawn(move || host_up(&session, &run, &name, n, host, &robots, &stop, ready))
+    };
+    let mut relays = vec![down, up];
+    let stop_relays = |relays: &mut Vec<JoinHandle<Result<(), BridgeError>>>| {
+        relays_stop.store(true, Ordering::SeqCst);
+        let mut first = None;
+        for t in relays.drain(..) {
+            if let Ok(Err(e)) = t.join() {
+                first.get_or_insert(e);
+            }
+        }
+        first
+    };
+    for _ in 0..2 {
+        if ready_rx.recv_timeout(Duration::from_secs(30)).is_err() {
+            return Err(stop_relays(&mut relays).unwrap_or(BridgeError::Host {
+                host: name.to_string(),
+                detail: "the relays did not start".into(),
+            }));
+        }
+    }
+    let status_pub = session
+        .declare_publisher(keys::status(name, run.as_str()))
+        .congestion_control(CongestionControl::Drop)
+        .express(true)
+        .wait()
+        .map_err(zerr("declaring the status publisher"))?;
+    let log = std::fs::File::create(p.dir.join("agents.log")).map_err(|e| BridgeError::Io {
+        what: "creating agents.log".into(),
+        source: e,
+    })?;
+    let program = AgentProgram::find(&opts.exe);
+    let spawn = |robot: u32| -> Result<Child, BridgeError> {
+        let extra = req
+            .agent_args
+            .iter()
+            .filter(|(r, _)| *r == robot)
+            .flat_map(|(_, a)| a);
+        program
+            .command()
+            .args(["--run-id", run.as_str(), "--mode", req.mode.as_str()])
+            .args(["--robot", &robot.to_string()])
+            .arg("--scenario")
+            .arg(&p.scenario_file)
+            .args(extra)
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(log.try_clone().map_err(|e| BridgeError::Io {
+                what: "sharing agents.log".into(),
+                source: e,
+            })?)
+            .spawn()
+            .map_err(|e| BridgeError::Io {
+                what: format!("starting agent {robot}"),
+                source: e,
+            })
+    };
+    let mut agents: Vec<(u32, Child)> = Vec::new();
+    for &r in &req.robots {
+        match spawn(r) {
+            Ok(c) => agents.push((r, c)),
+            Err(e) => {
+                for (_, c) in &mut agents {
+                    let _ = c.kill();
+                    let _ = c.wait();
+                }
+                let _ = stop_relays(&mut relays);
+                return Err(e);
+            }
+        }
+    }
+    let list = |agents: &[(u32, Child)]| agents.iter().map(|(r, c)| (*r, c.id())).collect();
+    *pids.lock().unwrap_or_else(|e| e.into_inner()) = list(&agents);
+    let _ = started.send(Ok((run.as_str().to_string(), list(&agents))));
+    tracing::info!(run = %run, robots = ?req.robots, "agents started");
+
+    let mut exited: Vec<Option<std::process::ExitStatus>> = vec![None; agents.len()];
+    let mut restarts = vec![0u32; agents.len()];
+    let mut events: Vec<HostEvent> = Vec::new();
+    let mut ended: Vec<(u32, u32)> = Vec::new();
+    let mut failed: Vec<String> = Vec::new();
+    let mut last_status = Instant::now() - STATUS_EVERY;
+    let mut killed = false;
+    let mut ended_at: Option<Instant> = None;
+    let status = |robots: Vec<(u32, u32, bool)>,
+                  events: &[HostEvent],
+                  ended: &[(u32, u32)],
+                  finished: bool,
+                  failed: &[String]| HostStatus {
+        host: req.host,
+        run_id: run.as_str().to_string(),
+        robots,
+        events: events.to_vec(),
+        ended: ended.to_vec(),
+        finished,
+        failed: failed.to_vec(),
+    };
+    loop {
+        let mut restarted = false;
+        for (k, (robot, child)) in agents.iter_mut().enumerate() {
+            if exited[k].is_some() {
+                continue;
+            }
+            let Ok(Some(s)) = child.try_wait() else {
+                continue;
+            };
+            let over = done.load(Ordering::SeqCst);
+            if s.success() || over || killed {
+                exited[k] = Some(s);
+                if !s.success() && over && !killed {
+                    failed.push(format!("agent {robot} ({s})"));
+                }
+                continue;
+            }
+            let pid = child.id();
+            tracing::warn!(robot = *robot, pid, %s, "agent exited during the run");
+            events.push(HostEvent {
+                robot: *robot,
+                kind: HostEventKind::Exited,
+                detail: format!("host {name}, pid {pid}: {s}"),
+                unix_ms: world::unix_ms(),
+            });
+            ended.push((*robot, pid));
+            // Reported before a new process starts, so that the world knows the old one gone
+            // by the time the new one says hello.
+            let report = status(Vec::new(), &events, &ended, false, &failed);
+            let _ = status_pub.put(encode(&report)).wait();
+            if req.restart && restarts[k] < req.max_restarts {
+                restarts[k] += 1;
+                let c = spawn(*robot)?;
+                events.push(HostEvent {
+                    robot: *robot,
+                    kind: HostEventKind::Restarted,
+                    detail: format!(
+                        "host {name}, pid {} (restart {} of at most {})",
+                        c.id(),
+                        restarts[k],
+                        req.max_restarts
+                    ),
+                    unix_ms: world::unix_ms(),
+                });
+                *child = c;
+                restarted = true;
+                last_status = Instant::now() - STATUS_EVERY;
+            } else {
+                exited[k] = Some(s);
+            }
+        }
+        if restarted {
+            *pids.lock().unwrap_or_else(|e| e.into_inner()) = list(&agents);
+        }
+        let all_exited = exited.iter().all(Option::is_some);
+        let silent = heard.lock().unwrap_or_else(|e| e.into_inner()).elapsed();
+        if done.load(Ordering::SeqCst) {
+            ended_at.get_or_insert_with(Instant::now);
+        }
+        let lingering = ended_at.is_some_and(|t| t.elapsed() > AFTER_END);
+        if !killed && (stop.load(Ordering::SeqCst) || silent > opts.world_timeout || lingering) {
+            if lingering {
+                tracing::warn!(run = %run, "agents still running after the run's end: stopping them");
+            }
+            if silent > opts.world_timeout {
+                tracing::warn!(run = %run, silent_s = silent.as_secs_f64(), "the world's host went silent: stopping the agents");
+            }
+            killed = true;
+            for (k, (_, c)) in agents.iter().enumerate() {
+                if exited[k].is_none() {
+                    let _ = nix::sys::signal::kill(
+                        nix::unistd::Pid::from_raw(c.id() as i32),
+                        nix::sys::signal::Signal::SIGTERM,
+                    );
+                }
+            }
+        }
+        if last_status.elapsed() >= STATUS_EVERY || all_exited {
+            last_status = Instant::now();
+            let robots = agents
+                .iter()
+                .enumerate()
+                .map(|(k, (r, c))| (*r, c.id(), exited[k].is_none()))
+                .collect();
+            let report = status(robots, &events, &ended, all_exited, &failed);
+            let _ = status_pub.put(encode(&report)).wait();
+        }
+        if all_exited {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let error = stop_relays(&mut relays);
+    run.remove_leftovers();
+    // The last report says the run is removed here; sent a few times, as reports may be dropped.
+    let robots = agents.iter().map(|(r, c)| (*r, c.id(), false)).collect();
+    let report = status(robots, &events, &ended, true, &failed);
+    for _ in 0..3 {
+        let _ = status_pub.put(encode(&report)).wait();
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    match error {
+        Some(e) => Err(e),
+        None => Ok(()),
+    }
+}
