@@ -1,0 +1,589 @@
+//! [`World`], the clock: it owns the state, takes every robot's input for a tick and the
+//! broadcasts made at it, and advances one step.
+
+use super::*;
+
+/// The simulated world of one mode's run.
+pub struct World {
+    scenario: Scenario,
+    mode: Mode,
+    coupling: Coupling,
+    field: ObstacleField,
+    obstacle: [f64; 3],
+    /// Robot 0's initial position, the anchor of a spring environment.
+    anchor: [f64; 3],
+    tick: u64,
+    ticks: u64,
+    states: Vec<RobotState>,
+    sensed: Vec<Sensed>,
+    scales: Scales,
+    /// Who is near whom at this tick, at the controllers' reach (R + the tank's entry margin).
+    near: Near,
+    edges: Vec<Edge>,
+    ledger: Ledger,
+    hasher: blake3::Hasher,
+    recorder: Option<Recorder>,
+    started: Instant,
+    costs: Vec<f64>,
+    costs_by_robot: std::collections::BTreeMap<usize, Vec<f64>>,
+    contacts: Vec<u32>,
+    barycenter: Vec<[f64; 3]>,
+    min_pair: f64,
+    min_obstacle: f64,
+    alpha_range: AlphaRange,
+    tanks: Option<TankSummary>,
+    /// Since when each robot out of contact still publishes a scale (guarded mode).
+    returning: Vec<Option<u64>>,
+    /// up[i] is false while robot i's controller is gone.
+    up: Vec<bool>,
+    /// The pid of each robot's accepted agent process (0 in process).
+    owner: Vec<u32>,
+    faults: FaultSummary,
+    /// Each robot's tank figures (level, paid, refused, filled) from its last input.
+    tank_last: Vec<[f64; 4]>,
+    /// Paid, refused and filled by robots before they went down.
+    tank_retired: [f64; 3],
+    startup_s: Option<f64>,
+}
+
+impl World {
+    /// The world at tick 0 of a validated scenario.
+    pub fn new(scenario: &Scenario, mode: Mode) -> Result<Self, WorldError> {
+        scenario.validate()?;
+        let (states, obstacle) = initial_conditions(scenario)?;
+        let coupling = Coupling::new(scenario);
+        let field = ObstacleField::new(scenario);
+        let up = vec![true; states.len()];
+        let mut near = Near::default();
+        near.rebuild_up(&states, &up, protocol::near::reach(coupling.range));
+        let (edges, min) = edges_near(&states, &near, &coupling, &up);
+        let scales = Scales::none(states.len());
+        let mut ledger = Ledger::new(scenario, &states, &edges, &scales);
+        let tanks = (mode == Mode::Guarded).then(|| {
+            let initial = scenario.tank_initial * states.len() as f64;
+            ledger = ledger.clone().with_tanks(initial);
+            TankSummary {
+                initial,
+                final_level: initial,
+                min_level: scenario.tank_initial,
+                paid: 0.0,
+                refused: 0.0,
+                filled: 0.0,
+                spilled: 0.0,
+                limited_robot_ticks: 0,
+                unpaid_max: 0.0,
+                returns: 0,
+                return_s_max: 0.0,
+            }
+        });
+        let mut w = Self {
+            scenario: scenario.clone(),
+            mode,
+            coupling,
+            field,
+            obstacle,
+            anchor: states[0].x,
+            tick: 0,
+            ticks: scenario.ticks(),
+            sensed: Vec::new(),
+            states,
+            scales,
+            near,
+            edges,
+            ledger,
+            hasher: blake3::Hasher::new(),
+            recorder: None,
+            started: Instant::now(),
+            costs: Vec::new(),
+            costs_by_robot: std::collections::BTreeMap::new(),
+            contacts: Vec::with_capacity(scenario.ticks() as usize),
+            barycenter: Vec::with_capacity(scenario.ticks() as usize + 1),
+            min_pair: min.0,
+            min_obstacle: f64::INFINITY,
+            alpha_range: AlphaRange {
+                min: f64::INFINITY,
+                max: f64::NEG_INFINITY,
+            },
+            tanks,
+            returning: Vec::new(),
+            tank_last: vec![[scenario.tank_initial, 0.0, 0.0, 0.0]; up.len()],
+            owner: vec![0; up.len()],
+            up,
+            faults: FaultSummary::default(),
+            tank_retired: [0.0; 3],
+            startup_s: None,
+        };
+        w.returning = vec![None; w.states.len()];
+        w.observe_state();
+        Ok(w)
+    }
+
+    /// Writes trajectory, contacts and energy CSVs while the run goes.
+    pub fn with_recorder(mut self, recorder: Recorder) -> Self {
+        self.recorder = Some(recorder);
+        self
+    }
+
+    pub fn scenario(&self) -> &Scenario {
+        &self.scenario
+    }
+    pub fn mode(&self) -> Mode {
+        self.mode
+    }
+    pub fn tick(&self) -> u64 {
+        self.tick
+    }
+    pub fn ticks(&self) -> u64 {
+        self.ticks
+    }
+    pub fn is_done(&self) -> bool {
+        self.tick >= self.ticks
+    }
+    pub fn states(&self) -> &[RobotState] {
+        &self.states
+    }
+    pub fn sensed(&self) -> &[Sensed] {
+        &self.sensed
+    }
+    pub fn scales(&self) -> &Scales {
+        &self.scales
+    }
+    pub fn obstacle(&self) -> [f64; 3] {
+        self.obstacle
+    }
+    pub fn ledger(&self) -> &Ledger {
+        &self.ledger
+    }
+    /// t = k dt.
+    pub fn time(&self) -> f64 {
+        self.tick as f64 * self.scenario.dt
+    }
+    /// The coupled pairs at the current tick.
+    pub fn edges(&self) -> &[Edge] {
+        &self.edges
+    }
+    /// Who is near whom at this tick, as the controllers read it.
+    pub fn near(&self) -> &Near {
+        &self.near
+    }
+    /// Whether robot i's controller takes part (false while it is down).
+    pub fn up(&self) -> &[bool] {
+        &self.up
+    }
+    pub fn faults(&self) -> &FaultSummary {
+        &self.faults
+    }
+    pub fn faults_mut(&mut self) -> &mut FaultSummary {
+        &mut self.faults
+    }
+
+    /// The snapshot of the current tick as the agents read it.
+    pub fn entries(&self) -> impl Iterator<Item = SnapshotEntry> + '_ {
+        self.states
+            .iter()
+            .zip(&self.sensed)
+            .zip(&self.up)
+            .zip(&self.owner)
+            .map(|(((&state, &sensed), &up), &owner)| SnapshotEntry {
+                state,
+                sensed,
+                status: if up {
+                    SnapshotEntry::UP
+                } else {
+                    SnapshotEntry::DOWN
+                },
+                owner,
+            })
+    }
+
+    /// Records how long the processes took to reach tick 0; the timing clock restarts here.
+    pub fn set_startup(&mut self, secs: f64) {
+        self.startup_s = Some(secs);
+        self.started = Instant::now();
+    }
+
+    /// Names the process whose inputs the world takes for robot i (agents read it in the snapshot).
+    pub fn set_owner(&mut self, robot: usize, pid: u32) {
+        self.owner[robot] = pid;
+    }
+
+    /// Marks robot i down (its controller is gone) or up again from the current tick on. The
+    /// edges it loses or regains change the stored energy; the ledger books that apart.
+    pub fn set_up(&mut self, robot: usize, up: bool, detail: impl Into<String>) {
+        if self.up[robot] == up {
+            return;
+        }
+        self.up[robot] = up;
+        if !up {
+            let [level, paid, refused, filled] = self.tank_last[robot];
+            if self.tanks.is_some() {
+                self.faults.tank_lost += level;
+            }
+            self.tank_retired[0] += paid;
+            self.tank_retired[1] += refused;
+            self.tank_retired[2] += filled;
+            self.tank_last[robot] = [0.0; 4];
+        }
+        self.near.rebuild_up(
+            &self.states,
+            &self.up,
+            protocol::near::reach(self.coupling.range),
+        );
+        let (new, _) = edges_near(&self.states, &self.near, &self.coupling, &self.up);
+        self.ledger
+            .rebook(&self.states, (&self.edges, &new), &self.scales);
+        self.edges = new;
+        self.resense();
+        self.faults.events.push(FaultEvent {
+            kind: if up { FaultKind::Up } else { FaultKind::Down },
+            robot,
+            tick: Some(self.tick),
+            t: Some(self.time()),
+            unix_ms: unix_ms(),
+            detail: detail.into(),
+        });
+    }
+
+    /// Senses, hashes and measures the current state (tick `self.tick`).
+    fn observe_state(&mut self) {
+        self.resense();
+        for s in &self.states {
+            for c in s.x.iter().chain(&s.v) {
+                self.hasher.update(&c.to_bits().to_le_bytes());
+            }
+        }
+        let n = self.states.len() as f64;
+        let mut bary = Vector3::zeros();
+        for s in &self.states {
+            bary += Vector3::from(s.x);
+        }
+        self.barycenter.push((bary / n).into());
+        for s in &self.sensed {
+            self.min_obstacle = self.min_obstacle.min(s.obstacle_distance);
+        }
+    }
+
+    /// The simulated sensors at the current state: the environment, and robots that are down.
+    fn resense(&mut self) {
+        self.sensed = match self.scenario.environment {
+            Environment::Point => self
+                .states
+                .iter()
+                .map(|s| sense(&s.x, &self.obstacle, &self.field))
+                .collect(),
+            Environment::Wall => self
+                .states
+                .iter()
+                .map(|s| sense_wall(&s.x, &self.obstacle, &self.field))
+                .collect(),
+            env => {
+                let mut sensed = vec![
+                    Sensed {
+                        fe: [0.0; 3],
+                        obstacle_distance: f64::INFINITY,
+                        in_contact: 0,
+                        reserved: 0,
+                    };
+                    self.states.len()
+                ];
+                sensed[0] = held(env, &self.states[0], &self.anchor, &self.scenario);
+                sensed
+            }
+        };
+        self.sense_down();
+    }
+
+    /// A robot that is down is part of the environment: within δ_d, it and any other robot
+    /// push each other apart with the barrier of the coupling at α_0, -α_0 κ(r) (x_j - x_i),
+    /// sensed as F^e at both, so that no one runs into a robot whose controller is gone.
+    fn sense_down(&mut self) {
+        if self.up.iter().all(|&u| u) {
+            return;
+        }
+        let a0 = self.scenario.alpha_0;
+        let delta_d = self.scenario.delta_d;
+        for i in (0..self.states.len()).filter(|&i| !self.up[i]) {
+            let xi = Vector3::from(self.states[i].x);
+            for j in 0..self.states.len() {
+                if j == i || (!self.up[j] && j < i) {
+                    continue;
+                }
+                let d = Vector3::from(self.states[j].x) - xi;
+                let r = d.norm();
+                if r >= delta_d {
+                    continue;
+                }
+                let f = -a0 * self.coupling.kappa(r) * d;
+                let fj = Vector3::from(self.sensed[j].fe) + f;
+                let fi = Vector3::from(self.sensed[i].fe) - f;
+                self.sensed[j].fe = fj.into();
+                self.sensed[i].fe = fi.into();
+            }
+        }
+    }
+
+    fn record_tick(&mut self) -> Result<(), WorldError> {
+        if let Some(rec) = &mut self.recorder
+            && rec.due(self.tick, self.ticks)
+        {
+            let t = self.tick as f64 * self.scenario.dt;
+            rec.trajectory(
+                self.tick,
+                t,
+                &self.states,
+                &self.sensed,
+                &self.scales,
+                self.scenario.alpha_0,
+            )?;
+            rec.energy(self.tick, t, &self.ledger)?;
+        }
+        Ok(())
+    }
+
+    /// Advances one tick with every robot's input for the current tick (in robot order) and the
+    /// broadcasts made at it.
+    pub fn advance(
+        &mut self,
+        inputs: &[ControlInput],
+        broadcasts: &[ScaleBroadcast],
+    ) -> Result<(), WorldError> {
+        let k = self.tick;
+        if self.is_done() {
+            return Err(WorldError::Finished(self.ticks));
+        }
+        let n = self.states.len();
+        if inputs.len() != n {
+            return Err(WorldError::InputCount {
+                tick: k,
+                expected: n,
+                got: inputs.len(),
+            });
+        }
+        if let Some((index, inp)) = inputs
+            .iter()
+            .enumerate()
+            .find(|(i, inp)| inp.robot as usize != *i || inp.tick != k)
+        {
+            return Err(WorldError::InputMismatch {
+                tick: k,
+                index,
+                robot: inp.robot,
+                input_tick: inp.tick,
+            });
+        }
+        if let Some((index, b)) = broadcasts
+            .iter()
+            .enumerate()
+            .find(|(_, b)| b.sender as usize >= n)
+        {
+            return Err(WorldError::BroadcastSender {
+                tick: k,
+                index,
+                sender: b.sender,
+                robots: n,
+            });
+        }
+        // A robot that is down brakes with its local damping only: u_i = -b v_i.
+        let braked: Vec<ControlInput>;
+        let inputs = if self.up.iter().all(|&u| u) {
+            inputs
+        } else {
+            braked = inputs
+                .iter()
+                .zip(&self.states)
+                .zip(&self.up)
+                .map(|((inp, s), &up)| {
+                    if up {
+                        *inp
+                    } else {
+                        ControlInput {
+                            tick: k,
+                            robot: inp.robot,
+                            u: (-self.scenario.b * Vector3::from(s.v)).into(),
+                            ..ControlInput::default()
+                        }
+                    }
+                })
+                .collect();
+            &braked
+        };
+        let kept: Vec<ScaleBroadcast>;
+        let broadcasts = if broadcasts.iter().all(|b| self.up[b.sender as usize]) {
+            broadcasts
+        } else {
+            kept = broadcasts
+                .iter()
+                .filter(|b| self.up[b.sender as usize])
+                .copied()
+                .collect();
+            &kept
+        };
+        self.faults.down_robot_ticks += self.up.iter().filter(|&&u| !u).count() as u64;
+        self.record_tick()?;
+        if let Some(rec) = &mut self.recorder {
+            rec.frame(k, &self.states, inputs, broadcasts, &self.up)?;
+        }
+        self.measure_contacts(inputs)?;
+        let mut tanks_change = 0.0;
+        if let Some(t) = &mut self.tanks {
+            for ((last, inp), &up) in self.tank_last.iter_mut().zip(inputs).zip(&self.up) {
+                if up {
+                    *last = [inp.tank, inp.paid, inp.refused, inp.filled];
+                }
+            }
+            let live = |f: usize| self.tank_last.iter().map(|l| l[f]).sum::<f64>();
+            t.final_level = live(0);
+            t.min_level = inputs
+                .iter()
+                .zip(&self.up)
+                .filter(|(_, up)| **up)
+                .map(|(i, _)| i.tank)
+                .fold(t.min_level, f64::min);
+            t.paid = self.tank_retired[0] + live(1);
+            t.refused = self.tank_retired[1] + live(2);
+            t.filled = self.tank_retired[2] + live(3);
+            t.spilled = t.initial + t.filled - t.paid - t.final_level - self.faults.tank_lost;
+            t.limited_robot_ticks += inputs.iter().filter(|i| i.limited != 0).count() as u64;
+            t.unpaid_max = t.unpaid_max.max((self.ledger.injected() - t.paid).abs());
+            tanks_change = t.final_level - t.initial;
+            for (i, r) in self.returning.iter_mut().enumerate() {
+                let scaled = self.scales.own(i).is_some();
+                match (self.sensed[i].contact(), scaled, *r) {
+                    (false, true, None) => *r = Some(k),
+                    (true, _, Some(_)) => *r = None,
+                    (false, false, Some(start)) => {
+                        t.returns += 1;
+                        t.return_s_max = t.return_s_max.max((k - start) as f64 * self.scenario.dt);
+                        *r = None;
+                    }
+                    _ => {}
+                }
+            }
+        }
+        self.ledger.observe_slack(tanks_change);
+        for e in &self.edges {
+            let a = self
+                .scales
+                .edge(e.i as usize, e.j as usize, self.scenario.alpha_0)
+                .alpha;
+            self.alpha_range.min = self.alpha_range.min.min(a);
+            self.alpha_range.max = self.alpha_range.max.max(a);
+        }
+
+        let before = self.states.clone();
+        integrate(
+            &mut self.states,
+            inputs,
+            &self.sensed,
+            self.scenario.dt,
+            self.scenario.mass,
+        );
+        if let Some(robot) = self
+            .states
+            .iter()
+            .position(|s| s.x.iter().chain(&s.v).any(|c| !c.is_finite()))
+        {
+            return Err(WorldError::Diverged { tick: k + 1, robot });
+        }
+        let next_scales = Scales::from_broadcasts(n, k + 1, broadcasts);
+        self.near.rebuild_up(
+            &self.states,
+            &self.up,
+            protocol::near::reach(self.coupling.range),
+        );
+        let (next_edges, min) = edges_near(&self.states, &self.near, &self.coupling, &self.up);
+        if min.0 <= self.scenario.delta_s {
+            return Err(WorldError::BarrierCrossed {
+                tick: k + 1,
+                i: min.1,
+                j: min.2,
+                distance: min.0,
+                delta_s: self.scenario.delta_s,
+                dt: self.scenario.dt,
+            });
+        }
+        self.min_pair = self.min_pair.min(min.0);
+        self.ledger.step(
+            &before,
+            &self.states,
+            &self.sensed,
+            (inputs, &self.up),
+            (&self.edges, &self.scales),
+            (&next_edges, &next_scales),
+        );
+        self.edges = next_edges;
+        self.scales = next_scales;
+        self.tick += 1;
+        self.observe_state();
+        Ok(())
+    }
+
+    /// f_i(k) for every robot in contact, from its reported |S_i| and its own scale in effect.
+    fn measure_contacts(&mut self, inputs: &[ControlInput]) -> Result<(), WorldError> {
+        let p = &self.scenario;
+        let t = self.tick as f64 * p.dt;
+        let mut in_contact = 0;
+        for (i, (se, inp)) in self.sensed.iter().zip(inputs).enumerate() {
+            if !se.contact() {
+                continue;
+            }
+            in_contact += 1;
+            if !self.up[i] {
+                continue;
+            }
+            let alpha = self.scales.own(i).map_or(p.alpha_0, |s| s.alpha);
+            let e = p.kappa_d * p.delta - alpha * inp.s_norm;
+            let f = e * e;
+            self.costs.push(f);
+            self.costs_by_robot.entry(i).or_default().push(f);
+            if let Some(rec) = &mut self.recorder {
+                rec.contact(self.tick, t, i, inp.s_norm, alpha, f)?;
+            }
+        }
+        self.contacts.push(in_contact);
+        Ok(())
+    }
+
+    /// Ends the run: records the last tick and returns the summary.
+    pub fn finish(mut self) -> Result<ModeOutcome, WorldError> {
+        let wall_s = self.started.elapsed().as_secs_f64();
+        self.record_tick()?;
+        if let Some(rec) = self.recorder.take() {
+            rec.finish()?;
+        }
+        let ticks = self.tick;
+        let contact_ticks = self.contacts.iter().filter(|&&c| c > 0).count() as u64;
+        let summary = ModeSummary {
+            trajectory_hash: self.hasher.finalize().to_hex().to_string(),
+            ticks,
+            min_pair_distance: self.min_pair,
+            min_obstacle_distance: self.min_obstacle,
+            contact_ticks,
+            max_simultaneous_contacts: self.contacts.iter().copied().max().unwrap_or(0) as usize,
+            cost: CostSummary::of(&self.costs),
+            cost_by_robot: self
+                .costs_by_robot
+                .iter()
+                .map(|(&i, c)| (i, CostSummary::of(c)))
+                .collect(),
+            alpha: self.alpha_range,
+            energy: EnergySummary {
+                tanks: self.tanks,
+                ..self.ledger.summary()
+            },
+            barycenter_final: *self.barycenter.last().expect("tick 0 is observed"),
+            barycenter_dev_pct_max: None,
+            wall_s,
+            ticks_per_s: ticks as f64 / wall_s.max(1e-9),
+            faults: self.faults,
+            startup_s: self.startup_s,
+            complete: ticks >= self.ticks,
+        };
+        Ok(ModeOutcome {
+            mode: self.mode,
+            summary,
+            barycenter: self.barycenter,
+            contacts: self.contacts,
+        })
+    }
+}
