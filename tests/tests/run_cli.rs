@@ -161,3 +161,97 @@ fn run_writes_the_summary_and_csvs() {
     );
     assert!(again["modes"].get("nominal").is_none());
 }
+
+/// The command lines of a shell block, as argument lists for `launch` (`cargo run -p launch --`,
+/// `target/release/launch`, and the `world` and `agent` programs, which take the arguments of
+/// `launch world` and `launch agent`).
+fn documented_commands(markdown: &str) -> Vec<Vec<String>> {
+    let mut out = Vec::new();
+    let mut in_sh = false;
+    for line in markdown.lines() {
+        if line.trim_start().starts_with("```") {
+            in_sh = !in_sh && line.trim_start().starts_with("```sh");
+            continue;
+        }
+        if !in_sh {
+            continue;
+        }
+        let line = line.split(" #").next().unwrap_or("");
+        for part in line.split([';', '&']) {
+            let words = shell_words(part.trim().trim_start_matches("do ").trim());
+            let at = |i: usize| words.get(i).map(String::as_str);
+            let args: Option<Vec<String>> = match at(0) {
+                Some("launch" | "target/release/launch") => Some(words[1..].to_vec()),
+                Some("target/release/world") => {
+                    Some([&["world".to_string()], &words[1..]].concat())
+                }
+                Some("target/release/agent") => {
+                    Some([&["agent".to_string()], &words[1..]].concat())
+                }
+                Some("cargo") if at(1) == Some("run") => {
+                    Some(match words.iter().position(|w| w == "--") {
+                        Some(dash) => words[dash + 1..].to_vec(),
+                        None => Vec::new(),
+                    })
+                }
+                _ => None,
+            };
+            out.extend(args);
+        }
+    }
+    out
+}
+
+/// Words split as a shell would (quotes kept together, `$i` as 0).
+fn shell_words(line: &str) -> Vec<String> {
+    let mut words = Vec::new();
+    let mut word = String::new();
+    let mut quote = None;
+    for c in line.chars() {
+        match (quote, c) {
+            (None, '\'' | '"') => quote = Some(c),
+            (Some(q), c) if c == q => quote = None,
+            (None, ' ') => {
+                if !word.is_empty() {
+                    words.push(std::mem::take(&mut word));
+                }
+            }
+            _ => word.push(c),
+        }
+    }
+    if !word.is_empty() {
+        words.push(word);
+    }
+    words.iter().map(|w| w.replace("$i", "0")).collect()
+}
+
+/// Every `launch` command line the README and docs/ show is one the command line accepts.
+#[test]
+fn every_documented_command_parses() {
+    use clap::Parser;
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let mut pages = vec![root.join("README.md"), root.join("ARCHITECTURE.md")];
+    pages.extend(
+        std::fs::read_dir(root.join("docs"))
+            .unwrap()
+            .flatten()
+            .map(|e| e.path())
+            .filter(|p| p.extension().is_some_and(|x| x == "md")),
+    );
+    let mut checked = 0;
+    for page in &pages {
+        let text = std::fs::read_to_string(page).unwrap();
+        for args in documented_commands(&text) {
+            let line = format!("launch {}", args.join(" "));
+            if let Err(e) = launch::command::Cli::try_parse_from(
+                std::iter::once("launch".to_string()).chain(args),
+            ) && e.kind() != clap::error::ErrorKind::DisplayHelp
+            {
+                panic!("{}: `{line}` does not parse:\n{e}", page.display());
+            }
+            checked += 1;
+        }
+    }
+    assert!(checked >= 20, "only {checked} documented commands found");
+    println!("{checked} documented commands parse");
+}
