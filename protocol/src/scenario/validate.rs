@@ -1,0 +1,227 @@
+//! A scenario's range constraints: every field checked before anything starts, the first
+//! violation named with its field, its value and the rule.
+
+use super::{Scenario, ScenarioError};
+
+impl Scenario {
+    /// Checks every range constraint; the first violation names its field and value.
+    pub fn validate(&self) -> Result<(), ScenarioError> {
+        self.check_numbers()?;
+        self.check_signs()?;
+        self.check_orders()
+    }
+
+    /// Every number finite, the spacing and obstacle well-formed, a sensible number of robots.
+    fn check_numbers(&self) -> Result<(), ScenarioError> {
+        let finite = [
+            ("delta_s", self.delta_s),
+            ("delta_d", self.delta_d),
+            ("range", self.range),
+            ("alpha_0", self.alpha_0),
+            ("kappa_d", self.kappa_d),
+            ("delta", self.delta),
+            ("alpha_min", self.alpha_min),
+            ("alpha_max", self.alpha_max),
+            ("mass", self.mass),
+            ("b", self.b),
+            ("beta", self.beta),
+            ("f_c", self.f_c),
+            ("k_o", self.k_o),
+            ("t_bar", self.t_bar),
+            ("dt", self.dt),
+            ("duration", self.duration),
+            ("beta_d", self.beta_d),
+            ("delta_v", self.delta_v),
+            ("gamma_min", self.gamma_min),
+            ("gamma_max", self.gamma_max),
+            ("jitter", self.jitter),
+            ("obstacle_offset", self.obstacle_offset),
+            ("c_e", self.c_e),
+            ("k_e", self.k_e),
+            ("tank_initial", self.tank_initial),
+            ("tank_max", self.tank_max),
+            ("tank_fill", self.tank_fill),
+        ];
+        for (field, value) in finite {
+            if !value.is_finite() {
+                return Err(fail(field, value, "is not a finite number"));
+            }
+        }
+        if let Some(s) = self.spacing
+            && !(s.is_finite() && s > 0.0)
+        {
+            return Err(fail("spacing", s, "must be a positive number"));
+        }
+        if let Some(o) = self.obstacle
+            && o.iter().any(|c| !c.is_finite())
+        {
+            return Err(ScenarioError::OutOfRange {
+                field: "obstacle",
+                value: format!("{o:?}"),
+                reason: "must be three finite numbers".into(),
+            });
+        }
+        if self.robots < 2 {
+            return Err(ScenarioError::OutOfRange {
+                field: "robots",
+                value: self.robots.to_string(),
+                reason: "must be at least 2".into(),
+            });
+        }
+        if self.robots > 1 << 20 {
+            return Err(ScenarioError::OutOfRange {
+                field: "robots",
+                value: self.robots.to_string(),
+                reason: "must be at most 1048576".into(),
+            });
+        }
+        Ok(())
+    }
+
+    /// What must be positive, and what must not be negative.
+    fn check_signs(&self) -> Result<(), ScenarioError> {
+        let positive = [
+            ("mass", self.mass),
+            ("dt", self.dt),
+            ("duration", self.duration),
+            ("t_bar", self.t_bar),
+            ("delta", self.delta),
+            ("delta_v", self.delta_v),
+            ("alpha_0", self.alpha_0),
+            ("alpha_min", self.alpha_min),
+        ];
+        for (field, value) in positive {
+            if value <= 0.0 {
+                return Err(fail(field, value, "must be positive"));
+            }
+        }
+        let non_negative = [
+            ("delta_s", self.delta_s),
+            ("b", self.b),
+            ("beta", self.beta),
+            ("k_o", self.k_o),
+            ("kappa_d", self.kappa_d),
+            ("beta_d", self.beta_d),
+            ("gamma_min", self.gamma_min),
+            ("jitter", self.jitter),
+            ("c_e", self.c_e),
+            ("k_e", self.k_e),
+            ("tank_initial", self.tank_initial),
+            ("tank_max", self.tank_max),
+        ];
+        for (field, value) in non_negative {
+            if value < 0.0 {
+                return Err(fail(field, value, "must not be negative"));
+            }
+        }
+        Ok(())
+    }
+
+    /// The orderings between fields: δ_s < δ_d < R, α_m ≤ α_0 ≤ α_M, the tanks, dt against
+    /// T̄ and the duration.
+    fn check_orders(&self) -> Result<(), ScenarioError> {
+        if self.delta_d <= self.delta_s {
+            return Err(fail(
+                "delta_d",
+                self.delta_d,
+                format!("must be greater than delta_s = {}", self.delta_s),
+            ));
+        }
+        if self.range <= self.delta_d {
+            return Err(fail(
+                "range",
+                self.range,
+                format!("must be greater than delta_d = {}", self.delta_d),
+            ));
+        }
+        if self.jitter >= self.lattice_spacing() {
+            return Err(fail(
+                "jitter",
+                self.jitter,
+                format!(
+                    "must be smaller than the lattice spacing {}",
+                    self.lattice_spacing()
+                ),
+            ));
+        }
+        if self.lattice_spacing() > 1e6 {
+            return Err(fail(
+                "spacing",
+                self.lattice_spacing(),
+                "must be at most 1e6 m",
+            ));
+        }
+        if self.alpha_max <= self.alpha_min {
+            return Err(fail(
+                "alpha_max",
+                self.alpha_max,
+                format!("must be greater than alpha_min = {}", self.alpha_min),
+            ));
+        }
+        if !(self.alpha_min..=self.alpha_max).contains(&self.alpha_0) {
+            return Err(fail(
+                "alpha_0",
+                self.alpha_0,
+                format!(
+                    "must lie in [alpha_min, alpha_max] = [{}, {}]",
+                    self.alpha_min, self.alpha_max
+                ),
+            ));
+        }
+        if self.gamma_tuning && self.gamma_min <= 0.0 {
+            return Err(fail(
+                "gamma_min",
+                self.gamma_min,
+                "must be positive when gamma_tuning is on",
+            ));
+        }
+        if self.gamma_max <= self.gamma_min {
+            return Err(fail(
+                "gamma_max",
+                self.gamma_max,
+                format!("must be greater than gamma_min = {}", self.gamma_min),
+            ));
+        }
+        if !(0.0..=1.0).contains(&self.tank_fill) {
+            return Err(fail("tank_fill", self.tank_fill, "must be between 0 and 1"));
+        }
+        if self.tank_initial > self.tank_max {
+            return Err(fail(
+                "tank_initial",
+                self.tank_initial,
+                format!("must not exceed tank_max = {}", self.tank_max),
+            ));
+        }
+        if self.t_bar < self.dt {
+            return Err(fail(
+                "t_bar",
+                self.t_bar,
+                format!("must not be shorter than dt = {}", self.dt),
+            ));
+        }
+        if self.duration < self.dt {
+            return Err(fail(
+                "duration",
+                self.duration,
+                format!("must not be shorter than dt = {}", self.dt),
+            ));
+        }
+        if self.ticks() > 1 << 32 {
+            return Err(fail(
+                "duration",
+                self.duration,
+                format!("gives more than 2^32 ticks at dt = {}", self.dt),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// An out-of-range field, with its value and the rule it breaks.
+fn fail(field: &'static str, value: f64, reason: impl Into<String>) -> ScenarioError {
+    ScenarioError::OutOfRange {
+        field,
+        value: value.to_string(),
+        reason: reason.into(),
+    }
+}
