@@ -1,0 +1,254 @@
+//! The wake-up floors: two processes ping-ponging over a pipe and over an iceoryx2 event, and N
+//! idle processes woken over pipes and over the run's bell.
+
+use super::*;
+
+/// `launch bench-peer pipe`: echo every byte from stdin to stdout until EOF.
+pub fn pipe_peer() -> std::io::Result<()> {
+    let (mut input, mut output) = (std::io::stdin().lock(), std::io::stdout().lock());
+    let mut b = [0u8; 1];
+    while input.read(&mut b)? == 1 {
+        output.write_all(&b)?;
+        output.flush()?;
+    }
+    Ok(())
+}
+
+/// Calls `f` `warm` times, then `n` times on the clock; µs per timed call.
+pub(super) fn per_call_us<E>(
+    warm: u64,
+    n: u64,
+    mut f: impl FnMut() -> Result<(), E>,
+) -> Result<f64, E> {
+    for _ in 0..warm {
+        f()?;
+    }
+    let t = Instant::now();
+    for _ in 0..n {
+        f()?;
+    }
+    Ok(t.elapsed().as_secs_f64() * 1e6 / n as f64)
+}
+
+/// Round trips over a pipe to a child process echoing each byte; µs per round trip.
+pub fn pipe_round_trip(exe: &Path, n: u64) -> anyhow::Result<f64> {
+    let mut child = Command::new(exe)
+        .args(["bench-peer", "pipe"])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .spawn()?;
+    let (mut to, mut from) = (
+        child.stdin.take().expect("piped"),
+        child.stdout.take().expect("piped"),
+    );
+    let mut b = [7u8; 1];
+    let once = || -> std::io::Result<()> {
+        to.write_all(&b)?;
+        to.flush()?;
+        from.read_exact(&mut b)
+    };
+    let us = per_call_us(n / 10, n, once)?;
+    drop(to);
+    child.wait()?;
+    Ok(us)
+}
+
+pub(super) fn events(run: &RunId) -> anyhow::Result<(Node<ipc::Service>, [EventService; 2])> {
+    let node = run.node(&format!("bench-{}", std::process::id()), true)?;
+    let open = |name: &str| -> anyhow::Result<EventService> {
+        node.service_builder(&run.service_name(name)?)
+            .event()
+            .open_or_create()
+            .map_err(|e| anyhow::anyhow!("event service {name}: {e:?}"))
+    };
+    let ping = open("ping")?;
+    let pong = open("pong")?;
+    Ok((node, [ping, pong]))
+}
+
+/// `launch bench-peer event RUN`: answer every notification on `ping` with one on `pong`.
+pub fn event_peer(run: &str, n: u64) -> anyhow::Result<()> {
+    let run = RunId::new(run)?;
+    let (_node, [ping, pong]) = events(&run)?;
+    let listener = ping
+        .listener_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let notifier = pong
+        .notifier_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let mut answered = 0;
+    while answered < n {
+        match listener.timed_wait(|_| {}, Duration::from_secs(10)) {
+            Ok(0) => anyhow::bail!("no ping for 10 s"),
+            Ok(_) => {
+                notifier.notify().map_err(|e| anyhow::anyhow!("{e:?}"))?;
+                answered += 1;
+            }
+            Err(e) => anyhow::bail!("{e:?}"),
+        }
+    }
+    Ok(())
+}
+
+/// Round trips over two iceoryx2 events to a child process; µs per round trip.
+pub fn event_round_trip(exe: &Path, n: u64) -> anyhow::Result<f64> {
+    let run = RunId::new(&format!("bench-event-{}", std::process::id()))?;
+    let warm = n / 10;
+    let result = (|| -> anyhow::Result<f64> {
+        let (_node, [ping, pong]) = events(&run)?;
+        let listener = pong
+            .listener_builder()
+            .create()
+            .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+        let notifier = ping
+            .notifier_builder()
+            .create()
+            .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+        let mut child = Command::new(exe)
+            .args(["bench-peer", "event", "--run", run.as_str()])
+            .args(["--round-trips", &(n + warm).to_string()])
+            .spawn()?;
+        // The peer's listener exists once a notification reaches it; until then, ping again.
+        let started = Instant::now();
+        loop {
+            notifier.notify().map_err(|e| anyhow::anyhow!("{e:?}"))?;
+            if listener
+                .timed_wait(|_| {}, Duration::from_millis(20))
+                .map_err(|e| anyhow::anyhow!("{e:?}"))?
+                > 0
+            {
+                break;
+            }
+            anyhow::ensure!(started.elapsed() < Duration::from_secs(10), "no pong");
+        }
+        let once = || -> anyhow::Result<()> {
+            notifier.notify().map_err(|e| anyhow::anyhow!("{e:?}"))?;
+            let got = listener
+                .timed_wait(|_| {}, Duration::from_secs(10))
+                .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+            anyhow::ensure!(got > 0, "no pong for 10 s");
+            Ok(())
+        };
+        // The handshake above was the first warm-up call.
+        let us = per_call_us(warm.saturating_sub(1), n, once)?;
+        child.wait()?;
+        Ok(us)
+    })();
+    run.remove_leftovers();
+    result
+}
+
+/// The fan-out floor: N child processes, each blocked on its own pipe, woken once per tick by
+/// a byte from this process and answering with a byte on one shared pipe, which this process
+/// reads until all N have answered. The least a process per robot costs per tick on this
+/// machine, with no work done and the cheapest kernel wake-up; µs per tick.
+pub fn fanout(exe: &Path, children: usize, ticks: u64) -> anyhow::Result<f64> {
+    let (answers, answer_end) = nix::unistd::pipe()?;
+    let mut answers = std::fs::File::from(answers);
+    let mut kids = Vec::with_capacity(children);
+    let mut wakes = Vec::with_capacity(children);
+    for _ in 0..children {
+        let mut child = Command::new(exe)
+            .args(["bench-peer", "pipe"])
+            .stdin(Stdio::piped())
+            .stdout(Stdio::from(answer_end.try_clone()?))
+            .spawn()?;
+        wakes.push(child.stdin.take().expect("piped"));
+        kids.push(child);
+    }
+    drop(answer_end);
+    let mut buf = vec![0u8; children];
+    let tick = || -> std::io::Result<()> {
+        for w in &mut wakes {
+            w.write_all(&[1])?;
+        }
+        let mut got = 0;
+        while got < children {
+            match answers.read(&mut buf[..children - got])? {
+                0 => return Err(std::io::ErrorKind::UnexpectedEof.into()),
+                k => got += k,
+            }
+        }
+        Ok(())
+    };
+    let us = per_call_us(ticks / 10, ticks, tick)?;
+    drop(wakes);
+    for mut k in kids {
+        k.wait()?;
+    }
+    Ok(us)
+}
+
+/// `launch bench-peer futex --run RUN --round-trips T`: answer T rings of the run's bell, each
+/// by one arrival, doing nothing else.
+pub fn futex_peer(run: &str, ticks: u64) -> anyhow::Result<()> {
+    use protocol::wake::{Bell, Woke};
+    let bell = Bell::open(&RunId::new(run)?)?;
+    // The parent rings only once every child has said it is ready: an arrival before the first
+    // ring, after taking the stamp.
+    let mut seen = bell.tick();
+    bell.arrived(1);
+    for _ in 0..ticks {
+        if bell.wait_tick(seen, Duration::from_secs(10)) != Woke::Hinted {
+            anyhow::bail!("no ring for 10 s");
+        }
+        seen = bell.tick();
+        bell.arrived(1);
+    }
+    Ok(())
+}
+
+/// The fan-out floor over the runtime's own wake-up layer: N child processes asleep on the
+/// tick word of one bell, all woken by one ring; each answers with an arrival, and the last
+/// arrival wakes this process. µs per tick.
+pub fn fanout_futex(exe: &Path, children: usize, ticks: u64) -> anyhow::Result<f64> {
+    use protocol::wake::Bell;
+    let run = RunId::new(&format!("bench-futex-{}", std::process::id()))?;
+    let result = (|| -> anyhow::Result<f64> {
+        let bell = Bell::open_or_create(&run)?;
+        // Before any child can say it is ready.
+        let start = bell.arrivals();
+        let warm = ticks / 10;
+        let mut kids = Vec::with_capacity(children);
+        for _ in 0..children {
+            kids.push(
+                Command::new(exe)
+                    .args(["bench-peer", "futex", "--run", run.as_str()])
+                    .args(["--round-trips", &(ticks + warm).to_string()])
+                    .spawn()?,
+            );
+        }
+        let all = children as u32;
+        let wait_all = |base: protocol::wake::Stamp| -> anyhow::Result<()> {
+            let until = Instant::now() + Duration::from_secs(10);
+            loop {
+                let seen = bell.arrivals();
+                let have = seen.since(base);
+                if have >= all {
+                    return Ok(());
+                }
+                anyhow::ensure!(
+                    Instant::now() < until,
+                    "{} of {all} children answered",
+                    have
+                );
+                bell.wait_arrivals(seen, all - have, Duration::from_millis(100));
+            }
+        };
+        wait_all(start)?;
+        let tick = || -> anyhow::Result<()> {
+            let base = bell.arrivals();
+            bell.ring();
+            wait_all(base)
+        };
+        let us = per_call_us(warm, ticks, tick)?;
+        for mut k in kids {
+            k.wait()?;
+        }
+        Ok(us)
+    })();
+    run.remove_leftovers();
+    result
+}

@@ -1,0 +1,90 @@
+//! The memory of a run's processes, sampled from /proc while it runs.
+
+use super::*;
+
+/// A `Key:   N kB` figure of a /proc file, bytes (0 when the process is gone).
+pub(super) fn proc_kb(path: String, key: &str) -> u64 {
+    std::fs::read_to_string(path)
+        .ok()
+        .and_then(|t| {
+            let kb: u64 = t
+                .lines()
+                .find(|l| l.starts_with(key))?
+                .split_whitespace()
+                .nth(1)?
+                .parse()
+                .ok()?;
+            Some(kb * 1024)
+        })
+        .unwrap_or(0)
+}
+
+/// Proportional set size of a process, bytes.
+pub(super) fn pss(pid: u32) -> u64 {
+    proc_kb(format!("/proc/{pid}/smaps_rollup"), "Pss:")
+}
+
+/// Peak resident set of a process (VmHWM), bytes.
+pub(super) fn peak_rss(pid: u32) -> u64 {
+    proc_kb(format!("/proc/{pid}/status"), "VmHWM:")
+}
+
+/// The pids of the world and the agents of a run, from /proc.
+pub(super) fn processes(run: &str) -> (Option<u32>, Vec<u32>) {
+    let mut world = None;
+    let mut agents = Vec::new();
+    for e in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
+        let Some(pid) = e.file_name().to_str().and_then(|s| s.parse::<u32>().ok()) else {
+            continue;
+        };
+        let Ok(raw) = std::fs::read(format!("/proc/{pid}/cmdline")) else {
+            continue;
+        };
+        let args: Vec<&[u8]> = raw.split(|&b| b == 0).collect();
+        let has = |s: &str| args.contains(&s.as_bytes());
+        if !has(run) {
+            continue;
+        }
+        // An agent runs as `launch agent` or as the `agent` executable; both name a robot.
+        if has("--robot") {
+            agents.push(pid);
+        } else if args.get(1) == Some(&&b"world"[..]) {
+            world = Some(pid);
+        }
+    }
+    (world, agents)
+}
+
+/// Samples the memory of a run's processes until `stop` is set.
+pub(super) fn sample_memory(run: String, stop: &std::sync::atomic::AtomicBool) -> (f64, f64) {
+    use std::collections::HashMap;
+    let mut agent_peak: HashMap<u32, u64> = HashMap::new();
+    let mut world_peak = 0u64;
+    while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+        let (world, agents) = processes(&run);
+        if let Some(w) = world {
+            world_peak = world_peak.max(peak_rss(w));
+        }
+        // Sampling every agent's smaps costs the run CPU: a sample of 32 of them.
+        let step = (agents.len() / 32).max(1);
+        for &a in agents.iter().step_by(step) {
+            let p = pss(a);
+            let e = agent_peak.entry(a).or_default();
+            *e = (*e).max(p);
+        }
+        // Often while nothing is sampled yet (short runs), then every 250 ms.
+        let nap = if agent_peak.values().any(|&p| p > 0) {
+            250
+        } else {
+            20
+        };
+        std::thread::sleep(Duration::from_millis(nap));
+    }
+    let mib = |b: f64| b / (1024.0 * 1024.0);
+    let mean = if agent_peak.is_empty() {
+        0.0
+    } else {
+        agent_peak.values().sum::<u64>() as f64 / agent_peak.len() as f64
+    };
+    (mib(mean), mib(world_peak as f64))
+}
