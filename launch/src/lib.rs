@@ -17,5 +17,6 @@ pub mod multiprocess;
 pub mod progress;
 pub mod report;
 pub mod republish;
+pub mod supervisor;
 
 pub use report::{RunSummary, Transport};

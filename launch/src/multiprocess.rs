@@ -3,6 +3,7 @@
 //! always the build that runs.
 
 use crate::agent_program::AgentProgram;
+use crate::supervisor::{Agents, Restart, Seen};
 use protocol::hosts::HostEventKind;
 use protocol::shm::{IpcError, RunId};
 use protocol::{Mode, Scenario};
@@ -83,14 +84,7 @@ pub struct ProcessOptions {
     pub hosts: Option<crate::hosts::HostsRun>,
 }
 
-/// What the launcher does when an agent's process exits with a failure during a run.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum RestartPolicy {
-    /// Leave the robot down (the world brakes it; its neighbours drop it).
-    Never,
-    /// Start the agent again; it rejoins from the current snapshot.
-    OnFailure,
-}
+pub use protocol::hosts::RestartPolicy;
 
 static CHILDREN: Mutex<Vec<u32>> = Mutex::new(Vec::new());
 static INTERRUPTED: AtomicBool = AtomicBool::new(false);
@@ -113,9 +107,9 @@ pub fn install_signal_forwarding() {
     });
 }
 
-fn register(child: &Child) {
+fn register(pid: u32) {
     if let Ok(mut c) = CHILDREN.lock() {
-        c.push(child.id());
+        c.push(pid);
     }
 }
 
@@ -129,26 +123,24 @@ fn unregister(pids: &[u32]) {
 struct ModeProcesses {
     run: RunId,
     world: Child,
-    agents: Vec<Child>,
+    agents: Agents,
 }
 
 impl ModeProcesses {
     fn pids(&self) -> Vec<u32> {
-        std::iter::once(&self.world)
-            .chain(&self.agents)
-            .map(Child::id)
+        std::iter::once(self.world.id())
+            .chain(self.agents.all().map(|(_, c, _)| c.id()))
             .collect()
     }
 }
 
 impl Drop for ModeProcesses {
     fn drop(&mut self) {
-        for c in std::iter::once(&mut self.world).chain(&mut self.agents) {
-            if matches!(c.try_wait(), Ok(None)) {
-                let _ = c.kill();
-            }
-            let _ = c.wait();
+        if matches!(self.world.try_wait(), Ok(None)) {
+            let _ = self.world.kill();
         }
+        let _ = self.world.wait();
+        self.agents.kill();
         unregister(&self.pids());
         let removed = self.run.remove_leftovers();
         tracing::debug!(run = %self.run, removed, "removed the run's shared memory");
@@ -225,11 +217,15 @@ pub fn run_mode(
     let world = world_cmd
         .spawn()
         .map_err(io(format!("starting {}", opts.exe.display())))?;
-    register(&world);
+    register(world.id());
+    let restart = Restart {
+        policy: opts.restart,
+        max: opts.max_restarts,
+    };
     let mut procs = ModeProcesses {
         run: run.clone(),
         world,
-        agents: Vec::with_capacity(robots),
+        agents: Agents::empty(restart),
     };
     let program = AgentProgram::find(&opts.exe);
     let spawn_agent = |i: usize| -> Result<Child, LaunchError> {
@@ -250,7 +246,6 @@ pub fn run_mode(
             .stderr(agents_file.try_clone().map_err(io("sharing agents.log"))?)
             .spawn()
             .map_err(io(format!("starting agent {i}")))?;
-        register(&child);
         Ok(child)
     };
     // The robots of this host; the others run on the hosts of the hosts file.
@@ -258,9 +253,9 @@ pub fn run_mode(
         Some(h) => h.plan.robots_of(0),
         None => (0..robots).collect(),
     };
-    for &i in &local {
-        let child = spawn_agent(i)?;
-        procs.agents.push(child);
+    procs.agents = Agents::start(&local, restart, &spawn_agent)?;
+    for (_, c, _) in procs.agents.all() {
+        register(c.id());
     }
     let bridge = match &opts.hosts {
         Some(h) => Some(start_bridge(h, &run, scenario_file, mode, opts)?),
@@ -271,8 +266,6 @@ pub fn run_mode(
     // Supervise: an agent that fails during the run is an event, and restarted if the policy
     // allows; the run goes on without it meanwhile.
     let mut events: Vec<FaultEvent> = Vec::new();
-    let mut restarts = vec![0u32; local.len()];
-    let mut exited = vec![false; local.len()];
     let status = loop {
         if let Some(b) = &bridge
             && b.failed()
@@ -290,46 +283,33 @@ pub fn run_mode(
         {
             break s;
         }
-        for (k, &i) in local.iter().enumerate() {
-            if exited[k] {
-                continue;
-            }
-            let Some(s) = procs.agents[k]
-                .try_wait()
-                .map_err(io(format!("waiting for agent {i}")))?
-            else {
-                continue;
-            };
-            if s.success() || INTERRUPTED.load(Ordering::SeqCst) {
-                exited[k] = true;
-                continue;
-            }
-            unregister(&[procs.agents[k].id()]);
-            let pid = procs.agents[k].id();
-            tracing::warn!(robot = i, pid, %s, "agent exited during the run");
-            events.push(launcher_event(
-                FaultKind::Exited,
-                i,
-                format!("pid {pid}: {s}"),
-            ));
-            if opts.restart == RestartPolicy::OnFailure && restarts[k] < opts.max_restarts {
-                restarts[k] += 1;
-                let child = spawn_agent(i)?;
-                events.push(launcher_event(
-                    FaultKind::Restarted,
-                    i,
-                    format!(
-                        "pid {} (restart {} of at most {})",
-                        child.id(),
-                        restarts[k],
-                        opts.max_restarts
-                    ),
-                ));
-                procs.agents[k] = child;
-            } else {
-                exited[k] = true;
-            }
-        }
+        procs.agents.poll(
+            |_, s| s.success() || INTERRUPTED.load(Ordering::SeqCst),
+            &spawn_agent,
+            |seen| {
+                events.push(match seen {
+                    Seen::Exited { robot, pid, status } => {
+                        unregister(&[pid]);
+                        tracing::warn!(robot, pid, %status, "agent exited during the run");
+                        launcher_event(FaultKind::Exited, robot, format!("pid {pid}: {status}"))
+                    }
+                    Seen::Restarted {
+                        robot,
+                        pid,
+                        restart,
+                        max,
+                    } => {
+                        register(pid);
+                        launcher_event(
+                            FaultKind::Restarted,
+                            robot,
+                            format!("pid {pid} (restart {restart} of at most {max})"),
+                        )
+                    }
+                });
+                Ok::<(), LaunchError>(())
+            },
+        )?;
         std::thread::sleep(Duration::from_millis(20));
     };
     if INTERRUPTED.load(Ordering::SeqCst) {
@@ -348,13 +328,14 @@ pub fn run_mode(
         // Agents notice a dead world by themselves (after --world-timeout); see whether they do.
         let lost = Instant::now();
         let deadline = lost + Duration::from_secs(6);
+        let gone = procs.agents.exited_count();
         let mut on_their_own = 0;
-        for (k, a) in procs.agents.iter_mut().enumerate() {
-            if !exited[k] && wait_until(a, deadline).ok().flatten().is_some() {
+        for (_, a) in procs.agents.running() {
+            if wait_until(a, deadline).ok().flatten().is_some() {
                 on_their_own += 1;
             }
         }
-        let alive = local.len() - on_their_own - exited.iter().filter(|&&e| e).count();
+        let alive = local.len() - on_their_own - gone;
         return Err(LaunchError::WorldFailed {
             mode: mode_name.to_string(),
             status,
@@ -371,11 +352,7 @@ pub fn run_mode(
     }
     let grace = Duration::from_secs(10);
     let deadline = Instant::now() + grace;
-    for (k, a) in procs.agents.iter_mut().enumerate() {
-        let i = local[k];
-        if exited[k] {
-            continue;
-        }
+    for (i, a) in procs.agents.running() {
         match wait_until(a, deadline).map_err(io(format!("waiting for agent {i}")))? {
             Some(s) if s.success() => {}
             Some(s) => {
@@ -451,7 +428,7 @@ fn start_bridge(
             .into_iter()
             .map(|r| r as u32)
             .collect(),
-        restart: opts.restart == RestartPolicy::OnFailure,
+        restart: opts.restart,
         max_restarts: opts.max_restarts,
         agent_args: opts
             .agent_args

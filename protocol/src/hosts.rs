@@ -281,8 +281,8 @@ pub struct StartRequest {
     /// Words of the first tick's neighbour lists: the host's publishers hold as many as the
     /// world's (twice these).
     pub near_words: u32,
-    /// Restart a failed agent (at most `max_restarts` times per robot).
-    pub restart: bool,
+    /// What to do with a failed agent (at most `max_restarts` restarts per robot).
+    pub restart: RestartPolicy,
     pub max_restarts: u32,
     /// Extra arguments for single robots' agents.
     pub agent_args: Vec<(u32, Vec<String>)>,
@@ -311,6 +311,16 @@ pub struct HostStatus {
     pub finished: bool,
     /// Agents that exited with a failure after the run's end.
     pub failed: Vec<String>,
+}
+
+/// What a supervisor does when an agent's process exits with a failure during a run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum RestartPolicy {
+    /// Leave the robot down (the world brakes it; its neighbours drop it).
+    Never,
+    /// Start the agent again; it rejoins from the current snapshot.
+    OnFailure,
 }
 
 /// What a host's supervisor saw of one of its agents.

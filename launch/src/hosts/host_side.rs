@@ -2,6 +2,7 @@
 //! world's host, starts and supervises its agents, and reports them.
 
 use super::*;
+use crate::supervisor::{Agents, Restart, Seen};
 
 /// `launch host`: what a host that runs agents for the world's host does.
 #[derive(Debug, Clone)]
@@ -302,11 +303,11 @@ pub(super) fn relay_and_supervise(
         source: e,
     })?;
     let program = AgentProgram::find(&opts.exe);
-    let spawn = |robot: u32| -> Result<Child, BridgeError> {
+    let spawn = |robot: usize| -> Result<Child, BridgeError> {
         let extra = req
             .agent_args
             .iter()
-            .filter(|(r, _)| *r == robot)
+            .filter(|(r, _)| *r as usize == robot)
             .flat_map(|(_, a)| a);
         program
             .command()
@@ -327,27 +328,28 @@ pub(super) fn relay_and_supervise(
                 source: e,
             })
     };
-    let mut agents: Vec<(u32, Child)> = Vec::new();
-    for &r in &req.robots {
-        match spawn(r) {
-            Ok(c) => agents.push((r, c)),
-            Err(e) => {
-                for (_, c) in &mut agents {
-                    let _ = c.kill();
-                    let _ = c.wait();
-                }
-                let _ = stop_relays(&mut relays);
-                return Err(e);
-            }
+    let robots: Vec<usize> = req.robots.iter().map(|&r| r as usize).collect();
+    let restart = Restart {
+        policy: req.restart,
+        max: req.max_restarts,
+    };
+    let mut agents = match Agents::start(&robots, restart, &spawn) {
+        Ok(a) => a,
+        Err(e) => {
+            let _ = stop_relays(&mut relays);
+            return Err(e);
         }
-    }
-    let list = |agents: &[(u32, Child)]| agents.iter().map(|(r, c)| (*r, c.id())).collect();
+    };
+    let list = |agents: &Agents| {
+        agents
+            .all()
+            .map(|(r, c, _)| (r as u32, c.id()))
+            .collect::<Vec<_>>()
+    };
     *pids.lock().unwrap_or_else(|e| e.into_inner()) = list(&agents);
     let _ = started.send(Ok((run.as_str().to_string(), list(&agents))));
     tracing::info!(run = %run, robots = ?req.robots, "agents started");
 
-    let mut exited: Vec<Option<std::process::ExitStatus>> = vec![None; agents.len()];
-    let mut restarts = vec![0u32; agents.len()];
     let mut events: Vec<HostEvent> = Vec::new();
     let mut ended: Vec<(u32, u32)> = Vec::new();
     let mut failed: Vec<String> = Vec::new();
@@ -368,60 +370,54 @@ pub(super) fn relay_and_supervise(
         failed: failed.to_vec(),
     };
     loop {
-        let mut restarted = false;
-        for (k, (robot, child)) in agents.iter_mut().enumerate() {
-            if exited[k].is_some() {
-                continue;
+        let over = done.load(Ordering::SeqCst);
+        // An exit is the run's end once the world is done or the agents were stopped here; a
+        // failure after the world's end is reported as such.
+        let ends = |robot: usize, s: &std::process::ExitStatus| {
+            if !s.success() && over && !killed {
+                failed.push(format!("agent {robot} ({s})"));
             }
-            let Ok(Some(s)) = child.try_wait() else {
-                continue;
-            };
-            let over = done.load(Ordering::SeqCst);
-            if s.success() || over || killed {
-                exited[k] = Some(s);
-                if !s.success() && over && !killed {
-                    failed.push(format!("agent {robot} ({s})"));
+            s.success() || over || killed
+        };
+        let restarted = agents.poll(ends, &spawn, |seen| {
+            match seen {
+                Seen::Exited {
+                    robot,
+                    pid,
+                    status: s,
+                } => {
+                    tracing::warn!(robot, pid, %s, "agent exited during the run");
+                    events.push(HostEvent {
+                        robot: robot as u32,
+                        kind: HostEventKind::Exited,
+                        detail: format!("host {name}, pid {pid}: {s}"),
+                        unix_ms: world::unix_ms(),
+                    });
+                    ended.push((robot as u32, pid));
+                    // Reported before a new process starts, so that the world knows the old
+                    // one gone by the time the new one says hello.
+                    let report = status(Vec::new(), &events, &ended, false, &[]);
+                    let _ = status_pub.put(encode(&report)).wait();
                 }
-                continue;
-            }
-            let pid = child.id();
-            tracing::warn!(robot = *robot, pid, %s, "agent exited during the run");
-            events.push(HostEvent {
-                robot: *robot,
-                kind: HostEventKind::Exited,
-                detail: format!("host {name}, pid {pid}: {s}"),
-                unix_ms: world::unix_ms(),
-            });
-            ended.push((*robot, pid));
-            // Reported before a new process starts, so that the world knows the old one gone
-            // by the time the new one says hello.
-            let report = status(Vec::new(), &events, &ended, false, &failed);
-            let _ = status_pub.put(encode(&report)).wait();
-            if req.restart && restarts[k] < req.max_restarts {
-                restarts[k] += 1;
-                let c = spawn(*robot)?;
-                events.push(HostEvent {
-                    robot: *robot,
+                Seen::Restarted {
+                    robot,
+                    pid,
+                    restart,
+                    max,
+                } => events.push(HostEvent {
+                    robot: robot as u32,
                     kind: HostEventKind::Restarted,
-                    detail: format!(
-                        "host {name}, pid {} (restart {} of at most {})",
-                        c.id(),
-                        restarts[k],
-                        req.max_restarts
-                    ),
+                    detail: format!("host {name}, pid {pid} (restart {restart} of at most {max})"),
                     unix_ms: world::unix_ms(),
-                });
-                *child = c;
-                restarted = true;
-                last_status = Instant::now() - STATUS_EVERY;
-            } else {
-                exited[k] = Some(s);
+                }),
             }
-        }
+            Ok::<(), BridgeError>(())
+        })?;
         if restarted {
             *pids.lock().unwrap_or_else(|e| e.into_inner()) = list(&agents);
+            last_status = Instant::now() - STATUS_EVERY;
         }
-        let all_exited = exited.iter().all(Option::is_some);
+        let all_exited = agents.all_exited();
         let silent = heard.lock().unwrap_or_else(|e| e.into_inner()).elapsed();
         if done.load(Ordering::SeqCst) {
             ended_at.get_or_insert_with(Instant::now);
@@ -435,21 +431,18 @@ pub(super) fn relay_and_supervise(
                 tracing::warn!(run = %run, silent_s = silent.as_secs_f64(), "the world's host went silent: stopping the agents");
             }
             killed = true;
-            for (k, (_, c)) in agents.iter().enumerate() {
-                if exited[k].is_none() {
-                    let _ = nix::sys::signal::kill(
-                        nix::unistd::Pid::from_raw(c.id() as i32),
-                        nix::sys::signal::Signal::SIGTERM,
-                    );
-                }
+            for (_, c) in agents.running() {
+                let _ = nix::sys::signal::kill(
+                    nix::unistd::Pid::from_raw(c.id() as i32),
+                    nix::sys::signal::Signal::SIGTERM,
+                );
             }
         }
         if last_status.elapsed() >= STATUS_EVERY || all_exited {
             last_status = Instant::now();
             let robots = agents
-                .iter()
-                .enumerate()
-                .map(|(k, (r, c))| (*r, c.id(), exited[k].is_none()))
+                .all()
+                .map(|(r, c, running)| (r as u32, c.id(), running))
                 .collect();
             let report = status(robots, &events, &ended, all_exited, &failed);
             let _ = status_pub.put(encode(&report)).wait();
@@ -462,7 +455,10 @@ pub(super) fn relay_and_supervise(
     let error = stop_relays(&mut relays);
     run.remove_leftovers();
     // The last report says the run is removed here; sent a few times, as reports may be dropped.
-    let robots = agents.iter().map(|(r, c)| (*r, c.id(), false)).collect();
+    let robots = agents
+        .all()
+        .map(|(r, c, _)| (r as u32, c.id(), false))
+        .collect();
     let report = status(robots, &events, &ended, true, &failed);
     for _ in 0..3 {
         let _ = status_pub.put(encode(&report)).wait();
