@@ -48,10 +48,16 @@ fn rows() -> Vec<Row> {
 /// The rows of `modes`: one line per row shown, a cell per mode.
 pub(super) fn write_rows(out: &mut String, modes: &[(&Mode, &ModeSummary)]) {
     let tanks = modes.iter().any(|(_, m)| m.energy.tanks.is_some());
+    // A healthy run waits and has latencies: only a wait that ran out with its data there
+    // counts as a fault among them.
     let faults = modes.iter().any(|(_, m)| {
         let f = FaultSummary {
             input_latency: None,
             input_latency_by_host: Default::default(),
+            wakeups: protocol::wake::WakeCounts {
+                found_by_timeout: m.faults.wakeups.found_by_timeout,
+                ..Default::default()
+            },
             ..m.faults.clone()
         };
         f != FaultSummary::default()
@@ -326,4 +332,41 @@ fn run_rows() -> Vec<Row> {
             Box::new(|m| m.trajectory_hash[..16].to_string()),
         ),
     ]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The table of one in-process tunable run of two robots, with its faults changed by `f`.
+    fn table_with(f: impl Fn(&mut FaultSummary)) -> String {
+        let s = protocol::Scenario {
+            robots: 2,
+            duration: 0.05,
+            ..Default::default()
+        };
+        let outcome = crate::inprocess::run_mode(&s, Mode::Tunable, None, 1).unwrap();
+        let mut summary = outcome.summary;
+        f(&mut summary.faults);
+        let mut out = String::new();
+        write_rows(&mut out, &[(&Mode::Tunable, &summary)]);
+        out
+    }
+
+    #[test]
+    fn fault_rows_show_only_when_a_fault_happened() {
+        let healthy = table_with(|f| {
+            f.wakeups.waits = 1000;
+            f.wakeups.hinted = 1000;
+        });
+        assert!(!healthy.contains("faults:"), "{healthy}");
+        assert!(healthy.contains("wake-ups: waits, hinted"), "{healthy}");
+        let late = table_with(|f| f.wakeups.found_by_timeout = 1);
+        assert!(late.contains("faults: rejected messages"), "{late}");
+        let overrun = table_with(|f| f.world_overruns = 1);
+        assert!(
+            overrun.contains("faults: misses, overruns, stalls"),
+            "{overrun}"
+        );
+    }
 }
