@@ -174,7 +174,7 @@ mod tests {
     }
 
     /// Time for the processes started to exit.
-    fn settle(_: &Agents) {
+    fn settle() {
         std::thread::sleep(std::time::Duration::from_millis(200));
     }
 
@@ -187,7 +187,7 @@ mod tests {
         let mut agents = Agents::start(&[3], restart, |_| exits(1)).unwrap();
         let mut log = Vec::new();
         for _ in 0..5 {
-            settle(&agents);
+            settle();
             agents
                 .poll(
                     |_, s| s.success(),
@@ -229,7 +229,7 @@ mod tests {
             max: 3,
         };
         let mut agents = Agents::start(&[0, 1], never, |r| exits(r as i32)).unwrap();
-        settle(&agents);
+        settle();
         let mut log = Vec::new();
         let restarted = agents
             .poll(
