@@ -173,7 +173,7 @@ pub fn export_mcap(dir: &Path, file: &Path, every: u64) -> Result<Counts, Export
         let mut seq = 0u32;
         let mut mcap_err: Option<ExportError> = None;
         let every = every.max(1);
-        world::runlog::replay_observed(&log, |world, frame| {
+        world::runlog::replay_observed(&log, &crate::inprocess::ReferenceLaw, |world, frame| {
             let last = world.tick() + 1 == world.ticks();
             if world.tick() % every != 0 && !last {
                 return Ok(());

@@ -6,6 +6,65 @@ use protocol::{ControlInput, Mode, ScaleBroadcast, Scales, Scenario};
 use std::path::Path;
 use world::{ModeOutcome, Recorder, World, WorldError};
 
+/// Every agent of a mode, stepped in one process on the world's snapshot.
+pub struct Crowd {
+    agents: Vec<Agent>,
+    entries: Vec<SnapshotEntry>,
+    steps: Vec<AgentStep>,
+}
+
+impl Crowd {
+    pub fn new(scenario: &Scenario, mode: Mode) -> Self {
+        let n = scenario.robots;
+        Self {
+            agents: (0..n).map(|i| Agent::new(i, scenario, mode)).collect(),
+            entries: Vec::with_capacity(n),
+            steps: Vec::with_capacity(n),
+        }
+    }
+
+    /// Every agent's step at the world's current tick; `previous` are the broadcasts applied at
+    /// the tick before (the α relay an agent process reads).
+    pub fn step(&mut self, world: &World, previous: &[ScaleBroadcast]) -> &[AgentStep] {
+        let tick = world.tick();
+        let scales = Scales::from_broadcasts(self.agents.len(), tick, previous);
+        self.entries.clear();
+        self.entries.extend(world.entries());
+        let group = protocol::Group::new(&self.entries, world.near().view());
+        self.steps.clear();
+        for a in &mut self.agents {
+            let sensed = &self.entries[a.id].sensed;
+            self.steps.push(a.step(tick, group, sensed, &scales));
+        }
+        &self.steps
+    }
+}
+
+/// The agents' control law, as the replay of a sealed recording re-derives their inputs.
+pub struct ReferenceLaw;
+
+impl world::runlog::Law for ReferenceLaw {
+    fn predictor(&self, scenario: &Scenario, mode: Mode) -> Box<dyn world::runlog::Predict> {
+        Box::new(Crowd::new(scenario, mode))
+    }
+}
+
+impl world::runlog::Predict for Crowd {
+    fn predict(
+        &mut self,
+        world: &World,
+        previous: &[ScaleBroadcast],
+        inputs: &mut Vec<ControlInput>,
+        broadcasts: &mut Vec<ScaleBroadcast>,
+    ) {
+        let steps = self.step(world, previous);
+        inputs.clear();
+        inputs.extend(steps.iter().map(|s| s.input));
+        broadcasts.clear();
+        broadcasts.extend(steps.iter().filter_map(|s| s.broadcast));
+    }
+}
+
 /// Runs one mode of a scenario; writes `<out>/<mode>/*.csv` when `out` is given.
 pub fn run_mode(
     scenario: &Scenario,
@@ -42,36 +101,20 @@ pub fn run_mode_observed(
 ) -> Result<ModeOutcome, WorldError> {
     let mut world = World::new(scenario, mode)?;
     if let Some(dir) = out {
-        world = world.with_recorder(Recorder::create(
-            &dir.join(mode.as_str()),
-            record_every,
-            scenario,
-            mode,
-        )?);
+        let recorder = Recorder::create(&dir.join(mode.as_str()), record_every, scenario, mode)?;
+        world = world.with_recorder(recorder.sealed_by_construction(crate::seal::KEY_EVERY)?);
     }
-    let n = scenario.robots;
-    let mut agents: Vec<Agent> = (0..n).map(|i| Agent::new(i, scenario, mode)).collect();
-    let mut scales = Scales::none(n);
-    let mut steps: Vec<AgentStep> = Vec::with_capacity(n);
-    let mut inputs: Vec<ControlInput> = Vec::with_capacity(n);
+    let mut crowd = Crowd::new(scenario, mode);
+    let mut inputs: Vec<ControlInput> = Vec::with_capacity(scenario.robots);
     let mut broadcasts: Vec<ScaleBroadcast> = Vec::new();
-    let mut entries: Vec<SnapshotEntry> = Vec::with_capacity(n);
     while !world.is_done() {
-        let tick = world.tick();
-        steps.clear();
-        entries.clear();
-        entries.extend(world.entries());
-        let group = protocol::Group::new(&entries, world.near().view());
-        for a in &mut agents {
-            steps.push(a.step(tick, group, &entries[a.id].sensed, &scales));
-        }
-        observe(&world, &steps);
+        let steps = crowd.step(&world, &broadcasts);
+        observe(&world, steps);
         inputs.clear();
         inputs.extend(steps.iter().map(|s| s.input));
         broadcasts.clear();
         broadcasts.extend(steps.iter().filter_map(|s| s.broadcast));
         world.advance(&inputs, &broadcasts)?;
-        scales = Scales::from_broadcasts(n, tick + 1, &broadcasts);
     }
     let outcome = world.finish()?;
     if let Some(dir) = out {

@@ -17,6 +17,7 @@ pub mod multiprocess;
 pub mod progress;
 pub mod report;
 pub mod republish;
+pub mod seal;
 pub mod supervisor;
 
 pub use report::{RunSummary, Transport};

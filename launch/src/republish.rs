@@ -74,71 +74,72 @@ pub fn republish(
         let mut stop: Option<RepublishError> = None;
         // A signal ends the replay early: the observer says so here, and stops the reading.
         let mut signalled = false;
-        let result = world::runlog::replay_observed(log, |w, frame| {
-            let r = waitset
-                .wait_and_process_once(|_| CallbackProgression::Continue)
-                .map_err(|e| std::io::Error::other(format!("{e:?}")))?;
-            if matches!(
-                r,
-                WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
-            ) {
-                signalled = true;
-                return Err(std::io::Error::new(
-                    std::io::ErrorKind::Interrupted,
-                    "stopped by a signal",
-                ));
-            }
-            let send = || -> Result<(), RepublishError> {
-                if !relay.is_empty() {
-                    let mut b = alpha.loan_slice_uninit(relay.len()).map_err(port("loan"))?;
-                    *b.user_header_mut() = AlphaHeader {
-                        effective_tick: frame.tick,
-                        count: relay.len() as u32,
-                        reserved: 0,
-                    };
-                    b.write_from_slice(&relay).send().map_err(port("send"))?;
+        let result =
+            world::runlog::replay_observed(log, &crate::inprocess::ReferenceLaw, |w, frame| {
+                let r = waitset
+                    .wait_and_process_once(|_| CallbackProgression::Continue)
+                    .map_err(|e| std::io::Error::other(format!("{e:?}")))?;
+                if matches!(
+                    r,
+                    WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
+                ) {
+                    signalled = true;
+                    return Err(std::io::Error::new(
+                        std::io::ErrorKind::Interrupted,
+                        "stopped by a signal",
+                    ));
                 }
-                ports.send_near(w.near(), frame.tick, 0)?;
-                let mut snap = state.loan_slice_uninit(n).map_err(port("loan"))?;
-                *snap.user_header_mut() = SnapshotHeader {
-                    protocol_version: shm::PROTOCOL_VERSION,
-                    flags: 0,
-                    tick: frame.tick,
-                    t: w.time(),
-                    scenario_hash: hash,
-                    robots: n as u32,
-                    broadcasts: relay.len() as u32,
-                    attempt: 0,
-                    down: w.up().iter().filter(|&&u| !u).count() as u32,
-                };
-                let mut entries = w.entries();
-                snap.write_from_fn(|_| entries.next().expect("one entry per robot"))
-                    .send()
-                    .map_err(port("send"))?;
-                for inp in &frame.inputs {
-                    let b = frame
-                        .broadcasts
-                        .iter()
-                        .find(|b| b.sender == inp.robot)
-                        .copied();
-                    if let Some(p) = input.get(shm::input_group(inp.robot as usize)) {
-                        p.send_copy(Uplink::input(*inp, b, hash))
-                            .map_err(port("send"))?;
+                let send = || -> Result<(), RepublishError> {
+                    if !relay.is_empty() {
+                        let mut b = alpha.loan_slice_uninit(relay.len()).map_err(port("loan"))?;
+                        *b.user_header_mut() = AlphaHeader {
+                            effective_tick: frame.tick,
+                            count: relay.len() as u32,
+                            reserved: 0,
+                        };
+                        b.write_from_slice(&relay).send().map_err(port("send"))?;
                     }
+                    ports.send_near(w.near(), frame.tick, 0)?;
+                    let mut snap = state.loan_slice_uninit(n).map_err(port("loan"))?;
+                    *snap.user_header_mut() = SnapshotHeader {
+                        protocol_version: shm::PROTOCOL_VERSION,
+                        flags: 0,
+                        tick: frame.tick,
+                        t: w.time(),
+                        scenario_hash: hash,
+                        robots: n as u32,
+                        broadcasts: relay.len() as u32,
+                        attempt: 0,
+                        down: w.up().iter().filter(|&&u| !u).count() as u32,
+                    };
+                    let mut entries = w.entries();
+                    snap.write_from_fn(|_| entries.next().expect("one entry per robot"))
+                        .send()
+                        .map_err(port("send"))?;
+                    for inp in &frame.inputs {
+                        let b = frame
+                            .broadcasts
+                            .iter()
+                            .find(|b| b.sender == inp.robot)
+                            .copied();
+                        if let Some(p) = input.get(shm::input_group(inp.robot as usize)) {
+                            p.send_copy(Uplink::input(*inp, b, hash))
+                                .map_err(port("send"))?;
+                        }
+                    }
+                    // The tick's inputs are out with it: one ring for both.
+                    bell.ring();
+                    state_note.notify().map_err(port("notify"))?;
+                    Ok(())
+                };
+                if let Err(e) = send() {
+                    stop = Some(e);
+                    return Err(std::io::Error::other("publishing failed"));
                 }
-                // The tick's inputs are out with it: one ring for both.
-                bell.ring();
-                state_note.notify().map_err(port("notify"))?;
+                relay = frame.broadcasts.clone();
+                count += 1;
                 Ok(())
-            };
-            if let Err(e) = send() {
-                stop = Some(e);
-                return Err(std::io::Error::other("publishing failed"));
-            }
-            relay = frame.broadcasts.clone();
-            count += 1;
-            Ok(())
-        });
+            });
         if let Some(e) = stop {
             RunEntry::unregister(run.as_str());
             return Err(e);

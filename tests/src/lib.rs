@@ -165,3 +165,29 @@ pub fn in_process(out: &std::path::Path, args: &[&str]) -> serde_json::Value {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     summary(out)
 }
+
+/// Every tick of a recording (full or sealed) as replay re-derives it, in order; the replay's
+/// own outcome, or why it stopped (an incomplete recording stops after its last tick).
+pub fn recorded_frames(
+    log: &std::path::Path,
+) -> (
+    Vec<world::runlog::TickFrame>,
+    Result<world::ModeOutcome, world::runlog::RunLogError>,
+) {
+    let mut frames = Vec::new();
+    let law = launch::inprocess::ReferenceLaw;
+    let result = world::runlog::replay_observed(log, &law, |_, f| {
+        frames.push(f.clone());
+        Ok(())
+    });
+    (frames, result)
+}
+
+/// The recorded frame of `tick`.
+pub fn recorded_frame(log: &std::path::Path, tick: u64) -> world::runlog::TickFrame {
+    let (frames, _) = recorded_frames(log);
+    frames
+        .into_iter()
+        .find(|f| f.tick == tick)
+        .unwrap_or_else(|| panic!("tick {tick} is not in {}", log.display()))
+}

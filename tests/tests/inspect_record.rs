@@ -5,7 +5,6 @@ use serde_json::Value;
 use std::path::Path;
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
-use world::runlog::RunLogReader;
 
 fn launch(args: &[&str]) -> Output {
     Command::new(tests::bin("launch"))
@@ -21,17 +20,6 @@ fn ok(o: Output) -> String {
         String::from_utf8_lossy(&o.stderr)
     );
     String::from_utf8_lossy(&o.stdout).into_owned()
-}
-
-/// The recorded frame of `tick`.
-fn frame(log: &Path, tick: u64) -> world::runlog::TickFrame {
-    let mut r = RunLogReader::open(log).unwrap();
-    while let Some(f) = r.next_tick().unwrap() {
-        if f.tick == tick {
-            return f;
-        }
-    }
-    panic!("tick {tick} is not in {}", log.display());
 }
 
 fn floats(v: &Value) -> Vec<f64> {
@@ -171,12 +159,12 @@ fn topics_and_nodes_of_a_live_run_show_what_was_recorded() {
     let tick = state["header"]["tick"].as_u64().unwrap();
     let robot = &state["robots"][0];
     assert_eq!(robot["robot"], 2);
-    let rec = frame(&log, tick);
+    let rec = tests::recorded_frame(&log, tick);
     assert_eq!(floats(&robot["state"]["x"]), rec.states[2].x.to_vec());
     assert_eq!(floats(&robot["state"]["v"]), rec.states[2].v.to_vec());
     let tick = input["uplink"]["input"]["tick"].as_u64().unwrap();
     assert_eq!(input["uplink"]["robot"], 1);
-    let rec = frame(&log, tick);
+    let rec = tests::recorded_frame(&log, tick);
     assert_eq!(
         floats(&input["uplink"]["input"]["u"]),
         rec.inputs[1].u.to_vec()
@@ -309,10 +297,18 @@ fn replay_reproduces_the_summary_and_bad_recordings_name_the_frame() {
     std::fs::write(&target, &older).unwrap();
     check(&["format version 1", "reads 3"]);
 
-    // A well-formed frame whose broadcast names a robot the run does not have.
-    let mut reader = world::runlog::RunLogReader::open(&log).unwrap();
-    let mut writer = world::runlog::RunLogWriter::create(&target, reader.header.clone()).unwrap();
-    while let Some(mut f) = reader.next_tick().unwrap() {
+    // A well-formed full recording whose broadcast names a robot the run does not have.
+    let header = world::runlog::RunLogReader::open(&log).unwrap().header;
+    assert!(matches!(
+        world::runlog::RunLogReader::open(&log).unwrap().format(),
+        world::runlog::Format::Sealed { .. }
+    ));
+    let full = world::runlog::Header {
+        format_version: world::runlog::FORMAT_VERSION,
+        ..header.clone()
+    };
+    let mut writer = world::runlog::RunLogWriter::create(&target, full).unwrap();
+    for mut f in tests::recorded_frames(&log).0 {
         if f.tick == 3 {
             f.broadcasts.push(protocol::ScaleBroadcast {
                 effective_tick: 4,
@@ -330,7 +326,8 @@ fn replay_reproduces_the_summary_and_bad_recordings_name_the_frame() {
             .unwrap();
     }
     writer.finish().unwrap();
-    check(&["frame 4", "sender 99", "8 robots"]);
+    check(&["tick 3", "sender 99", "8 robots"]);
+
     let o = launch(&[
         "export",
         broken.to_str().unwrap(),
@@ -339,10 +336,40 @@ fn replay_reproduces_the_summary_and_bad_recordings_name_the_frame() {
     ]);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && !err.contains("panicked"), "{err}");
-    assert!(
-        err.contains("frame 4") && err.contains("sender 99"),
-        "{err}"
-    );
+    assert!(err.contains("tick 3") && err.contains("sender 99"), "{err}");
+
+    // Sealed recordings whose hash, or whose key state, is not the trajectory's.
+    let frames = tests::recorded_frames(&log).0;
+    let hashes: Vec<u64> = {
+        let mut h = Vec::new();
+        let law = launch::inprocess::ReferenceLaw;
+        world::runlog::replay_observed(&log, &law, |w, _| {
+            h.push(w.running_hash());
+            Ok(())
+        })
+        .unwrap();
+        h
+    };
+    let sealed = |hash_at: u64, state_at: u64| {
+        let mut w =
+            world::runlog::SealedRunLogWriter::create(&target, header.clone(), 1000).unwrap();
+        for (f, &h) in frames.iter().zip(&hashes) {
+            let mut states = f.states.clone();
+            if f.tick == state_at {
+                states[2].x[0] += 1e-9;
+            }
+            let up = vec![true; states.len()];
+            let hash = if f.tick == hash_at { h ^ 1 } else { h };
+            w.tick(f.tick, hash, &states, &up).unwrap();
+        }
+        w.finish().unwrap();
+    };
+    sealed(u64::MAX, u64::MAX);
+    ok(launch(&["replay", broken.to_str().unwrap()]));
+    sealed(700, u64::MAX);
+    check(&["tick 700", "hash differs"]);
+    sealed(u64::MAX, 1000);
+    check(&["tick 1000", "robot 2's recorded state differs"]);
 }
 
 #[test]
@@ -506,7 +533,7 @@ fn the_python_example_attaches_to_a_live_run() {
         .find(|l| l.starts_with('{'))
         .map(|l| serde_json::from_str(l).unwrap())
         .expect("a snapshot");
-    let rec = frame(
+    let rec = tests::recorded_frame(
         &dir.path().join("tunable/run.log"),
         snap["tick"].as_u64().unwrap(),
     );
@@ -554,7 +581,7 @@ fn a_replay_can_be_republished_and_echoed() {
         "json",
     ])))
     .unwrap();
-    let rec = frame(
+    let rec = tests::recorded_frame(
         &run_dir.join("tunable/run.log"),
         msg["header"]["tick"].as_u64().unwrap(),
     );

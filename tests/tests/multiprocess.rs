@@ -238,7 +238,7 @@ fn two_runs_at_once_do_not_interfere() {
 fn interrupting_launch_stops_every_process_and_cleans_up() {
     let dir = tempfile::tempdir().unwrap();
     let id = tests::run_id("sigint");
-    let mut child = launch(dir.path(), Some(&id), &["-n", "8", "--duration", "100000"])
+    let mut child = launch(dir.path(), Some(&id), &["-n", "8", "--duration", "5000"])
         .spawn()
         .unwrap();
     let started = Instant::now();

@@ -1,7 +1,7 @@
 //! Outputs written while a run goes: trajectory, contact samples and energy CSVs, and run.log.
 
 use crate::Ledger;
-use crate::runlog::{self, RunLogWriter};
+use crate::runlog::{self, RunLogWriter, SealedRunLogWriter};
 use protocol::{ControlInput, Mode, RobotState, ScaleBroadcast, Scales, Scenario, Sensed};
 use std::fs::File;
 use std::io::{BufWriter, Write};
@@ -11,10 +11,18 @@ use std::path::Path;
 pub struct Recorder {
     every: u64,
     dir: std::path::PathBuf,
-    log: Option<RunLogWriter>,
+    header: runlog::Header,
+    log: Option<Log>,
     trajectory: BufWriter<File>,
     contacts: BufWriter<File>,
     energy: BufWriter<File>,
+}
+
+/// The run.log a recorder writes.
+enum Log {
+    Full(RunLogWriter),
+    /// Written by a run whose inputs are the control law's by construction (in-process).
+    Sealed(SealedRunLogWriter),
 }
 
 /// The shortest decimal form that reads back to the same f64.
@@ -31,23 +39,20 @@ impl Recorder {
         mode: Mode,
     ) -> std::io::Result<Self> {
         std::fs::create_dir_all(dir)?;
-        let log = Some(RunLogWriter::create(
+        let header = header(scenario, mode)?;
+        let log = Some(Log::Full(RunLogWriter::create(
             &dir.join("run.log"),
-            runlog::Header {
-                format_version: runlog::FORMAT_VERSION,
-                protocol_version: protocol::shm::PROTOCOL_VERSION,
-                mode,
-                scenario: scenario.clone(),
-            },
-        )?);
-        let open = |name: &str, header: &str| -> std::io::Result<BufWriter<File>> {
+            header.clone(),
+        )?));
+        let open = |name: &str, columns: &str| -> std::io::Result<BufWriter<File>> {
             let mut w = BufWriter::new(File::create(dir.join(name))?);
-            writeln!(w, "{header}")?;
+            writeln!(w, "{columns}")?;
             Ok(w)
         };
         Ok(Self {
             every: every.max(1),
             dir: dir.to_path_buf(),
+            header,
             log,
             trajectory: open(
                 "trajectory.csv",
@@ -56,6 +61,20 @@ impl Recorder {
             contacts: open("contacts.csv", "tick,t,robot,s_norm,alpha,cost")?,
             energy: open("energy.csv", "tick,t,h_s,supplied,dissipated,injected")?,
         })
+    }
+
+    /// A sealed run.log, written directly: for a run whose every input and broadcast is what the
+    /// agents' control law gives on the world's state (the in-process transport), so that sealing
+    /// it afterwards would keep no exception.
+    pub fn sealed_by_construction(mut self, key_every: u64) -> std::io::Result<Self> {
+        if !matches!(self.log, Some(Log::Full(_))) {
+            return Ok(self);
+        }
+        self.log = None;
+        let path = self.dir.join("run.log");
+        let w = SealedRunLogWriter::create(&path, self.header.clone(), key_every)?;
+        self.log = Some(Log::Sealed(w));
+        Ok(self)
     }
 
     /// No run.log (benchmarks: the CSVs only).
@@ -139,19 +158,41 @@ impl Recorder {
         inputs: &[ControlInput],
         broadcasts: &[ScaleBroadcast],
         up: &[bool],
+        hash: impl FnOnce() -> u64,
     ) -> std::io::Result<()> {
         match &mut self.log {
-            Some(log) => log.tick(tick, states, inputs, broadcasts, up),
+            Some(Log::Full(log)) => log.tick(tick, states, inputs, broadcasts, up),
+            Some(Log::Sealed(log)) => log.tick(tick, hash(), states, up),
             None => Ok(()),
         }
     }
 
     pub fn finish(mut self) -> std::io::Result<()> {
-        if let Some(log) = self.log {
-            log.finish()?;
+        match self.log {
+            Some(Log::Full(log)) => log.finish()?,
+            Some(Log::Sealed(log)) => log.finish()?,
+            None => {}
         }
         self.trajectory.flush()?;
         self.contacts.flush()?;
         self.energy.flush()
     }
+}
+
+/// The header of a recording of `scenario`, resolved (the obstacle's position and the lattice
+/// spacing filled in, as the world resolves them) so that bincode, which writes no field names,
+/// reads back every field.
+fn header(scenario: &Scenario, mode: Mode) -> std::io::Result<runlog::Header> {
+    let mut scenario = scenario.clone();
+    if scenario.obstacle.is_none() {
+        let (_, obstacle) = crate::initial_conditions(&scenario).map_err(std::io::Error::other)?;
+        scenario.obstacle = Some(obstacle);
+    }
+    scenario.spacing.get_or_insert(scenario.lattice_spacing());
+    Ok(runlog::Header {
+        format_version: runlog::FORMAT_VERSION,
+        protocol_version: protocol::shm::PROTOCOL_VERSION,
+        mode,
+        scenario,
+    })
 }

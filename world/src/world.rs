@@ -167,6 +167,11 @@ impl World {
         &self.near
     }
     /// Whether robot i's controller takes part (false while it is down).
+    /// The first 8 bytes of the trajectory hash over the states of ticks 0 to the current one.
+    pub fn running_hash(&self) -> u64 {
+        running_hash(&self.hasher)
+    }
+
     pub fn up(&self) -> &[bool] {
         &self.up
     }
@@ -421,7 +426,8 @@ impl World {
         self.faults.down_robot_ticks += self.up.iter().filter(|&&u| !u).count() as u64;
         self.record_tick()?;
         if let Some(rec) = &mut self.recorder {
-            rec.frame(k, &self.states, inputs, broadcasts, &self.up)?;
+            let hash = || running_hash(&self.hasher);
+            rec.frame(k, &self.states, inputs, broadcasts, &self.up, hash)?;
         }
         self.measure_contacts(inputs)?;
         let mut tanks_change = 0.0;
@@ -586,4 +592,9 @@ impl World {
             contacts: self.contacts,
         })
     }
+}
+
+fn running_hash(hasher: &blake3::Hasher) -> u64 {
+    let h = hasher.finalize();
+    u64::from_le_bytes(h.as_bytes()[..8].try_into().expect("8 bytes"))
 }

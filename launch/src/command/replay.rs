@@ -48,7 +48,10 @@ pub fn replay_dir(dir: &Path) -> anyhow::Result<RunSummary> {
     for (mode, path) in recordings(dir)? {
         let header = world::runlog::RunLogReader::open(&path)?.header;
         tracing::info!(%mode, path = %path.display(), "replaying");
-        outcomes.push(world::runlog::replay(&path)?);
+        outcomes.push(world::runlog::replay(
+            &path,
+            &crate::inprocess::ReferenceLaw,
+        )?);
         if scenario.get_or_insert(header.scenario.clone()) != &header.scenario {
             anyhow::bail!(
                 "{}: the modes' recordings are of different scenarios",

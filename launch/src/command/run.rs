@@ -74,6 +74,10 @@ pub struct Run {
     /// Write trajectory and energy rows every K ticks.
     #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u64).range(1..))]
     pub record_every: u64,
+    /// Keep run.log in full (every tick's state, inputs and broadcasts) rather than sealed (a
+    /// hash per tick, a state every 1,000 ticks, what the control law does not reproduce).
+    #[arg(long)]
+    pub full_log: bool,
     /// Output directory (default runs/<preset>-<UTC timestamp>).
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -267,6 +271,9 @@ impl Executable for Run {
             }
         };
         progress.finish();
+        if !self.full_log {
+            crate::seal::seal_run(&out, &modes);
+        }
         let mut summary = RunSummary::new(scenario, self.transport.into(), &outcomes);
         if let Some(plan) = &plan {
             summary = summary.with_hosts(plan);

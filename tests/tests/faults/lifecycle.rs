@@ -21,12 +21,16 @@ fn ctrl_c_writes_an_incomplete_summary_and_leaves_nothing() {
     assert_eq!(m["complete"], false);
     let ticks = m["ticks"].as_u64().unwrap();
     assert!(ticks > 0 && ticks < 12_000, "stopped at tick {ticks}");
-    let mut log = world::runlog::RunLogReader::open(&dir.path().join("tunable/run.log")).unwrap();
-    let mut frames = 0;
-    while log.next_tick().unwrap().is_some() {
-        frames += 1;
-    }
-    assert_eq!(frames, ticks, "every tick up to the stop is recorded");
+    let (frames, end) = tests::recorded_frames(&dir.path().join("tunable/run.log"));
+    assert_eq!(
+        frames.len() as u64,
+        ticks,
+        "every tick up to the stop is recorded"
+    );
+    assert!(
+        matches!(end, Err(world::runlog::RunLogError::Incomplete { .. })),
+        "{end:?}"
+    );
     tests::assert_clean(&id, &["tunable"]);
 }
 

@@ -1,4 +1,4 @@
-//! Real time: deadline misses are held, counted and survived; paper-64 misses none at a rate
+//! Real time: deadline misses are held, counted, survived and replayed; paper-64 misses none at a rate
 //! the machine holds.
 
 use super::*;
@@ -55,6 +55,21 @@ fn deadline_misses_are_held_counted_and_survived() {
             .contains("deadlines missed")
     );
     assert!(events(m, "restarted", 2).len() <= 2);
+    // The sealed recording keeps the held and braked inputs the control law does not give, and
+    // replays to the same trajectory.
+    let log = dir.path().join("tunable/run.log");
+    let (frames, replayed) = tests::recorded_frames(&log);
+    let replayed = replayed.expect("the recording replays");
+    assert_eq!(frames.len() as u64, m["ticks"].as_u64().unwrap());
+    assert_eq!(
+        replayed.summary.trajectory_hash,
+        m["trajectory_hash"].as_str().unwrap()
+    );
+    let reader = world::runlog::RunLogReader::open(&log).unwrap();
+    assert!(matches!(
+        reader.format(),
+        world::runlog::Format::Sealed { .. }
+    ));
     tests::assert_clean(&id, &["tunable"]);
 }
 
