@@ -172,6 +172,64 @@ fn wait_until(child: &mut Child, deadline: Instant) -> std::io::Result<Option<Ex
     }
 }
 
+/// What one mode's processes are started from, and where they write.
+struct ModeContext<'a> {
+    run: RunId,
+    mode: Mode,
+    dir: PathBuf,
+    world_log: PathBuf,
+    agents_log: PathBuf,
+    scenario_file: &'a Path,
+    opts: &'a ProcessOptions,
+}
+
+impl ModeContext<'_> {
+    fn spawn_world(&self) -> Result<Child, LaunchError> {
+        let log = File::create(&self.world_log)
+            .map_err(io(format!("creating {}", self.world_log.display())))?;
+        let opts = self.opts;
+        Command::new(&opts.exe)
+            .arg("world")
+            .args(["--run-id", self.run.as_str(), "--mode", self.mode.as_str()])
+            .arg("--scenario")
+            .arg(self.scenario_file)
+            .arg("--out")
+            .arg(&self.dir)
+            .args(["--record-every", &opts.record_every.to_string()])
+            .args(["--hold-start", &opts.hold_start.to_string()])
+            .args(["--startup-timeout", &opts.startup_timeout.to_string()])
+            .args(&opts.world_args)
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(log)
+            .spawn()
+            .map_err(io(format!("starting {}", opts.exe.display())))
+    }
+
+    fn spawn_agent(
+        &self,
+        program: &AgentProgram,
+        log: &File,
+        i: usize,
+    ) -> Result<Child, LaunchError> {
+        let extra = (self.opts.agent_args.iter())
+            .filter(|(r, _)| *r == i)
+            .flat_map(|(_, a)| a);
+        program
+            .command()
+            .args(["--run-id", self.run.as_str(), "--mode", self.mode.as_str()])
+            .args(["--robot", &i.to_string()])
+            .arg("--scenario")
+            .arg(self.scenario_file)
+            .args(extra)
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(log.try_clone().map_err(io("sharing agents.log"))?)
+            .spawn()
+            .map_err(io(format!("starting agent {i}")))
+    }
+}
+
 /// Runs one mode as 1 + N processes; returns the world's outcome.
 pub fn run_mode(
     scenario_file: &Path,
@@ -191,32 +249,18 @@ pub fn run_mode(
     run.remove_leftovers();
     let dir = out.join(mode.as_str());
     std::fs::create_dir_all(&dir).map_err(io(format!("creating {}", dir.display())))?;
-    let world_log = dir.join("world.log");
-    let agents_log = dir.join("agents.log");
-    let log = |p: &Path| File::create(p).map_err(io(format!("creating {}", p.display())));
-    let agents_file = log(&agents_log)?;
-    let scenario = scenario_file.as_os_str();
-    let run_id = run.as_str();
-    let mode_name = mode.as_str();
-
-    let mut world_cmd = Command::new(&opts.exe);
-    world_cmd
-        .arg("world")
-        .args(["--run-id", run_id, "--mode", mode_name])
-        .arg("--scenario")
-        .arg(scenario)
-        .arg("--out")
-        .arg(&dir)
-        .args(["--record-every", &opts.record_every.to_string()])
-        .args(["--hold-start", &opts.hold_start.to_string()])
-        .args(["--startup-timeout", &opts.startup_timeout.to_string()])
-        .args(&opts.world_args)
-        .stdin(Stdio::null())
-        .stdout(Stdio::null())
-        .stderr(log(&world_log)?);
-    let world = world_cmd
-        .spawn()
-        .map_err(io(format!("starting {}", opts.exe.display())))?;
+    let ctx = ModeContext {
+        run: run.clone(),
+        mode,
+        world_log: dir.join("world.log"),
+        agents_log: dir.join("agents.log"),
+        dir,
+        scenario_file,
+        opts,
+    };
+    let agents_file = File::create(&ctx.agents_log)
+        .map_err(io(format!("creating {}", ctx.agents_log.display())))?;
+    let world = ctx.spawn_world()?;
     register(world.id());
     let restart = Restart {
         policy: opts.restart,
@@ -228,49 +272,59 @@ pub fn run_mode(
         agents: Agents::empty(restart),
     };
     let program = AgentProgram::find(&opts.exe);
-    let spawn_agent = |i: usize| -> Result<Child, LaunchError> {
-        let extra = opts
-            .agent_args
-            .iter()
-            .filter(|(r, _)| *r == i)
-            .flat_map(|(_, a)| a);
-        let child = program
-            .command()
-            .args(["--run-id", run_id, "--mode", mode_name])
-            .args(["--robot", &i.to_string()])
-            .arg("--scenario")
-            .arg(scenario)
-            .args(extra)
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(agents_file.try_clone().map_err(io("sharing agents.log"))?)
-            .spawn()
-            .map_err(io(format!("starting agent {i}")))?;
-        Ok(child)
-    };
+    let spawn_agent = |i: usize| ctx.spawn_agent(&program, &agents_file, i);
     // The robots of this host; the others run on the hosts of the hosts file.
     let local: Vec<usize> = match &opts.hosts {
         Some(h) => h.plan.robots_of(0),
         None => (0..robots).collect(),
     };
-    procs.agents = Agents::start(&local, restart, &spawn_agent)?;
+    procs.agents = Agents::start(&local, restart, spawn_agent)?;
     for (_, c, _) in procs.agents.all() {
         register(c.id());
     }
-    let bridge = match &opts.hosts {
+    let mut bridge = match &opts.hosts {
         Some(h) => Some(start_bridge(h, &run, scenario_file, mode, opts)?),
         None => None,
     };
     tracing::info!(run = %run, robots, local = local.len(), "started world and agents");
+    let (status, mut events) = supervise(&mut procs, &mut bridge, spawn_agent)?;
+    if INTERRUPTED.load(Ordering::SeqCst) {
+        // The world wrote what it had, marked incomplete, when it was stopped in a tick.
+        drop(procs);
+        return match ModeOutcome::read(&ctx.dir.join("outcome.bin")) {
+            Ok(mut o) if !o.summary.complete => {
+                merge(&mut o, events);
+                Ok(o)
+            }
+            _ => Err(LaunchError::Interrupted),
+        };
+    }
+    if !status.success() {
+        return Err(world_failed(&ctx, &mut procs, local.len(), status));
+    }
+    wait_for_agents(&ctx, &mut procs)?;
+    if let Some(b) = bridge {
+        events.extend(finish_bridge(b, mode)?);
+    }
+    drop(procs);
+    let path = ctx.dir.join("outcome.bin");
+    let mut outcome =
+        ModeOutcome::read(&path).map_err(io(format!("reading {}", path.display())))?;
+    merge(&mut outcome, events);
+    Ok(outcome)
+}
 
-    // Supervise: an agent that fails during the run is an event, and restarted if the policy
-    // allows; the run goes on without it meanwhile.
+/// Supervises a mode until its world exits: an agent that fails during the run is an event,
+/// and restarted if the policy allows; the run goes on without it meanwhile.
+fn supervise(
+    procs: &mut ModeProcesses,
+    bridge: &mut Option<crate::hosts::WorldBridge>,
+    spawn_agent: impl Fn(usize) -> Result<Child, LaunchError>,
+) -> Result<(ExitStatus, Vec<FaultEvent>), LaunchError> {
     let mut events: Vec<FaultEvent> = Vec::new();
-    let status = loop {
-        if let Some(b) = &bridge
-            && b.failed()
-        {
-            let error = bridge.map(|b| b.finish(Duration::ZERO));
+    loop {
+        if bridge.as_ref().is_some_and(|b| b.failed()) {
+            let error = bridge.take().map(|b| b.finish(Duration::ZERO));
             return Err(match error {
                 Some(Err(e)) => e.into(),
                 _ => LaunchError::Remote("the bridge to the other hosts stopped".into()),
@@ -281,7 +335,7 @@ pub fn run_mode(
             .try_wait()
             .map_err(io("waiting for the world"))?
         {
-            break s;
+            return Ok((s, events));
         }
         procs.agents.poll(
             |_, s| s.success() || INTERRUPTED.load(Ordering::SeqCst),
@@ -311,47 +365,47 @@ pub fn run_mode(
             },
         )?;
         std::thread::sleep(Duration::from_millis(20));
-    };
-    if INTERRUPTED.load(Ordering::SeqCst) {
-        // The world wrote what it had, marked incomplete, when it was stopped in a tick.
-        drop(procs);
-        let path = dir.join("outcome.bin");
-        return match ModeOutcome::read(&path) {
-            Ok(mut o) if !o.summary.complete => {
-                merge(&mut o, events);
-                Ok(o)
-            }
-            _ => Err(LaunchError::Interrupted),
-        };
     }
-    if !status.success() {
-        // Agents notice a dead world by themselves (after --world-timeout); see whether they do.
-        let lost = Instant::now();
-        let deadline = lost + Duration::from_secs(6);
-        let gone = procs.agents.exited_count();
-        let mut on_their_own = 0;
-        for (_, a) in procs.agents.running() {
-            if wait_until(a, deadline).ok().flatten().is_some() {
-                on_their_own += 1;
-            }
+}
+
+/// A world that failed; agents notice a dead world by themselves (after --world-timeout), and
+/// the error says whether they did.
+fn world_failed(
+    ctx: &ModeContext,
+    procs: &mut ModeProcesses,
+    local: usize,
+    status: ExitStatus,
+) -> LaunchError {
+    let lost = Instant::now();
+    let deadline = lost + Duration::from_secs(6);
+    let gone = procs.agents.exited_count();
+    let mut on_their_own = 0;
+    for (_, a) in procs.agents.running() {
+        if wait_until(a, deadline).ok().flatten().is_some() {
+            on_their_own += 1;
         }
-        let alive = local.len() - on_their_own - gone;
-        return Err(LaunchError::WorldFailed {
-            mode: mode_name.to_string(),
-            status,
-            tail: tail(&world_log),
-            agents: if alive == 0 {
-                format!(
-                    "its agents exited by themselves within {:.1} s",
-                    lost.elapsed().as_secs_f64()
-                )
-            } else {
-                format!("{alive} agent(s) did not exit within 6 s and were killed")
-            },
-        });
     }
+    let alive = local - on_their_own - gone;
+    LaunchError::WorldFailed {
+        mode: ctx.mode.as_str().to_string(),
+        status,
+        tail: tail(&ctx.world_log),
+        agents: if alive == 0 {
+            format!(
+                "its agents exited by themselves within {:.1} s",
+                lost.elapsed().as_secs_f64()
+            )
+        } else {
+            format!("{alive} agent(s) did not exit within 6 s and were killed")
+        },
+    }
+}
+
+/// After the world's end, every agent exits by itself, successfully, within a grace period.
+fn wait_for_agents(ctx: &ModeContext, procs: &mut ModeProcesses) -> Result<(), LaunchError> {
     let grace = Duration::from_secs(10);
     let deadline = Instant::now() + grace;
+    let mode_name = ctx.mode.as_str();
     for (i, a) in procs.agents.running() {
         match wait_until(a, deadline).map_err(io(format!("waiting for agent {i}")))? {
             Some(s) if s.success() => {}
@@ -359,7 +413,7 @@ pub fn run_mode(
                 return Err(LaunchError::Process {
                     what: format!("agent {i} of {mode_name}"),
                     status: s,
-                    tail: tail(&agents_log),
+                    tail: tail(&ctx.agents_log),
                 });
             }
             None => {
@@ -370,9 +424,24 @@ pub fn run_mode(
             }
         }
     }
-    if let Some(b) = bridge {
-        let (reported, failed) = b.finish(grace)?;
-        events.extend(reported.into_iter().map(|e| FaultEvent {
+    Ok(())
+}
+
+/// The other hosts' reports of the mode, once their agents are done.
+fn finish_bridge(
+    bridge: crate::hosts::WorldBridge,
+    mode: Mode,
+) -> Result<Vec<FaultEvent>, LaunchError> {
+    let (reported, failed) = bridge.finish(Duration::from_secs(10))?;
+    if !failed.is_empty() {
+        return Err(LaunchError::Remote(format!(
+            "{mode}: {}",
+            failed.join("; ")
+        )));
+    }
+    Ok(reported
+        .into_iter()
+        .map(|e| FaultEvent {
             kind: match e.kind {
                 HostEventKind::Exited => FaultKind::Exited,
                 HostEventKind::Restarted => FaultKind::Restarted,
@@ -382,20 +451,8 @@ pub fn run_mode(
             t: None,
             unix_ms: e.unix_ms,
             detail: e.detail,
-        }));
-        if !failed.is_empty() {
-            return Err(LaunchError::Remote(format!(
-                "{mode_name}: {}",
-                failed.join("; ")
-            )));
-        }
-    }
-    drop(procs);
-    let path = dir.join("outcome.bin");
-    let mut outcome =
-        ModeOutcome::read(&path).map_err(io(format!("reading {}", path.display())))?;
-    merge(&mut outcome, events);
-    Ok(outcome)
+        })
+        .collect())
 }
 
 /// Starts the bridge of one mode and asks every other host to start its agents.

@@ -57,7 +57,6 @@ pub fn republish(
         // Room for twice the first tick's neighbour lists, as the world has.
         let first = world::World::new(s, header.mode)?.near().word_count();
         let ports = services.world_ports(n, 2 * first)?;
-        let (state, alpha, state_note) = (&ports.state, &ports.alpha, &ports.notifier);
         let input: Vec<_> = services
             .inputs()
             .map(|(_, g)| g.publisher_builder().max_loaned_samples(4).create())
@@ -74,6 +73,13 @@ pub fn republish(
         let mut stop: Option<RepublishError> = None;
         // A signal ends the replay early: the observer says so here, and stops the reading.
         let mut signalled = false;
+        let sender = Tick {
+            ports: &ports,
+            inputs: &input,
+            bell: &bell,
+            hash,
+            n,
+        };
         let result =
             world::runlog::replay_observed(log, &crate::inprocess::ReferenceLaw, |w, frame| {
                 let r = waitset
@@ -89,50 +95,7 @@ pub fn republish(
                         "stopped by a signal",
                     ));
                 }
-                let send = || -> Result<(), RepublishError> {
-                    if !relay.is_empty() {
-                        let mut b = alpha.loan_slice_uninit(relay.len()).map_err(port("loan"))?;
-                        *b.user_header_mut() = AlphaHeader {
-                            effective_tick: frame.tick,
-                            count: relay.len() as u32,
-                            reserved: 0,
-                        };
-                        b.write_from_slice(&relay).send().map_err(port("send"))?;
-                    }
-                    ports.send_near(w.near(), frame.tick, 0)?;
-                    let mut snap = state.loan_slice_uninit(n).map_err(port("loan"))?;
-                    *snap.user_header_mut() = SnapshotHeader {
-                        protocol_version: shm::PROTOCOL_VERSION,
-                        flags: 0,
-                        tick: frame.tick,
-                        t: w.time(),
-                        scenario_hash: hash,
-                        robots: n as u32,
-                        broadcasts: relay.len() as u32,
-                        attempt: 0,
-                        down: w.up().iter().filter(|&&u| !u).count() as u32,
-                    };
-                    let mut entries = w.entries();
-                    snap.write_from_fn(|_| entries.next().expect("one entry per robot"))
-                        .send()
-                        .map_err(port("send"))?;
-                    for inp in &frame.inputs {
-                        let b = frame
-                            .broadcasts
-                            .iter()
-                            .find(|b| b.sender == inp.robot)
-                            .copied();
-                        if let Some(p) = input.get(shm::input_group(inp.robot as usize)) {
-                            p.send_copy(Uplink::input(*inp, b, hash))
-                                .map_err(port("send"))?;
-                        }
-                    }
-                    // The tick's inputs are out with it: one ring for both.
-                    bell.ring();
-                    state_note.notify().map_err(port("notify"))?;
-                    Ok(())
-                };
-                if let Err(e) = send() {
+                if let Err(e) = sender.send(w, frame, &relay) {
                     stop = Some(e);
                     return Err(std::io::Error::other("publishing failed"));
                 }
@@ -156,4 +119,73 @@ pub fn republish(
     RunEntry::unregister(run.as_str());
     run.remove_leftovers();
     Ok(published)
+}
+
+/// What one re-published tick is sent through.
+struct Tick<'a> {
+    ports: &'a shm::WorldPorts,
+    inputs: &'a [shm::InputPublisher],
+    bell: &'a protocol::wake::Bell,
+    hash: u64,
+    n: usize,
+}
+
+impl Tick<'_> {
+    /// Sends the relay, the neighbour lists and the snapshot of tick k as the world would, then
+    /// the recorded inputs, and rings once for both.
+    fn send(
+        &self,
+        w: &world::World,
+        frame: &world::runlog::TickFrame,
+        relay: &[protocol::ScaleBroadcast],
+    ) -> Result<(), RepublishError> {
+        let ports = self.ports;
+        if !relay.is_empty() {
+            let mut b = ports
+                .alpha
+                .loan_slice_uninit(relay.len())
+                .map_err(port("loan"))?;
+            *b.user_header_mut() = AlphaHeader {
+                effective_tick: frame.tick,
+                count: relay.len() as u32,
+                reserved: 0,
+            };
+            b.write_from_slice(relay).send().map_err(port("send"))?;
+        }
+        ports.send_near(w.near(), frame.tick, 0)?;
+        let mut snap = ports
+            .state
+            .loan_slice_uninit(self.n)
+            .map_err(port("loan"))?;
+        *snap.user_header_mut() = SnapshotHeader {
+            protocol_version: shm::PROTOCOL_VERSION,
+            flags: 0,
+            tick: frame.tick,
+            t: w.time(),
+            scenario_hash: self.hash,
+            robots: self.n as u32,
+            broadcasts: relay.len() as u32,
+            attempt: 0,
+            down: w.up().iter().filter(|&&u| !u).count() as u32,
+        };
+        let mut entries = w.entries();
+        snap.write_from_fn(|_| entries.next().expect("one entry per robot"))
+            .send()
+            .map_err(port("send"))?;
+        for inp in &frame.inputs {
+            let b = frame
+                .broadcasts
+                .iter()
+                .find(|b| b.sender == inp.robot)
+                .copied();
+            if let Some(p) = self.inputs.get(shm::input_group(inp.robot as usize)) {
+                p.send_copy(Uplink::input(*inp, b, self.hash))
+                    .map_err(port("send"))?;
+            }
+        }
+        // The tick's inputs are out with it: one ring for both.
+        self.bell.ring();
+        ports.notifier.notify().map_err(port("notify"))?;
+        Ok(())
+    }
 }

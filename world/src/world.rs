@@ -2,6 +2,7 @@
 //! broadcasts made at it, and advances one step.
 
 use super::*;
+use std::borrow::Cow;
 
 /// The simulated world of one mode's run.
 pub struct World {
@@ -352,6 +353,36 @@ impl World {
         inputs: &[ControlInput],
         broadcasts: &[ScaleBroadcast],
     ) -> Result<(), WorldError> {
+        self.check(inputs, broadcasts)?;
+        let (inputs, broadcasts) = self.applied(inputs, broadcasts);
+        let (inputs, broadcasts) = (&inputs[..], &broadcasts[..]);
+        self.faults.down_robot_ticks += self.up.iter().filter(|&&u| !u).count() as u64;
+        self.record_tick()?;
+        if let Some(rec) = &mut self.recorder {
+            let hash = || running_hash(&self.hasher);
+            rec.frame(self.tick, &self.states, inputs, broadcasts, &self.up, hash)?;
+        }
+        self.measure_contacts(inputs)?;
+        let tanks_change = self.book_tanks(inputs);
+        self.ledger.observe_slack(tanks_change);
+        for e in &self.edges {
+            let a = self
+                .scales
+                .edge(e.i as usize, e.j as usize, self.scenario.alpha_0)
+                .alpha;
+            self.alpha_range.min = self.alpha_range.min.min(a);
+            self.alpha_range.max = self.alpha_range.max.max(a);
+        }
+        self.step(inputs, broadcasts)
+    }
+
+    /// The run is not over, and there is one input per robot for this tick, in robot order, and
+    /// every broadcast's sender is a robot of the run.
+    fn check(
+        &self,
+        inputs: &[ControlInput],
+        broadcasts: &[ScaleBroadcast],
+    ) -> Result<(), WorldError> {
         let k = self.tick;
         if self.is_done() {
             return Err(WorldError::Finished(self.ticks));
@@ -388,94 +419,94 @@ impl World {
                 robots: n,
             });
         }
-        // A robot that is down brakes with its local damping only: u_i = -b v_i.
-        let braked: Vec<ControlInput>;
-        let inputs = if self.up.iter().all(|&u| u) {
-            inputs
-        } else {
-            braked = inputs
-                .iter()
-                .zip(&self.states)
-                .zip(&self.up)
-                .map(|((inp, s), &up)| {
-                    if up {
-                        *inp
-                    } else {
-                        ControlInput {
-                            tick: k,
-                            robot: inp.robot,
-                            u: (-self.scenario.b * Vector3::from(s.v)).into(),
-                            ..ControlInput::default()
-                        }
-                    }
-                })
-                .collect();
-            &braked
-        };
-        let kept: Vec<ScaleBroadcast>;
-        let broadcasts = if broadcasts.iter().all(|b| self.up[b.sender as usize]) {
-            broadcasts
-        } else {
-            kept = broadcasts
-                .iter()
-                .filter(|b| self.up[b.sender as usize])
-                .copied()
-                .collect();
-            &kept
-        };
-        self.faults.down_robot_ticks += self.up.iter().filter(|&&u| !u).count() as u64;
-        self.record_tick()?;
-        if let Some(rec) = &mut self.recorder {
-            let hash = || running_hash(&self.hasher);
-            rec.frame(k, &self.states, inputs, broadcasts, &self.up, hash)?;
-        }
-        self.measure_contacts(inputs)?;
-        let mut tanks_change = 0.0;
-        if let Some(t) = &mut self.tanks {
-            for ((last, inp), &up) in self.tank_last.iter_mut().zip(inputs).zip(&self.up) {
-                if up {
-                    *last = [inp.tank, inp.paid, inp.refused, inp.filled];
-                }
-            }
-            let live = |f: usize| self.tank_last.iter().map(|l| l[f]).sum::<f64>();
-            t.final_level = live(0);
-            t.min_level = inputs
-                .iter()
-                .zip(&self.up)
-                .filter(|(_, up)| **up)
-                .map(|(i, _)| i.tank)
-                .fold(t.min_level, f64::min);
-            t.paid = self.tank_retired[0] + live(1);
-            t.refused = self.tank_retired[1] + live(2);
-            t.filled = self.tank_retired[2] + live(3);
-            t.spilled = t.initial + t.filled - t.paid - t.final_level - self.faults.tank_lost;
-            t.limited_robot_ticks += inputs.iter().filter(|i| i.limited != 0).count() as u64;
-            t.unpaid_max = t.unpaid_max.max((self.ledger.injected() - t.paid).abs());
-            tanks_change = t.final_level - t.initial;
-            for (i, r) in self.returning.iter_mut().enumerate() {
-                let scaled = self.scales.own(i).is_some();
-                match (self.sensed[i].contact(), scaled, *r) {
-                    (false, true, None) => *r = Some(k),
-                    (true, _, Some(_)) => *r = None,
-                    (false, false, Some(start)) => {
-                        t.returns += 1;
-                        t.return_s_max = t.return_s_max.max((k - start) as f64 * self.scenario.dt);
-                        *r = None;
-                    }
-                    _ => {}
-                }
-            }
-        }
-        self.ledger.observe_slack(tanks_change);
-        for e in &self.edges {
-            let a = self
-                .scales
-                .edge(e.i as usize, e.j as usize, self.scenario.alpha_0)
-                .alpha;
-            self.alpha_range.min = self.alpha_range.min.min(a);
-            self.alpha_range.max = self.alpha_range.max.max(a);
-        }
+        Ok(())
+    }
 
+    /// The inputs and broadcasts that take effect: a robot that is down brakes with its local
+    /// damping only (u_i = -b v_i), and its broadcasts are dropped.
+    fn applied<'a>(
+        &self,
+        inputs: &'a [ControlInput],
+        broadcasts: &'a [ScaleBroadcast],
+    ) -> (Cow<'a, [ControlInput]>, Cow<'a, [ScaleBroadcast]>) {
+        if self.up.iter().all(|&u| u) {
+            return (Cow::Borrowed(inputs), Cow::Borrowed(broadcasts));
+        }
+        let braked = inputs
+            .iter()
+            .zip(&self.states)
+            .zip(&self.up)
+            .map(|((inp, s), &up)| {
+                if up {
+                    *inp
+                } else {
+                    ControlInput {
+                        tick: self.tick,
+                        robot: inp.robot,
+                        u: (-self.scenario.b * Vector3::from(s.v)).into(),
+                        ..ControlInput::default()
+                    }
+                }
+            })
+            .collect();
+        let kept = broadcasts
+            .iter()
+            .filter(|b| self.up[b.sender as usize])
+            .copied()
+            .collect();
+        (Cow::Owned(braked), Cow::Owned(kept))
+    }
+
+    /// Books the tanks' reports of this tick (guarded mode); returns the change of their total
+    /// level since the start, J.
+    fn book_tanks(&mut self, inputs: &[ControlInput]) -> f64 {
+        let k = self.tick;
+        let Some(t) = &mut self.tanks else {
+            return 0.0;
+        };
+        for ((last, inp), &up) in self.tank_last.iter_mut().zip(inputs).zip(&self.up) {
+            if up {
+                *last = [inp.tank, inp.paid, inp.refused, inp.filled];
+            }
+        }
+        let live = |f: usize| self.tank_last.iter().map(|l| l[f]).sum::<f64>();
+        t.final_level = live(0);
+        t.min_level = inputs
+            .iter()
+            .zip(&self.up)
+            .filter(|(_, up)| **up)
+            .map(|(i, _)| i.tank)
+            .fold(t.min_level, f64::min);
+        t.paid = self.tank_retired[0] + live(1);
+        t.refused = self.tank_retired[1] + live(2);
+        t.filled = self.tank_retired[2] + live(3);
+        t.spilled = t.initial + t.filled - t.paid - t.final_level - self.faults.tank_lost;
+        t.limited_robot_ticks += inputs.iter().filter(|i| i.limited != 0).count() as u64;
+        t.unpaid_max = t.unpaid_max.max((self.ledger.injected() - t.paid).abs());
+        for (i, r) in self.returning.iter_mut().enumerate() {
+            let scaled = self.scales.own(i).is_some();
+            match (self.sensed[i].contact(), scaled, *r) {
+                (false, true, None) => *r = Some(k),
+                (true, _, Some(_)) => *r = None,
+                (false, false, Some(start)) => {
+                    t.returns += 1;
+                    t.return_s_max = t.return_s_max.max((k - start) as f64 * self.scenario.dt);
+                    *r = None;
+                }
+                _ => {}
+            }
+        }
+        t.final_level - t.initial
+    }
+
+    /// Integrates one step, finds the new edges, books the energy of the step, and observes
+    /// the new state (tick k + 1).
+    fn step(
+        &mut self,
+        inputs: &[ControlInput],
+        broadcasts: &[ScaleBroadcast],
+    ) -> Result<(), WorldError> {
+        let k = self.tick;
         let before = self.states.clone();
         integrate(
             &mut self.states,
@@ -491,7 +522,7 @@ impl World {
         {
             return Err(WorldError::Diverged { tick: k + 1, robot });
         }
-        let next_scales = Scales::from_broadcasts(n, k + 1, broadcasts);
+        let next_scales = Scales::from_broadcasts(self.states.len(), k + 1, broadcasts);
         self.near.rebuild_up(
             &self.states,
             &self.up,
