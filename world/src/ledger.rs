@@ -159,7 +159,6 @@ impl Ledger {
 
     /// Books one step from tick k (`before`, edges and scales at k) to k+1 (`after`, edges and
     /// scales at k+1). `up[i]` is false for a robot that is down over the step: no F^c, no edges.
-    #[allow(clippy::too_many_arguments)]
     pub fn step(
         &mut self,
         before: &[RobotState],

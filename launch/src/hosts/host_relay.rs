@@ -4,18 +4,21 @@
 use super::*;
 
 /// A host, downstream: publishes the world's frames on this host's shared memory and rings its bell.
-#[allow(clippy::too_many_arguments)]
 pub(super) fn host_down(
-    session: &zenoh::Session,
-    run: &RunId,
+    relay: &Relay,
     name: &str,
-    n: usize,
     near_words: usize,
     heard: &Mutex<Instant>,
     done: &AtomicBool,
     stop: &AtomicBool,
-    ready: mpsc::Sender<()>,
 ) -> Result<(), BridgeError> {
+    let Relay {
+        session,
+        run,
+        n,
+        ready,
+    } = relay;
+    let n = *n;
     let node = run.quiet_node("bridge-down", true)?;
     let services = Services::open(&node, run, n)?;
     let subscriber = session
@@ -90,17 +93,20 @@ pub(super) fn host_down(
 }
 
 /// A host, upstream: relays its agents' uplinks to the world's host.
-#[allow(clippy::too_many_arguments)]
 pub(super) fn host_up(
-    session: &zenoh::Session,
-    run: &RunId,
+    relay: &Relay,
     name: &str,
-    n: usize,
     host: u32,
     robots: &[u32],
     stop: &AtomicBool,
-    ready: mpsc::Sender<()>,
 ) -> Result<(), BridgeError> {
+    let Relay {
+        session,
+        run,
+        n,
+        ready,
+    } = relay;
+    let n = *n;
     let node = run.quiet_node("bridge-up", false)?;
     let services = Services::open(&node, run, n)?;
     let groups: BTreeSet<usize> = robots

@@ -128,9 +128,14 @@ pub(super) fn start_run(
         let name = file.names()[me as usize].clone();
         std::thread::spawn(move || {
             let run_id = req.run_id.clone();
-            if let Err(e) = host_run(
-                &session, &name, &opts, req, prepared, &stop, &pids, started_tx,
-            ) {
+            let ctx = HostContext {
+                session: &session,
+                name: &name,
+                opts: &opts,
+                stop: &stop,
+                pids: &pids,
+            };
+            if let Err(e) = host_run(ctx, req, prepared, started_tx) {
                 tracing::error!(run = %run_id, "{e}");
             }
         })
@@ -203,16 +208,24 @@ pub(super) fn prepare(
     })
 }
 
+/// What a host's run works with, besides its request.
+#[derive(Clone, Copy)]
+pub(super) struct HostContext<'a> {
+    pub session: &'a zenoh::Session,
+    /// This host's name in the hosts file.
+    pub name: &'a str,
+    pub opts: &'a HostOptions,
+    /// Set to stop the run's agents here.
+    pub stop: &'a AtomicBool,
+    /// (robot, pid) of the agents running here.
+    pub pids: &'a Mutex<Vec<(u32, u32)>>,
+}
+
 /// One run on a host: its agents, the two relays, and the reports.
-#[allow(clippy::too_many_arguments)]
 pub(super) fn host_run(
-    session: &zenoh::Session,
-    name: &str,
-    opts: &HostOptions,
+    ctx: HostContext,
     req: StartRequest,
     p: Prepared,
-    stop: &AtomicBool,
-    pids: &Mutex<Vec<(u32, u32)>>,
     started: mpsc::Sender<Started>,
 ) -> Result<(), BridgeError> {
     let n = p.scenario.robots;
@@ -224,7 +237,7 @@ pub(super) fn host_run(
         what: "registering the run".into(),
         source: e,
     })?;
-    let result = relay_and_supervise(session, name, opts, &req, &p, stop, pids, &started);
+    let result = relay_and_supervise(ctx, &req, &p, &started);
     if let Err(e) = &result {
         let _ = started.send(Err(e.to_string()));
     }
@@ -233,65 +246,119 @@ pub(super) fn host_run(
     result
 }
 
-#[allow(clippy::too_many_arguments)]
-pub(super) fn relay_and_supervise(
-    session: &zenoh::Session,
-    name: &str,
-    opts: &HostOptions,
-    req: &StartRequest,
-    p: &Prepared,
-    stop: &AtomicBool,
-    pids: &Mutex<Vec<(u32, u32)>>,
-    started: &mpsc::Sender<Started>,
-) -> Result<(), BridgeError> {
-    let n = p.scenario.robots;
-    let run = &p.run;
-    let heard = Arc::new(Mutex::new(Instant::now()));
-    let done = Arc::new(AtomicBool::new(false));
-    let relays_stop = Arc::new(AtomicBool::new(false));
-    let (ready_tx, ready_rx) = mpsc::channel();
-    let down = {
-        let (session, run, heard, done, stop, ready) = (
-            session.clone(),
-            run.clone(),
-            heard.clone(),
-            done.clone(),
-            relays_stop.clone(),
-            ready_tx.clone(),
-        );
-        let name = name.to_string();
-        let near_words = req.near_words as usize;
-        std::thread::spawn(move || {
-            host_down(
-                &session, &run, &name, n, near_words, &heard, &done, &stop, ready,
-            )
-        })
-    };
-    let up = {
-        let (session, run, stop, ready) =
-            (session.clone(), run.clone(), relays_stop.clone(), ready_tx);
-        let (name, robots, host) = (name.to_string(), req.robots.clone(), req.host);
-        std::thread::spawn(move || host_up(&session, &run, &name, n, host, &robots, &stop, ready))
-    };
-    let mut relays = vec![down, up];
-    let stop_relays = |relays: &mut Vec<JoinHandle<Result<(), BridgeError>>>| {
-        relays_stop.store(true, Ordering::SeqCst);
+/// The two relays of a run on this host, stopped together.
+struct Relays {
+    threads: Vec<JoinHandle<Result<(), BridgeError>>>,
+    stop: Arc<AtomicBool>,
+}
+
+impl Relays {
+    /// Starts the downlink and the uplink relays and waits until both have their ports.
+    fn start(
+        ctx: HostContext,
+        req: &StartRequest,
+        p: &Prepared,
+        heard: &Arc<Mutex<Instant>>,
+        done: &Arc<AtomicBool>,
+    ) -> Result<Self, BridgeError> {
+        let name = ctx.name;
+        let stop = Arc::new(AtomicBool::new(false));
+        let (ready_tx, ready_rx) = mpsc::channel();
+        let relay = Relay {
+            session: ctx.session.clone(),
+            run: p.run.clone(),
+            n: p.scenario.robots,
+            ready: ready_tx,
+        };
+        let down = {
+            let (relay, heard, done, stop) =
+                (relay.clone(), heard.clone(), done.clone(), stop.clone());
+            let name = name.to_string();
+            let near_words = req.near_words as usize;
+            std::thread::spawn(move || host_down(&relay, &name, near_words, &heard, &done, &stop))
+        };
+        let up = {
+            let stop = stop.clone();
+            let (name, robots, host) = (name.to_string(), req.robots.clone(), req.host);
+            std::thread::spawn(move || host_up(&relay, &name, host, &robots, &stop))
+        };
+        let mut relays = Self {
+            threads: vec![down, up],
+            stop,
+        };
+        for _ in 0..2 {
+            if ready_rx.recv_timeout(Duration::from_secs(30)).is_err() {
+                return Err(relays.stop().unwrap_or(BridgeError::Host {
+                    host: name.to_string(),
+                    detail: "the relays did not start".into(),
+                }));
+            }
+        }
+        Ok(relays)
+    }
+
+    /// Stops both relays; the first error either ended with.
+    fn stop(&mut self) -> Option<BridgeError> {
+        self.stop.store(true, Ordering::SeqCst);
         let mut first = None;
-        for t in relays.drain(..) {
+        for t in self.threads.drain(..) {
             if let Ok(Err(e)) = t.join() {
                 first.get_or_insert(e);
             }
         }
         first
-    };
-    for _ in 0..2 {
-        if ready_rx.recv_timeout(Duration::from_secs(30)).is_err() {
-            return Err(stop_relays(&mut relays).unwrap_or(BridgeError::Host {
-                host: name.to_string(),
-                detail: "the relays did not start".into(),
-            }));
-        }
     }
+}
+
+/// Starts one agent of a run on this host.
+fn spawn_agent(
+    program: &AgentProgram,
+    req: &StartRequest,
+    p: &Prepared,
+    log: &std::fs::File,
+    robot: usize,
+) -> Result<Child, BridgeError> {
+    let extra = (req.agent_args.iter())
+        .filter(|(r, _)| *r as usize == robot)
+        .flat_map(|(_, a)| a);
+    program
+        .command()
+        .args(["--run-id", p.run.as_str(), "--mode", req.mode.as_str()])
+        .args(["--robot", &robot.to_string()])
+        .arg("--scenario")
+        .arg(&p.scenario_file)
+        .args(extra)
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(log.try_clone().map_err(|e| BridgeError::Io {
+            what: "sharing agents.log".into(),
+            source: e,
+        })?)
+        .spawn()
+        .map_err(|e| BridgeError::Io {
+            what: format!("starting agent {robot}"),
+            source: e,
+        })
+}
+
+/// The relays and the agents of a run on this host, until every agent has exited.
+pub(super) fn relay_and_supervise(
+    ctx: HostContext,
+    req: &StartRequest,
+    p: &Prepared,
+    started: &mpsc::Sender<Started>,
+) -> Result<(), BridgeError> {
+    let HostContext {
+        session,
+        name,
+        opts,
+        pids,
+        ..
+    } = ctx;
+    let run = &p.run;
+    let heard = Arc::new(Mutex::new(Instant::now()));
+    let done = Arc::new(AtomicBool::new(false));
+    let mut relays = Relays::start(ctx, req, p, &heard, &done)?;
     let status_pub = session
         .declare_publisher(keys::status(name, run.as_str()))
         .congestion_control(CongestionControl::Drop)
@@ -303,31 +370,7 @@ pub(super) fn relay_and_supervise(
         source: e,
     })?;
     let program = AgentProgram::find(&opts.exe);
-    let spawn = |robot: usize| -> Result<Child, BridgeError> {
-        let extra = req
-            .agent_args
-            .iter()
-            .filter(|(r, _)| *r as usize == robot)
-            .flat_map(|(_, a)| a);
-        program
-            .command()
-            .args(["--run-id", run.as_str(), "--mode", req.mode.as_str()])
-            .args(["--robot", &robot.to_string()])
-            .arg("--scenario")
-            .arg(&p.scenario_file)
-            .args(extra)
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(log.try_clone().map_err(|e| BridgeError::Io {
-                what: "sharing agents.log".into(),
-                source: e,
-            })?)
-            .spawn()
-            .map_err(|e| BridgeError::Io {
-                what: format!("starting agent {robot}"),
-                source: e,
-            })
-    };
+    let spawn = |robot: usize| spawn_agent(&program, req, p, &log, robot);
     let robots: Vec<usize> = req.robots.iter().map(|&r| r as usize).collect();
     let restart = Restart {
         policy: req.restart,
@@ -336,7 +379,7 @@ pub(super) fn relay_and_supervise(
     let mut agents = match Agents::start(&robots, restart, &spawn) {
         Ok(a) => a,
         Err(e) => {
-            let _ = stop_relays(&mut relays);
+            let _ = relays.stop();
             return Err(e);
         }
     };
@@ -350,32 +393,111 @@ pub(super) fn relay_and_supervise(
     let _ = started.send(Ok((run.as_str().to_string(), list(&agents))));
     tracing::info!(run = %run, robots = ?req.robots, "agents started");
 
-    let mut events: Vec<HostEvent> = Vec::new();
-    let mut ended: Vec<(u32, u32)> = Vec::new();
-    let mut failed: Vec<String> = Vec::new();
+    let watch = Watch {
+        done: &done,
+        heard: &heard,
+        publisher: &status_pub,
+    };
+    let reports = supervise(ctx, req, run, &mut agents, spawn, watch);
+    let error = relays.stop();
+    run.remove_leftovers();
+    let reports = reports?;
+    // The last report says the run is removed here; sent a few times, as reports may be dropped.
+    let robots = agents
+        .all()
+        .map(|(r, c, _)| (r as u32, c.id(), false))
+        .collect();
+    let report = reports.status(req.host, run, robots, true);
+    for _ in 0..3 {
+        let _ = status_pub.put(encode(&report)).wait();
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    match error {
+        Some(e) => Err(e),
+        None => Ok(()),
+    }
+}
+
+/// What supervising a run on this host watches and reports through.
+#[derive(Clone, Copy)]
+struct Watch<'a> {
+    /// Set once the world's host says the run is over.
+    done: &'a AtomicBool,
+    /// When the world's host was last heard.
+    heard: &'a Mutex<Instant>,
+    publisher: &'a zenoh::pubsub::Publisher<'static>,
+}
+
+/// What this host reports of a run's agents.
+#[derive(Debug, Clone, Default)]
+struct Reports {
+    events: Vec<HostEvent>,
+    /// (robot, pid) of the processes gone.
+    ended: Vec<(u32, u32)>,
+    /// Agents that failed after the world's end.
+    failed: Vec<String>,
+}
+
+impl Reports {
+    fn status(
+        &self,
+        host: u32,
+        run: &RunId,
+        robots: Vec<(u32, u32, bool)>,
+        finished: bool,
+    ) -> HostStatus {
+        HostStatus {
+            host,
+            run_id: run.as_str().to_string(),
+            robots,
+            events: self.events.clone(),
+            ended: self.ended.clone(),
+            finished,
+            failed: self.failed.clone(),
+        }
+    }
+}
+
+/// Supervises the run's agents here until every one has exited: an agent that fails during the
+/// run is an event, and restarted if the policy allows; agents are stopped when the world's
+/// host goes silent, when this host is told to stop, or when they outlive the run's end.
+fn supervise(
+    ctx: HostContext,
+    req: &StartRequest,
+    run: &RunId,
+    agents: &mut Agents,
+    spawn: impl Fn(usize) -> Result<Child, BridgeError>,
+    watch: Watch,
+) -> Result<Reports, BridgeError> {
+    let HostContext {
+        name,
+        opts,
+        stop,
+        pids,
+        ..
+    } = ctx;
+    let Watch {
+        done,
+        heard,
+        publisher: status_pub,
+    } = watch;
+    let list = |agents: &Agents| {
+        agents
+            .all()
+            .map(|(r, c, _)| (r as u32, c.id()))
+            .collect::<Vec<_>>()
+    };
+    let mut r = Reports::default();
     let mut last_status = Instant::now() - STATUS_EVERY;
     let mut killed = false;
     let mut ended_at: Option<Instant> = None;
-    let status = |robots: Vec<(u32, u32, bool)>,
-                  events: &[HostEvent],
-                  ended: &[(u32, u32)],
-                  finished: bool,
-                  failed: &[String]| HostStatus {
-        host: req.host,
-        run_id: run.as_str().to_string(),
-        robots,
-        events: events.to_vec(),
-        ended: ended.to_vec(),
-        finished,
-        failed: failed.to_vec(),
-    };
     loop {
         let over = done.load(Ordering::SeqCst);
         // An exit is the run's end once the world is done or the agents were stopped here; a
         // failure after the world's end is reported as such.
         let ends = |robot: usize, s: &std::process::ExitStatus| {
             if !s.success() && over && !killed {
-                failed.push(format!("agent {robot} ({s})"));
+                r.failed.push(format!("agent {robot} ({s})"));
             }
             s.success() || over || killed
         };
@@ -387,16 +509,24 @@ pub(super) fn relay_and_supervise(
                     status: s,
                 } => {
                     tracing::warn!(robot, pid, %s, "agent exited during the run");
-                    events.push(HostEvent {
+                    r.events.push(HostEvent {
                         robot: robot as u32,
                         kind: HostEventKind::Exited,
                         detail: format!("host {name}, pid {pid}: {s}"),
                         unix_ms: world::unix_ms(),
                     });
-                    ended.push((robot as u32, pid));
+                    r.ended.push((robot as u32, pid));
                     // Reported before a new process starts, so that the world knows the old
                     // one gone by the time the new one says hello.
-                    let report = status(Vec::new(), &events, &ended, false, &[]);
+                    let report = HostStatus {
+                        host: req.host,
+                        run_id: run.as_str().to_string(),
+                        robots: Vec::new(),
+                        events: r.events.clone(),
+                        ended: r.ended.clone(),
+                        finished: false,
+                        failed: Vec::new(),
+                    };
                     let _ = status_pub.put(encode(&report)).wait();
                 }
                 Seen::Restarted {
@@ -404,7 +534,7 @@ pub(super) fn relay_and_supervise(
                     pid,
                     restart,
                     max,
-                } => events.push(HostEvent {
+                } => r.events.push(HostEvent {
                     robot: robot as u32,
                     kind: HostEventKind::Restarted,
                     detail: format!("host {name}, pid {pid} (restart {restart} of at most {max})"),
@@ -414,7 +544,7 @@ pub(super) fn relay_and_supervise(
             Ok::<(), BridgeError>(())
         })?;
         if restarted {
-            *pids.lock().unwrap_or_else(|e| e.into_inner()) = list(&agents);
+            *pids.lock().unwrap_or_else(|e| e.into_inner()) = list(agents);
             last_status = Instant::now() - STATUS_EVERY;
         }
         let all_exited = agents.all_exited();
@@ -444,28 +574,12 @@ pub(super) fn relay_and_supervise(
                 .all()
                 .map(|(r, c, running)| (r as u32, c.id(), running))
                 .collect();
-            let report = status(robots, &events, &ended, all_exited, &failed);
+            let report = r.status(req.host, run, robots, all_exited);
             let _ = status_pub.put(encode(&report)).wait();
         }
         if all_exited {
-            break;
+            return Ok(r);
         }
         std::thread::sleep(Duration::from_millis(20));
-    }
-    let error = stop_relays(&mut relays);
-    run.remove_leftovers();
-    // The last report says the run is removed here; sent a few times, as reports may be dropped.
-    let robots = agents
-        .all()
-        .map(|(r, c, _)| (r as u32, c.id(), false))
-        .collect();
-    let report = status(robots, &events, &ended, true, &failed);
-    for _ in 0..3 {
-        let _ = status_pub.put(encode(&report)).wait();
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    match error {
-        Some(e) => Err(e),
-        None => Ok(()),
     }
 }

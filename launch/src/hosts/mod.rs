@@ -45,6 +45,17 @@ use world_relay::*;
 pub use world_side::WorldBridge;
 use world_side::*;
 
+/// What every relay thread of a run works with.
+#[derive(Clone)]
+pub(super) struct Relay {
+    pub session: zenoh::Session,
+    pub run: RunId,
+    /// The run's robots.
+    pub n: usize,
+    /// Told once the relay's ports exist.
+    pub ready: mpsc::Sender<()>,
+}
+
 /// Why a bridge or a host agent failed.
 #[derive(Debug, thiserror::Error)]
 pub enum BridgeError {

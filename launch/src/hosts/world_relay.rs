@@ -5,14 +5,18 @@ use super::*;
 
 /// World's host, downstream: drains what the world publishes and sends it to every other host.
 pub(super) fn world_down(
-    session: &zenoh::Session,
-    run: &RunId,
-    n: usize,
+    relay: &Relay,
     names: &[String],
     remote: &[u32],
     shared: &Shared,
-    ready: mpsc::Sender<()>,
 ) -> Result<(), BridgeError> {
+    let Relay {
+        session,
+        run,
+        n,
+        ready,
+    } = relay;
+    let n = *n;
     let node = run.quiet_node("bridge-down", false)?;
     let services = Services::open(&node, run, n)?;
     let state = services
@@ -145,17 +149,20 @@ pub(super) enum FromHost {
 
 /// World's host, upstream: publishes the other hosts' uplinks for the world, and declares the
 /// processes of a silent host, or those its host reports gone, gone.
-#[allow(clippy::too_many_arguments)]
 pub(super) fn world_up(
-    session: &zenoh::Session,
-    run: &RunId,
-    n: usize,
+    relay: &Relay,
     hash: u64,
     plan: &HostsPlan,
     link_timeout: Duration,
     shared: &Shared,
-    ready: mpsc::Sender<()>,
 ) -> Result<(), BridgeError> {
+    let Relay {
+        session,
+        run,
+        n,
+        ready,
+    } = relay;
+    let n = *n;
     let node = run.quiet_node("bridge-up", false)?;
     let services = Services::open(&node, run, n)?;
     // One publisher per remote robot, as its agent would have on this host: a subscriber

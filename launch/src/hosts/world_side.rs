@@ -43,34 +43,29 @@ impl WorldBridge {
         let n = scenario.robots;
         let hash = scenario.hash();
         let (ready_tx, ready_rx) = mpsc::channel();
+        let relay = Relay {
+            session: hosts.session.clone(),
+            run: run.clone(),
+            n,
+            ready: ready_tx,
+        };
         let down = {
-            let (session, run, shared, names, remote) = (
-                hosts.session.clone(),
-                run.clone(),
-                shared.clone(),
-                names.clone(),
-                remote.clone(),
-            );
-            let ready = ready_tx.clone();
+            let (relay, shared, names, remote) =
+                (relay.clone(), shared.clone(), names.clone(), remote.clone());
             std::thread::Builder::new()
                 .name(format!("bridge-down-{}", mode.as_str()))
-                .spawn(move || world_down(&session, &run, n, &names, &remote, &shared, ready))
+                .spawn(move || world_down(&relay, &names, &remote, &shared))
                 .map_err(|e| BridgeError::Io {
                     what: "starting the bridge".into(),
                     source: e,
                 })?
         };
         let up = {
-            let (session, run, shared, plan) = (
-                hosts.session.clone(),
-                run.clone(),
-                shared.clone(),
-                hosts.plan.clone(),
-            );
+            let (shared, plan) = (shared.clone(), hosts.plan.clone());
             let timeout = hosts.link_timeout;
             std::thread::Builder::new()
                 .name(format!("bridge-up-{}", mode.as_str()))
-                .spawn(move || world_up(&session, &run, n, hash, &plan, timeout, &shared, ready_tx))
+                .spawn(move || world_up(&relay, hash, &plan, timeout, &shared))
                 .map_err(|e| BridgeError::Io {
                     what: "starting the bridge".into(),
                     source: e,
