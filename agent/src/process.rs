@@ -2,13 +2,15 @@
 //! its input with [`Agent::step`], and publishes it with its α broadcast. It sleeps on the run's
 //! bell until the world rings it, so a waiting agent uses no CPU.
 
-use crate::Agent;
-use iceoryx2::prelude::*;
-use protocol::shm::{self, IpcError, RunId, Services, SnapshotHeader, Uplink};
+use protocol::shm::{self, IpcError, RunId, Services, Uplink};
 use protocol::wake::{Bell, WakeCounts, WakeError, Woke};
-use protocol::{Member, Mode, ScaleBroadcast, Scales, ScenarioArgs, ScenarioError};
+use protocol::{Mode, ScenarioArgs, ScenarioError};
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
+
+mod handler;
+
+use handler::Handler;
 
 /// `agent`: run robot I of a run.
 #[derive(Debug, Clone, clap::Args)]
@@ -138,27 +140,8 @@ fn attach(
     let (n, i) = (scenario.robots, args.robot);
     let hash = scenario.hash();
     let node = run.node(&format!("agent-{i}"), false)?;
-    let services = Services::open_for_agent(&node, run, n, i)?;
-    let state = services
-        .state
-        .subscriber_builder()
-        .create()
-        .map_err(port("state subscriber"))?;
-    let near = services
-        .near
-        .subscriber_builder()
-        .create()
-        .map_err(port("near subscriber"))?;
-    let alpha = services
-        .alpha
-        .subscriber_builder()
-        .create()
-        .map_err(port("alpha subscriber"))?;
-    let input = services
-        .input_of(i)?
-        .publisher_builder()
-        .create()
-        .map_err(port("input publisher"))?;
+    let ports = Ports::open(&node, run, n, i)?;
+    let (state, near, alpha, input) = (&ports.state, &ports.near, &ports.alpha, &ports.input);
     let bell = Bell::open_or_create(run)?;
     // The world may not be listening yet: the hello is repeated until its first snapshot comes.
     let hello = || -> Result<(), AgentError> {
@@ -187,10 +170,10 @@ fn attach(
         world_near: None,
         lists: Default::default(),
         refused: Default::default(),
-        state: &state,
-        near: &near,
-        alpha: &alpha,
-        input: &input,
+        state,
+        near,
+        alpha,
+        input,
         bell: &bell,
         wakeups: WakeCounts::default(),
     };
@@ -240,362 +223,67 @@ fn attach(
             Woke::TimedOut | Woke::Interrupted => silent += nap,
         }
         last = Some(w);
-        if silent > silence {
-            // The world's registry entry names its pid: one system call, where listing the
-            // run's nodes would read a file per agent (from every agent: N² at start-up).
-            let world = shm::RunEntry::find(run.as_str()).map(|e| e.world_process_alive());
-            match world {
-                Some(true) => silent = Duration::ZERO,
-                Some(false) => {
-                    return Err(AgentError::WorldDead(silent.as_secs_f64()));
-                }
-                None if since_start.elapsed() < appear => silent = Duration::ZERO,
-                None => {
-                    let live: Vec<String> = shm::RunEntry::live()
-                        .into_iter()
-                        .map(|e| e.run_id)
-                        .collect();
-                    return Err(AgentError::WorldSilent {
-                        run: run.to_string(),
-                        waited: since_start.elapsed().as_secs_f64(),
-                        live: if live.is_empty() {
-                            "none".into()
-                        } else {
-                            live.join(", ")
-                        },
-                    });
-                }
-            }
+        if silent > silence && world_alive(run, silent, since_start, appear)? {
+            silent = Duration::ZERO;
         }
     }
 }
 
-type Sub<P, H> = iceoryx2::port::subscriber::Subscriber<ipc::Service, P, H>;
-
-/// What an agent keeps of one tick's neighbour lists: its own list and the robots down.
-#[derive(Debug, Default)]
-struct OwnLists {
-    tick: u64,
-    attempt: u32,
-    list: Vec<u32>,
-    down: Vec<u32>,
+/// After the world has been silent too long: Ok(true) when its process still runs (or may
+/// still appear, within the start-up timeout), an error when it is dead or never came.
+fn world_alive(
+    run: &RunId,
+    silent: Duration,
+    since_start: Instant,
+    appear: Duration,
+) -> Result<bool, AgentError> {
+    // The world's registry entry names its pid: one system call, where listing the run's
+    // nodes would read a file per agent (from every agent: N² at start-up).
+    match shm::RunEntry::find(run.as_str()).map(|e| e.world_process_alive()) {
+        Some(true) => Ok(true),
+        Some(false) => Err(AgentError::WorldDead(silent.as_secs_f64())),
+        None if since_start.elapsed() < appear => Ok(true),
+        None => {
+            let live: Vec<String> = (shm::RunEntry::live().into_iter())
+                .map(|e| e.run_id)
+                .collect();
+            Err(AgentError::WorldSilent {
+                run: run.to_string(),
+                waited: since_start.elapsed().as_secs_f64(),
+                live: if live.is_empty() {
+                    "none".into()
+                } else {
+                    live.join(", ")
+                },
+            })
+        }
+    }
 }
 
-/// What handling the newest snapshot came to.
-enum Handled {
-    /// Answered, or nothing to answer yet.
-    Waiting,
-    /// The world ended the run after this many ticks.
-    Done(u64),
-    /// The snapshot's lists were already gone: look again for a newer one.
-    Overtaken,
+/// An agent's ports: the world's snapshots, neighbour lists and α relay, and its own input.
+struct Ports {
+    state: handler::Sub<[shm::SnapshotEntry], shm::SnapshotHeader>,
+    near: handler::Sub<[u32], shm::NearHeader>,
+    alpha: handler::Sub<[protocol::ScaleBroadcast], shm::AlphaHeader>,
+    input: shm::InputPublisher,
 }
 
-/// How many ticks' lists an agent keeps: the lists of a tick arrive before its snapshot, and
-/// the world may issue further ticks (or attempts) before the agent reads them.
-const KEPT_LISTS: usize = 4;
-
-/// On ticks without broadcasts, the α relay queue is read only every this many ticks (it
-/// holds 4 samples; the world publishes there only on ticks that announce broadcasts).
-const RELAY_SWEEP: u64 = 64;
-
-/// One agent's state across ticks, with the ports it reads and writes.
-struct Handler<'a> {
-    /// None until the first snapshot in which this robot is up: a robot that joins late (a
-    /// restarted process) starts from that tick, with an empty tank.
-    agent: Option<Agent>,
-    scenario: &'a protocol::Scenario,
-    mode: Mode,
-    id: usize,
-    robots: usize,
-    hash: u64,
-    /// The tick and attempt last answered, and the agent as it was before that tick, to redo
-    /// it when the world issues the tick again.
-    answered: Option<(u64, u32, Agent)>,
-    /// A state no longer needed, kept for its memory.
-    spare: Option<Agent>,
-    /// This process's id, which the world names as the robot's owner.
-    pid: u32,
-    /// α relays by the tick they take effect.
-    relay: BTreeMap<u64, Vec<ScaleBroadcast>>,
-    /// Test-only: sleep this long before answering each tick.
-    delay: Duration,
-    /// The world's snapshot publisher, once known.
-    world: Option<iceoryx2::identifiers::UniquePublisherId>,
-    /// The world's neighbour-list publisher, once known.
-    world_near: Option<iceoryx2::identifiers::UniquePublisherId>,
-    /// This robot's own neighbour list and the robots down, for the last few (tick, attempt).
-    lists: std::collections::VecDeque<OwnLists>,
-    refused: std::collections::HashSet<&'static str>,
-    state: &'a Sub<[shm::SnapshotEntry], SnapshotHeader>,
-    near: &'a Sub<[u32], shm::NearHeader>,
-    alpha: &'a Sub<[ScaleBroadcast], shm::AlphaHeader>,
-    input: &'a iceoryx2::port::publisher::Publisher<ipc::Service, Uplink, ()>,
-    bell: &'a Bell,
-    /// This process's waits for a wake-up, reported in every uplink.
-    wakeups: WakeCounts,
-}
-
-impl Handler<'_> {
-    /// Whether the world has sent a snapshot in which this robot takes part.
-    fn started(&self) -> bool {
-        self.agent.is_some()
-    }
-
-    /// The tick whose snapshot comes next.
-    fn expected(&self) -> u64 {
-        self.answered.as_ref().map_or(0, |a| a.0 + 1)
-    }
-
-    /// Keeps every α relay that takes effect at a tick still to come (or being answered).
-    fn receive_relays(&mut self) -> Result<(), AgentError> {
-        while let Some(batch) = self.alpha.receive().map_err(port("receiving α relay"))? {
-            let h = *batch.user_header();
-            let n = self.robots as u32;
-            let valid = batch.payload().iter().all(|b| {
-                b.sender < n
-                    && b.effective_tick == h.effective_tick
-                    && b.alpha.is_finite()
-                    && b.alpha > 0.0
-                    && b.gamma.is_finite()
-                    && b.gamma > 0.0
-            }) && h.count as usize == batch.payload().len();
-            if !valid {
-                self.refuse("α relay with an invalid broadcast");
-                continue;
-            }
-            if h.effective_tick + 1 >= self.expected() {
-                self.relay
-                    .insert(h.effective_tick, batch.payload().to_vec());
-            }
-        }
-        Ok(())
-    }
-
-    /// Keeps this robot's part of the neighbour lists visible now, up to those of `upto`
-    /// (tick, attempt): a tick's lists come before its snapshot, so once they are in, the
-    /// receive that would find the queue empty is saved.
-    fn receive_lists(&mut self, upto: (u64, u32)) -> Result<(), AgentError> {
-        while let Some(sample) = self
-            .near
-            .receive()
-            .map_err(port("receiving neighbour lists"))?
-        {
-            let origin = sample.origin();
-            if *self.world_near.get_or_insert(origin) != origin {
-                self.refuse("neighbour lists from another publisher than the world");
-                continue;
-            }
-            let h = *sample.user_header();
-            if h.robots as usize != self.robots {
-                self.refuse("neighbour lists for another number of robots");
-                continue;
-            }
-            let view = match protocol::NearView::from_words(
-                sample.payload(),
-                self.robots,
-                h.entries as usize,
-                h.down as usize,
-                self.id,
-            ) {
-                Ok(v) => v,
-                Err(_) => {
-                    self.refuse("malformed neighbour lists");
-                    continue;
-                }
-            };
-            let mut kept = if self.lists.len() >= KEPT_LISTS {
-                self.lists.pop_front().unwrap_or_default()
-            } else {
-                OwnLists::default()
-            };
-            kept.tick = h.tick;
-            kept.attempt = h.attempt;
-            kept.list.clear();
-            if h.reach.is_infinite() {
-                // The lists did not fit: every other robot may be near.
-                kept.list
-                    .extend((0..self.robots as u32).filter(|&j| j as usize != self.id));
-            } else {
-                kept.list.extend_from_slice(view.of(self.id));
-            }
-            kept.down.clear();
-            kept.down.extend_from_slice(view.down());
-            self.lists.push_back(kept);
-            if (h.tick, h.attempt) == upto {
-                break;
-            }
-        }
-        Ok(())
-    }
-
-    /// Drops an invalid message from the world's services: logged once per reason.
-    fn refuse(&mut self, reason: &'static str) {
-        if self.refused.insert(reason) {
-            tracing::warn!(robot = self.id, reason, "message refused");
-        }
-    }
-
-    /// Answers the newest snapshot visible now; Some(ticks) once the world ends the run.
-    fn handle(&mut self) -> Result<Option<u64>, AgentError> {
-        // A tick's lists come before its snapshot. They are missing only when the world has
-        // published more than the subscriber holds since: then a newer snapshot is waiting.
-        for _ in 0..KEPT_LISTS {
-            match self.handle_newest()? {
-                Handled::Overtaken => continue,
-                Handled::Done(ticks) => return Ok(Some(ticks)),
-                Handled::Waiting => return Ok(None),
-            }
-        }
-        Err(AgentError::MissingLists)
-    }
-
-    fn handle_newest(&mut self) -> Result<Handled, AgentError> {
-        // The relay and the lists are read only once a snapshot is to be answered: the world
-        // publishes a tick's relay (announced by the snapshot) and lists before the snapshot, so
-        // they are visible once it is. A tick without broadcasts reads no relay, except every
-        // RELAY_SWEEP-th, so that whatever else was published there is seen (and refused).
-        let mut newest = None;
-        while let Some(sample) = self.state.receive().map_err(port("receiving snapshot"))? {
-            let h: SnapshotHeader = *sample.user_header();
-            if h.protocol_version != shm::PROTOCOL_VERSION {
-                return Err(AgentError::Version {
-                    world: h.protocol_version,
-                    ours: shm::PROTOCOL_VERSION,
-                });
-            }
-            if h.scenario_hash != self.hash {
-                return Err(AgentError::ScenarioMismatch {
-                    world: h.scenario_hash,
-                    ours: self.hash,
-                });
-            }
-            if h.robots as usize != self.robots || sample.payload().len() != self.robots {
-                return Err(AgentError::RobotCount {
-                    world: h.robots,
-                    ours: self.robots,
-                });
-            }
-            // Only the world publishes snapshots: the first one fixes its publisher.
-            let origin = sample.origin();
-            if *self.world.get_or_insert(origin) != origin {
-                self.refuse("snapshot from another publisher than the world");
-                continue;
-            }
-            if h.done() {
-                return Ok(Handled::Done(h.tick));
-            }
-            newest = Some(sample);
-        }
-        let Some(sample) = newest else {
-            return Ok(Handled::Waiting);
-        };
-        let h: SnapshotHeader = *sample.user_header();
-        let entries = sample.payload();
-        let me = &entries[self.id];
-        if !me.up() || me.owner != self.pid {
-            if self.started() {
-                return Err(AgentError::TakenDown {
-                    tick: h.tick,
-                    owner: me.owner,
-                });
-            }
-            // Not taken (back) yet: a restarted process waits until the world names it.
-            return Ok(Handled::Waiting);
-        }
-        if let Some((t, a, _)) = &self.answered
-            && (*t > h.tick || (*t == h.tick && h.attempt <= *a))
-        {
-            return Ok(Handled::Waiting);
-        }
-        self.receive_lists((h.tick, h.attempt))?;
-        let Some(at) = self
-            .lists
-            .iter()
-            .rposition(|l| l.tick == h.tick && l.attempt == h.attempt)
-        else {
-            return Ok(Handled::Overtaken);
-        };
-        // Only the entries this robot reads are checked: checking all would cost every agent
-        // O(N) per tick.
-        let entry_ok = |e: &shm::SnapshotEntry| {
-            e.state
-                .x
-                .iter()
-                .chain(&e.state.v)
-                .chain(&e.sensed.fe)
-                .all(|c| c.is_finite())
-                && e.status <= shm::SnapshotEntry::DOWN
-        };
-        if !(entry_ok(me)
-            && self.lists[at]
-                .list
-                .iter()
-                .all(|&j| entry_ok(&entries[j as usize])))
-        {
-            self.refuse("snapshot with non-finite numbers or an unknown status");
-            return Ok(Handled::Waiting);
-        }
-        let agent = match self.answered.take() {
-            Some((t, _, before)) if t == h.tick => {
-                // Redo the tick from the state before it; the attempt's result is spare.
-                self.spare = self.agent.take();
-                before
-            }
-            answered => {
-                self.spare = answered.map(|(_, _, before)| before);
-                match self.agent.take() {
-                    Some(agent) => agent,
-                    None if h.tick == 0 => Agent::new(self.id, self.scenario, self.mode),
-                    None => Agent::joining(self.id, self.scenario, self.mode),
-                }
-            }
-        };
-        let scales = if h.broadcasts == 0 {
-            if h.tick % RELAY_SWEEP == 0 {
-                self.receive_relays()?;
-            }
-            Scales::none(self.robots)
-        } else {
-            if !self.relay.contains_key(&h.tick) {
-                // The world sends the relay before the snapshot: it is visible now.
-                self.receive_relays()?;
-            }
-            let batch = self.relay.get(&h.tick).map_or(&[][..], Vec::as_slice);
-            if batch.len() != h.broadcasts as usize {
-                return Err(AgentError::MissingRelay {
-                    tick: h.tick,
-                    expected: h.broadcasts,
-                    got: batch.len(),
-                });
-            }
-            Scales::from_broadcasts(self.robots, h.tick, batch)
-        };
-        let lists = &self.lists[at];
-        let group = protocol::Group::new(
-            entries,
-            protocol::NearView::one(self.id, &lists.list, &lists.down),
-        );
-        // A copy into the spare state reuses its memory: no allocation on the way of a tick.
-        let mut next = match self.spare.take() {
-            Some(mut spare) => {
-                spare.clone_from(&agent);
-                spare
-            }
-            None => agent.clone(),
-        };
-        let step = next.step(h.tick, group, &me.sensed, &scales);
-        if !self.delay.is_zero() {
-            std::thread::sleep(self.delay);
-        }
-        let mut up = Uplink::input(step.input, step.broadcast, self.hash);
-        up.attempt = h.attempt;
-        up.wakeups = self.wakeups;
-        self.input.send_copy(up).map_err(port("sending input"))?;
-        self.bell.arrived(1);
-        self.agent = Some(next);
-        self.answered = Some((h.tick, h.attempt, agent));
-        self.relay.retain(|&t, _| t >= h.tick);
-        Ok(Handled::Waiting)
+impl Ports {
+    fn open(
+        node: &iceoryx2::node::Node<iceoryx2::service::ipc::Service>,
+        run: &RunId,
+        n: usize,
+        i: usize,
+    ) -> Result<Self, AgentError> {
+        let services = Services::open_for_agent(node, run, n, i)?;
+        Ok(Self {
+            state: (services.state.subscriber_builder().create())
+                .map_err(port("state subscriber"))?,
+            near: (services.near.subscriber_builder().create()).map_err(port("near subscriber"))?,
+            alpha: (services.alpha.subscriber_builder().create())
+                .map_err(port("alpha subscriber"))?,
+            input: (services.input_of(i)?.publisher_builder().create())
+                .map_err(port("input publisher"))?,
+        })
     }
 }

@@ -2,7 +2,9 @@
 //! broadcasts made at it, and advances one step.
 
 use super::*;
-use std::borrow::Cow;
+
+mod inputs;
+mod tanks;
 
 /// The simulated world of one mode's run.
 pub struct World {
@@ -374,129 +376,6 @@ impl World {
             self.alpha_range.max = self.alpha_range.max.max(a);
         }
         self.step(inputs, broadcasts)
-    }
-
-    /// The run is not over, and there is one input per robot for this tick, in robot order, and
-    /// every broadcast's sender is a robot of the run.
-    fn check(
-        &self,
-        inputs: &[ControlInput],
-        broadcasts: &[ScaleBroadcast],
-    ) -> Result<(), WorldError> {
-        let k = self.tick;
-        if self.is_done() {
-            return Err(WorldError::Finished(self.ticks));
-        }
-        let n = self.states.len();
-        if inputs.len() != n {
-            return Err(WorldError::InputCount {
-                tick: k,
-                expected: n,
-                got: inputs.len(),
-            });
-        }
-        if let Some((index, inp)) = inputs
-            .iter()
-            .enumerate()
-            .find(|(i, inp)| inp.robot as usize != *i || inp.tick != k)
-        {
-            return Err(WorldError::InputMismatch {
-                tick: k,
-                index,
-                robot: inp.robot,
-                input_tick: inp.tick,
-            });
-        }
-        if let Some((index, b)) = broadcasts
-            .iter()
-            .enumerate()
-            .find(|(_, b)| b.sender as usize >= n)
-        {
-            return Err(WorldError::BroadcastSender {
-                tick: k,
-                index,
-                sender: b.sender,
-                robots: n,
-            });
-        }
-        Ok(())
-    }
-
-    /// The inputs and broadcasts that take effect: a robot that is down brakes with its local
-    /// damping only (u_i = -b v_i), and its broadcasts are dropped.
-    fn applied<'a>(
-        &self,
-        inputs: &'a [ControlInput],
-        broadcasts: &'a [ScaleBroadcast],
-    ) -> (Cow<'a, [ControlInput]>, Cow<'a, [ScaleBroadcast]>) {
-        if self.up.iter().all(|&u| u) {
-            return (Cow::Borrowed(inputs), Cow::Borrowed(broadcasts));
-        }
-        let braked = inputs
-            .iter()
-            .zip(&self.states)
-            .zip(&self.up)
-            .map(|((inp, s), &up)| {
-                if up {
-                    *inp
-                } else {
-                    ControlInput {
-                        tick: self.tick,
-                        robot: inp.robot,
-                        u: (-self.scenario.b * Vector3::from(s.v)).into(),
-                        ..ControlInput::default()
-                    }
-                }
-            })
-            .collect();
-        let kept = broadcasts
-            .iter()
-            .filter(|b| self.up[b.sender as usize])
-            .copied()
-            .collect();
-        (Cow::Owned(braked), Cow::Owned(kept))
-    }
-
-    /// Books the tanks' reports of this tick (guarded mode); returns the change of their total
-    /// level since the start, J.
-    fn book_tanks(&mut self, inputs: &[ControlInput]) -> f64 {
-        let k = self.tick;
-        let Some(t) = &mut self.tanks else {
-            return 0.0;
-        };
-        for ((last, inp), &up) in self.tank_last.iter_mut().zip(inputs).zip(&self.up) {
-            if up {
-                *last = [inp.tank, inp.paid, inp.refused, inp.filled];
-            }
-        }
-        let live = |f: usize| self.tank_last.iter().map(|l| l[f]).sum::<f64>();
-        t.final_level = live(0);
-        t.min_level = inputs
-            .iter()
-            .zip(&self.up)
-            .filter(|(_, up)| **up)
-            .map(|(i, _)| i.tank)
-            .fold(t.min_level, f64::min);
-        t.paid = self.tank_retired[0] + live(1);
-        t.refused = self.tank_retired[1] + live(2);
-        t.filled = self.tank_retired[2] + live(3);
-        t.spilled = t.initial + t.filled - t.paid - t.final_level - self.faults.tank_lost;
-        t.limited_robot_ticks += inputs.iter().filter(|i| i.limited != 0).count() as u64;
-        t.unpaid_max = t.unpaid_max.max((self.ledger.injected() - t.paid).abs());
-        for (i, r) in self.returning.iter_mut().enumerate() {
-            let scaled = self.scales.own(i).is_some();
-            match (self.sensed[i].contact(), scaled, *r) {
-                (false, true, None) => *r = Some(k),
-                (true, _, Some(_)) => *r = None,
-                (false, false, Some(start)) => {
-                    t.returns += 1;
-                    t.return_s_max = t.return_s_max.max((k - start) as f64 * self.scenario.dt);
-                    *r = None;
-                }
-                _ => {}
-            }
-        }
-        t.final_level - t.initial
     }
 
     /// Integrates one step, finds the new edges, books the energy of the step, and observes
