@@ -337,8 +337,30 @@ fn replay_reproduces_the_summary_and_bad_recordings_name_the_frame() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && !err.contains("panicked"), "{err}");
     assert!(err.contains("tick 3") && err.contains("sender 99"), "{err}");
+}
 
-    // Sealed recordings whose hash, or whose key state, is not the trajectory's.
+/// A sealed recording names the first tick whose hash, or whose key state, is not the
+/// trajectory the replay re-derives.
+#[test]
+fn a_sealed_recording_names_the_tick_it_stops_matching() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    short_run(&run);
+    let log = run.join("tunable/run.log");
+    let header = world::runlog::RunLogReader::open(&log).unwrap().header;
+    let broken = dir.path().join("broken");
+    std::fs::create_dir_all(broken.join("tunable")).unwrap();
+    let target = broken.join("tunable/run.log");
+    let check = |needles: &[&str]| {
+        let o = launch(&["replay", broken.to_str().unwrap()]);
+        assert!(!o.status.success());
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!err.contains("panicked"), "{err}");
+        for n in needles {
+            assert!(err.contains(n), "'{n}' missing from: {err}");
+        }
+    };
+
     let frames = tests::recorded_frames(&log).0;
     let hashes: Vec<u64> = {
         let mut h = Vec::new();

@@ -193,25 +193,7 @@ impl Executable for Run {
             "running {}",
             scenario.name
         );
-        let hosts = match &self.hosts {
-            Some(path) => {
-                anyhow::ensure!(
-                    self.transport == RunTransport::Iceoryx2,
-                    "--hosts runs agents as processes: it needs --transport iceoryx2"
-                );
-                anyhow::ensure!(
-                    self.link_timeout.is_finite() && self.link_timeout > 0.0,
-                    "invalid --link-timeout {}: must be a positive number of seconds",
-                    self.link_timeout
-                );
-                let link_timeout = std::time::Duration::from_secs_f64(self.link_timeout);
-                Some(
-                    crate::hosts::HostsRun::connect(path, scenario.robots, link_timeout)
-                        .with_context(|| format!("the hosts file {}", path.display()))?,
-                )
-            }
-            None => None,
-        };
+        let hosts = self.connect_hosts(scenario.robots)?;
         let plan = hosts.as_ref().map(|h| h.plan.clone());
         let progress = crate::progress::Progress::new(&scenario, &modes, self.quiet);
         let outcomes = match self.transport {
@@ -228,39 +210,7 @@ impl Executable for Run {
                     tracing::info!(namespace = %run.tag(), files = files.len(), "removing the shared memory of a crashed run");
                     run.remove_leftovers();
                 }
-                let opts = ProcessOptions {
-                    exe: std::env::current_exe().context("locating the launch executable")?,
-                    run_id,
-                    record_every: self.record_every,
-                    hold_start: self.hold_start,
-                    startup_timeout: self.startup_timeout,
-                    world_args: {
-                        let mut a = Vec::new();
-                        let sync = match self.sync {
-                            world::process::Sync::Lockstep => "lockstep",
-                            world::process::Sync::Paced => "paced",
-                            world::process::Sync::Realtime => "realtime",
-                        };
-                        a.extend(["--sync".to_string(), sync.to_string()]);
-                        if let Some(r) = self.rate {
-                            a.extend(["--rate".to_string(), r.to_string()]);
-                        }
-                        if self.pause_at_start {
-                            a.push("--pause-at-start".to_string());
-                        }
-                        a.extend(["--max-misses".to_string(), self.max_misses.to_string()]);
-                        a
-                    },
-                    pause_at_start: self.pause_at_start,
-                    restart: self.restart_policy,
-                    max_restarts: self.max_restarts,
-                    agent_args: self
-                        .slow_agent
-                        .iter()
-                        .map(|&(r, ms)| (r, vec!["--delay-ms".to_string(), ms.to_string()]))
-                        .collect(),
-                    hosts,
-                };
+                let opts = self.process_options(run_id, hosts)?;
                 let follower = progress.follow(opts.run_id.to_string());
                 let result = multiprocess::run_modes(&scenario, &modes, &out, &opts);
                 progress.finish();
@@ -302,5 +252,71 @@ impl Executable for Run {
         println!("report  {}", out.join("report.md").display());
         println!("results in {}", out.display());
         Ok(())
+    }
+}
+
+impl Run {
+    /// With --hosts: the other hosts of the hosts file, connected.
+    fn connect_hosts(&self, robots: usize) -> anyhow::Result<Option<crate::hosts::HostsRun>> {
+        Ok(match &self.hosts {
+            Some(path) => {
+                anyhow::ensure!(
+                    self.transport == RunTransport::Iceoryx2,
+                    "--hosts runs agents as processes: it needs --transport iceoryx2"
+                );
+                anyhow::ensure!(
+                    self.link_timeout.is_finite() && self.link_timeout > 0.0,
+                    "invalid --link-timeout {}: must be a positive number of seconds",
+                    self.link_timeout
+                );
+                let link_timeout = std::time::Duration::from_secs_f64(self.link_timeout);
+                Some(
+                    crate::hosts::HostsRun::connect(path, robots, link_timeout)
+                        .with_context(|| format!("the hosts file {}", path.display()))?,
+                )
+            }
+            None => None,
+        })
+    }
+
+    /// How the iceoryx2 transport starts the world and the agents of this run.
+    fn process_options(
+        &self,
+        run_id: RunId,
+        hosts: Option<crate::hosts::HostsRun>,
+    ) -> anyhow::Result<ProcessOptions> {
+        Ok(ProcessOptions {
+            exe: std::env::current_exe().context("locating the launch executable")?,
+            run_id,
+            record_every: self.record_every,
+            hold_start: self.hold_start,
+            startup_timeout: self.startup_timeout,
+            world_args: {
+                let mut a = Vec::new();
+                let sync = match self.sync {
+                    world::process::Sync::Lockstep => "lockstep",
+                    world::process::Sync::Paced => "paced",
+                    world::process::Sync::Realtime => "realtime",
+                };
+                a.extend(["--sync".to_string(), sync.to_string()]);
+                if let Some(r) = self.rate {
+                    a.extend(["--rate".to_string(), r.to_string()]);
+                }
+                if self.pause_at_start {
+                    a.push("--pause-at-start".to_string());
+                }
+                a.extend(["--max-misses".to_string(), self.max_misses.to_string()]);
+                a
+            },
+            pause_at_start: self.pause_at_start,
+            restart: self.restart_policy,
+            max_restarts: self.max_restarts,
+            agent_args: self
+                .slow_agent
+                .iter()
+                .map(|&(r, ms)| (r, vec!["--delay-ms".to_string(), ms.to_string()]))
+                .collect(),
+            hosts,
+        })
     }
 }

@@ -77,39 +77,7 @@ impl Executable for Topics {
                 run,
                 window,
                 format,
-            } => {
-                let entries = inspect::select_many(run.as_deref())?;
-                let mut rows = Vec::new();
-                for e in entries {
-                    let insp = Inspector::attach(e)?;
-                    rows.extend(inspect::list_services(
-                        &insp,
-                        Duration::from_secs_f64(window.max(0.0)),
-                    )?);
-                }
-                match format {
-                    Format::Json => println!("{}", serde_json::to_string_pretty(&rows)?),
-                    Format::Text => {
-                        println!(
-                            "{:<44} {:<18} {:<48} {:>4} {:>4} {:>10}",
-                            "SERVICE", "PATTERN", "TYPE", "PUB", "SUB", "RATE Hz"
-                        );
-                        for r in rows {
-                            let rate = r.rate_hz.map_or("-".to_string(), |h| format!("{h:.1}"));
-                            println!(
-                                "{:<44} {:<18} {:<48} {:>4} {:>4} {:>10}",
-                                r.service,
-                                r.pattern,
-                                r.message_type,
-                                r.publishers,
-                                r.subscribers,
-                                rate
-                            );
-                        }
-                    }
-                }
-                Ok(())
-            }
+            } => list(run, window, format),
             TopicsVerb::Echo {
                 service,
                 run,
@@ -117,88 +85,140 @@ impl Executable for Topics {
                 once,
                 count,
                 format,
-            } => {
-                let (insp, topic) = pick(&service, &run)?;
-                let tap = Tap::new(&insp, topic, robot)?;
-                let limit = if once { Some(1) } else { count };
-                let mut printed = 0;
-                loop {
-                    match tap.next(Duration::from_millis(500))? {
-                        Next::Stopped => return Ok(()),
-                        Next::Idle => {
-                            if !insp.entry.is_alive() {
-                                eprintln!("the run {} has ended", insp.entry.run_id);
-                                return Ok(());
-                            }
-                        }
-                        Next::Messages(msgs) => {
-                            for m in msgs {
-                                match format {
-                                    Format::Json => println!("{m}"),
-                                    Format::Text => println!("{}---", inspect::text(&m)),
-                                }
-                                printed += 1;
-                                if limit.is_some_and(|l| printed >= l) {
-                                    return Ok(());
-                                }
-                            }
-                        }
-                    }
-                }
-            }
+            } => echo(
+                &service,
+                &run,
+                robot,
+                if once { Some(1) } else { count },
+                format,
+            ),
             TopicsVerb::Hz {
                 service,
                 run,
                 window,
                 duration,
-            } => {
-                let (insp, topic) = pick(&service, &run)?;
-                let tap = Tap::new(&insp, topic, None)?;
-                let started = Instant::now();
-                let mut last: Option<Instant> = None;
-                let mut periods: std::collections::VecDeque<f64> = Default::default();
-                let mut report = Instant::now();
-                loop {
-                    if duration.is_some_and(|d| started.elapsed().as_secs_f64() >= d) {
+            } => hz(&service, &run, window, duration),
+        }
+    }
+}
+
+/// `topics list`: every service of the selected runs, with its ports and rate.
+fn list(run: Option<String>, window: f64, format: Format) -> anyhow::Result<()> {
+    let entries = inspect::select_many(run.as_deref())?;
+    let mut rows = Vec::new();
+    for e in entries {
+        let insp = Inspector::attach(e)?;
+        rows.extend(inspect::list_services(
+            &insp,
+            Duration::from_secs_f64(window.max(0.0)),
+        )?);
+    }
+    match format {
+        Format::Json => println!("{}", serde_json::to_string_pretty(&rows)?),
+        Format::Text => {
+            println!(
+                "{:<44} {:<18} {:<48} {:>4} {:>4} {:>10}",
+                "SERVICE", "PATTERN", "TYPE", "PUB", "SUB", "RATE Hz"
+            );
+            for r in rows {
+                let rate = r.rate_hz.map_or("-".to_string(), |h| format!("{h:.1}"));
+                println!(
+                    "{:<44} {:<18} {:<48} {:>4} {:>4} {:>10}",
+                    r.service, r.pattern, r.message_type, r.publishers, r.subscribers, rate
+                );
+            }
+        }
+    }
+    Ok(())
+}
+
+/// `topics echo`: the messages of one service, up to `limit`.
+fn echo(
+    service: &str,
+    run: &Option<String>,
+    robot: Option<usize>,
+    limit: Option<usize>,
+    format: Format,
+) -> anyhow::Result<()> {
+    let (insp, topic) = pick(service, run)?;
+    let tap = Tap::new(&insp, topic, robot)?;
+    let mut printed = 0;
+    loop {
+        match tap.next(Duration::from_millis(500))? {
+            Next::Stopped => return Ok(()),
+            Next::Idle => {
+                if !insp.entry.is_alive() {
+                    eprintln!("the run {} has ended", insp.entry.run_id);
+                    return Ok(());
+                }
+            }
+            Next::Messages(msgs) => {
+                for m in msgs {
+                    match format {
+                        Format::Json => println!("{m}"),
+                        Format::Text => println!("{}---", inspect::text(&m)),
+                    }
+                    printed += 1;
+                    if limit.is_some_and(|l| printed >= l) {
                         return Ok(());
-                    }
-                    match tap.next(Duration::from_millis(200))? {
-                        Next::Stopped => return Ok(()),
-                        Next::Idle if !insp.entry.is_alive() => {
-                            eprintln!("the run {} has ended", insp.entry.run_id);
-                            return Ok(());
-                        }
-                        Next::Idle => {}
-                        Next::Messages(msgs) => {
-                            let now = Instant::now();
-                            for _ in msgs {
-                                if let Some(l) = last {
-                                    periods.push_back((now - l).as_secs_f64());
-                                    if periods.len() > window.max(1) {
-                                        periods.pop_front();
-                                    }
-                                }
-                                last = Some(now);
-                            }
-                        }
-                    }
-                    if report.elapsed() >= Duration::from_secs(1) && !periods.is_empty() {
-                        report = Instant::now();
-                        let n = periods.len() as f64;
-                        let mean = periods.iter().sum::<f64>() / n;
-                        let var = periods.iter().map(|p| (p - mean).powi(2)).sum::<f64>() / n;
-                        let (min, max) = periods
-                            .iter()
-                            .fold((f64::INFINITY, 0.0f64), |(a, b), &p| (a.min(p), b.max(p)));
-                        println!(
-                            "average rate: {:.3} Hz\n\tmin: {min:.6}s max: {max:.6}s std dev: {:.6}s window: {}",
-                            1.0 / mean.max(1e-12),
-                            var.sqrt(),
-                            periods.len()
-                        );
                     }
                 }
             }
+        }
+    }
+}
+
+/// `topics hz`: the rate of one service over the last `window` messages, every second.
+fn hz(
+    service: &str,
+    run: &Option<String>,
+    window: usize,
+    duration: Option<f64>,
+) -> anyhow::Result<()> {
+    let (insp, topic) = pick(service, run)?;
+    let tap = Tap::new(&insp, topic, None)?;
+    let started = Instant::now();
+    let mut last: Option<Instant> = None;
+    let mut periods: std::collections::VecDeque<f64> = Default::default();
+    let mut report = Instant::now();
+    loop {
+        if duration.is_some_and(|d| started.elapsed().as_secs_f64() >= d) {
+            return Ok(());
+        }
+        match tap.next(Duration::from_millis(200))? {
+            Next::Stopped => return Ok(()),
+            Next::Idle if !insp.entry.is_alive() => {
+                eprintln!("the run {} has ended", insp.entry.run_id);
+                return Ok(());
+            }
+            Next::Idle => {}
+            Next::Messages(msgs) => {
+                let now = Instant::now();
+                for _ in msgs {
+                    if let Some(l) = last {
+                        periods.push_back((now - l).as_secs_f64());
+                        if periods.len() > window.max(1) {
+                            periods.pop_front();
+                        }
+                    }
+                    last = Some(now);
+                }
+            }
+        }
+        if report.elapsed() >= Duration::from_secs(1) && !periods.is_empty() {
+            report = Instant::now();
+            let n = periods.len() as f64;
+            let mean = periods.iter().sum::<f64>() / n;
+            let var = periods.iter().map(|p| (p - mean).powi(2)).sum::<f64>() / n;
+            let (min, max) = periods
+                .iter()
+                .fold((f64::INFINITY, 0.0f64), |(a, b), &p| (a.min(p), b.max(p)));
+            println!(
+                "average rate: {:.3} Hz\n\tmin: {min:.6}s max: {max:.6}s std dev: {:.6}s window: {}",
+                1.0 / mean.max(1e-12),
+                var.sqrt(),
+                periods.len()
+            );
         }
     }
 }

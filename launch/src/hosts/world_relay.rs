@@ -165,47 +165,11 @@ pub(super) fn world_up(
     let n = *n;
     let node = run.quiet_node("bridge-up", false)?;
     let services = Services::open(&node, run, n)?;
-    // One publisher per remote robot, as its agent would have on this host: a subscriber
-    // queues a few samples per publisher, and a host's burst of a whole group's inputs through
-    // one publisher would overflow it.
-    let mut publishers = BTreeMap::new();
-    for robot in (0..n).filter(|&i| plan.host_of[i] != 0) {
-        let service = services.input[shm::input_group(robot)]
-            .as_ref()
-            .expect("open() opens every group");
-        let p = service
-            .publisher_builder()
-            .create()
-            .map_err(ipc("bridge input publisher"))?;
-        publishers.insert(robot, p);
-    }
+    let publishers = remote_publishers(&services, plan, n)?;
     let bell = Bell::open_or_create(run)?;
     let (tx, rx) = mpsc::channel::<FromHost>();
     let remote = plan.remote_hosts();
-    let mut subscribers = Vec::new();
-    for &h in &remote {
-        let name = &plan.names[h as usize];
-        let t = tx.clone();
-        subscribers.push(
-            session
-                .declare_subscriber(keys::up(run.as_str(), name))
-                .callback(move |s| {
-                    let _ = t.send(FromHost::Up(h, s.payload().to_bytes().into_owned()));
-                })
-                .wait()
-                .map_err(zerr("declaring the uplink subscriber"))?,
-        );
-        let t = tx.clone();
-        subscribers.push(
-            session
-                .declare_subscriber(keys::status(name, run.as_str()))
-                .callback(move |s| {
-                    let _ = t.send(FromHost::Status(h, s.payload().to_bytes().into_owned()));
-                })
-                .wait()
-                .map_err(zerr("declaring the status subscriber"))?,
-        );
-    }
+    let subscribers = subscribe_hosts(session, run, plan, &remote, &tx)?;
     drop(tx);
     let _ = ready.send(());
     let robots_of: BTreeMap<u32, Vec<usize>> =
@@ -303,4 +267,61 @@ pub(super) fn world_up(
     }
     drop(subscribers);
     Ok(())
+}
+
+/// One input publisher per remote robot, as its agent would have on this host: a subscriber
+/// queues a few samples per publisher, and a host's burst of a whole group's inputs through one
+/// publisher would overflow it.
+fn remote_publishers(
+    services: &Services,
+    plan: &HostsPlan,
+    n: usize,
+) -> Result<BTreeMap<usize, shm::InputPublisher>, BridgeError> {
+    let mut publishers = BTreeMap::new();
+    for robot in (0..n).filter(|&i| plan.host_of[i] != 0) {
+        let service = services.input[shm::input_group(robot)]
+            .as_ref()
+            .expect("open() opens every group");
+        let p = service
+            .publisher_builder()
+            .create()
+            .map_err(ipc("bridge input publisher"))?;
+        publishers.insert(robot, p);
+    }
+    Ok(publishers)
+}
+
+/// Subscribes to every remote host's uplinks and status reports, each forwarded to `tx`.
+fn subscribe_hosts(
+    session: &zenoh::Session,
+    run: &RunId,
+    plan: &HostsPlan,
+    remote: &[u32],
+    tx: &mpsc::Sender<FromHost>,
+) -> Result<Vec<zenoh::pubsub::Subscriber<()>>, BridgeError> {
+    let mut subscribers = Vec::new();
+    for &h in remote {
+        let name = &plan.names[h as usize];
+        let t = tx.clone();
+        subscribers.push(
+            session
+                .declare_subscriber(keys::up(run.as_str(), name))
+                .callback(move |s| {
+                    let _ = t.send(FromHost::Up(h, s.payload().to_bytes().into_owned()));
+                })
+                .wait()
+                .map_err(zerr("declaring the uplink subscriber"))?,
+        );
+        let t = tx.clone();
+        subscribers.push(
+            session
+                .declare_subscriber(keys::status(name, run.as_str()))
+                .callback(move |s| {
+                    let _ = t.send(FromHost::Status(h, s.payload().to_bytes().into_owned()));
+                })
+                .wait()
+                .map_err(zerr("declaring the status subscriber"))?,
+        );
+    }
+    Ok(subscribers)
 }

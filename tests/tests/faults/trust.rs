@@ -10,8 +10,7 @@ use super::*;
 /// the in-process one.
 #[test]
 fn rogue_messages_are_refused_and_counted() {
-    use protocol::ControlInput;
-    use protocol::shm::{Services, Uplink};
+    use protocol::shm::Services;
     let _one = tests::serial();
     let dir = tempfile::tempdir().unwrap();
     let id = tests::run_id("rogue");
@@ -54,6 +53,65 @@ fn rogue_messages_are_refused_and_counted() {
         std::thread::sleep(Duration::from_millis(5));
     }
     drop(watch);
+    send_rogue_uplinks(&publisher, &bell, hash);
+    play_a_fake_world(&services, &bell, hash);
+    drop((publisher, bell, services, node));
+    let (status, err) = finish(child, Duration::from_secs(60));
+    assert!(status.success(), "{err}");
+    let multi = tests::summary(&dir.path().join("multi"));
+    let rejected = &multi["modes"]["tunable"]["faults"]["rejected"];
+    let count = |reason: &str| -> u64 {
+        rejected
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|r| r["reason"].as_str().unwrap().contains(reason))
+            .map(|r| r["count"].as_u64().unwrap())
+            .sum()
+    };
+    println!("rejected: {rejected}");
+    assert_eq!(count("non-finite"), 5, "{rejected:#}");
+    assert_eq!(count("out of range"), 5, "{rejected:#}");
+    assert_eq!(count("not the robot's process"), 5, "{rejected:#}");
+    assert_eq!(count("another scenario"), 5, "{rejected:#}");
+    assert_eq!(count("already run by a live process"), 5, "{rejected:#}");
+    assert_eq!(count("another protocol version"), 5, "{rejected:#}");
+    assert!(
+        rejected
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|r| r["pid"] == std::process::id()),
+        "every reject names the rogue's pid: {rejected:#}"
+    );
+    let agents = std::fs::read_to_string(dir.path().join("multi/tunable/agents.log")).unwrap();
+    for reason in [
+        "snapshot from another publisher than the world",
+        "α relay with an invalid broadcast",
+        "neighbour lists from another publisher than the world",
+    ] {
+        assert!(
+            agents.contains(reason),
+            "agents did not refuse: {reason}\n{agents}"
+        );
+    }
+    let single = in_process(&dir.path().join("single"), "tunable", &scenario);
+    assert_eq!(
+        multi["modes"]["tunable"]["trajectory_hash"], single["modes"]["tunable"]["trajectory_hash"],
+        "the rogue changed the trajectory"
+    );
+    tests::assert_clean(&id, &["tunable"]);
+}
+
+/// Five rounds of uplinks no agent of the run sends: NaN forces, ids out of range, inputs for a
+/// robot the sender does not run, another scenario, a hello for a live robot, another protocol.
+fn send_rogue_uplinks(
+    publisher: &protocol::shm::InputPublisher,
+    bell: &protocol::wake::Bell,
+    hash: u64,
+) {
+    use protocol::ControlInput;
+    use protocol::shm::Uplink;
     let input = |robot: u32, u: [f64; 3]| ControlInput {
         tick: 5,
         robot,
@@ -78,8 +136,11 @@ fn rogue_messages_are_refused_and_counted() {
             std::thread::sleep(Duration::from_millis(10));
         }
     }
-    // A fake world: a well-formed snapshot from another publisher, an α relay with NaN, and
-    // neighbour lists naming robots that do not exist.
+}
+
+/// A fake world: a well-formed snapshot from another publisher, an α relay with NaN, and
+/// neighbour lists naming robots that do not exist, three times.
+fn play_a_fake_world(services: &protocol::shm::Services, bell: &protocol::wake::Bell, hash: u64) {
     let fake = services
         .state
         .publisher_builder()
@@ -138,53 +199,6 @@ fn rogue_messages_are_refused_and_counted() {
         bell.ring();
         std::thread::sleep(Duration::from_millis(20));
     }
-    drop((fake, fake_alpha, fake_near));
-    drop((publisher, bell, services, node));
-    let (status, err) = finish(child, Duration::from_secs(60));
-    assert!(status.success(), "{err}");
-    let multi = tests::summary(&dir.path().join("multi"));
-    let rejected = &multi["modes"]["tunable"]["faults"]["rejected"];
-    let count = |reason: &str| -> u64 {
-        rejected
-            .as_array()
-            .unwrap()
-            .iter()
-            .filter(|r| r["reason"].as_str().unwrap().contains(reason))
-            .map(|r| r["count"].as_u64().unwrap())
-            .sum()
-    };
-    println!("rejected: {rejected}");
-    assert_eq!(count("non-finite"), 5, "{rejected:#}");
-    assert_eq!(count("out of range"), 5, "{rejected:#}");
-    assert_eq!(count("not the robot's process"), 5, "{rejected:#}");
-    assert_eq!(count("another scenario"), 5, "{rejected:#}");
-    assert_eq!(count("already run by a live process"), 5, "{rejected:#}");
-    assert_eq!(count("another protocol version"), 5, "{rejected:#}");
-    assert!(
-        rejected
-            .as_array()
-            .unwrap()
-            .iter()
-            .all(|r| r["pid"] == std::process::id()),
-        "every reject names the rogue's pid: {rejected:#}"
-    );
-    let agents = std::fs::read_to_string(dir.path().join("multi/tunable/agents.log")).unwrap();
-    for reason in [
-        "snapshot from another publisher than the world",
-        "α relay with an invalid broadcast",
-        "neighbour lists from another publisher than the world",
-    ] {
-        assert!(
-            agents.contains(reason),
-            "agents did not refuse: {reason}\n{agents}"
-        );
-    }
-    let single = in_process(&dir.path().join("single"), "tunable", &scenario);
-    assert_eq!(
-        multi["modes"]["tunable"]["trajectory_hash"], single["modes"]["tunable"]["trajectory_hash"],
-        "the rogue changed the trajectory"
-    );
-    tests::assert_clean(&id, &["tunable"]);
 }
 
 /// A run's shared memory is its user's only: files 0600 or 0400, its root directory 0700. An
