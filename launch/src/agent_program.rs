@@ -64,6 +64,25 @@ impl AgentProgram {
         }
         c
     }
+
+    /// The command that runs robot `robot` of run `run` (the run of one mode), its output
+    /// discarded and its standard input closed.
+    pub fn robot(
+        &self,
+        run: &protocol::shm::RunId,
+        mode: protocol::Mode,
+        robot: usize,
+        scenario: &Path,
+    ) -> Command {
+        let mut c = self.command();
+        c.args(["--run-id", run.as_str(), "--mode", mode.as_str()])
+            .args(["--robot", &robot.to_string()])
+            .arg("--scenario")
+            .arg(scenario)
+            .stdin(std::process::Stdio::null())
+            .stdout(std::process::Stdio::null());
+        c
+    }
 }
 
 /// What `exe --build-id` prints, if it runs and prints a build id.

@@ -216,14 +216,8 @@ impl ModeContext<'_> {
             .filter(|(r, _)| *r == i)
             .flat_map(|(_, a)| a);
         program
-            .command()
-            .args(["--run-id", self.run.as_str(), "--mode", self.mode.as_str()])
-            .args(["--robot", &i.to_string()])
-            .arg("--scenario")
-            .arg(self.scenario_file)
+            .robot(&self.run, self.mode, i, self.scenario_file)
             .args(extra)
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
             .stderr(log.try_clone().map_err(io("sharing agents.log"))?)
             .spawn()
             .map_err(io(format!("starting agent {i}")))

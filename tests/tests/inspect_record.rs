@@ -232,6 +232,17 @@ fn a_resume_nobody_takes_is_reported() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
 }
 
+/// `launch replay DIR` fails, without a panic, with a message holding every needle.
+fn replay_fails_naming(dir: &Path, needles: &[&str]) {
+    let o = launch(&["replay", dir.to_str().unwrap()]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!err.contains("panicked"), "{err}");
+    for n in needles {
+        assert!(err.contains(n), "'{n}' missing from: {err}");
+    }
+}
+
 fn short_run(dir: &Path) -> Value {
     ok(launch(&[
         "run",
@@ -274,15 +285,7 @@ fn replay_reproduces_the_summary_and_bad_recordings_name_the_frame() {
     let broken = dir.path().join("broken");
     std::fs::create_dir_all(broken.join("tunable")).unwrap();
     let target = broken.join("tunable/run.log");
-    let check = |needles: &[&str]| {
-        let o = launch(&["replay", broken.to_str().unwrap()]);
-        assert!(!o.status.success());
-        let err = String::from_utf8_lossy(&o.stderr);
-        assert!(!err.contains("panicked"), "{err}");
-        for n in needles {
-            assert!(err.contains(n), "'{n}' missing from: {err}");
-        }
-    };
+    let check = |needles: &[&str]| replay_fails_naming(&broken, needles);
     std::fs::write(&target, &bytes[..bytes.len() / 2]).unwrap();
     check(&["truncated", "frame"]);
     let mut flipped = bytes.clone();
@@ -351,15 +354,7 @@ fn a_sealed_recording_names_the_tick_it_stops_matching() {
     let broken = dir.path().join("broken");
     std::fs::create_dir_all(broken.join("tunable")).unwrap();
     let target = broken.join("tunable/run.log");
-    let check = |needles: &[&str]| {
-        let o = launch(&["replay", broken.to_str().unwrap()]);
-        assert!(!o.status.success());
-        let err = String::from_utf8_lossy(&o.stderr);
-        assert!(!err.contains("panicked"), "{err}");
-        for n in needles {
-            assert!(err.contains(n), "'{n}' missing from: {err}");
-        }
-    };
+    let check = |needles: &[&str]| replay_fails_naming(&broken, needles);
 
     let frames = tests::recorded_frames(&log).0;
     let hashes: Vec<u64> = {

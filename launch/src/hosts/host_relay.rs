@@ -12,13 +12,7 @@ pub(super) fn host_down(
     done: &AtomicBool,
     stop: &AtomicBool,
 ) -> Result<(), BridgeError> {
-    let Relay {
-        session,
-        run,
-        n,
-        ready,
-    } = relay;
-    let n = *n;
+    let (session, run, n) = (&relay.session, &relay.run, relay.n);
     let node = run.quiet_node("bridge-down", true)?;
     let services = Services::open(&node, run, n)?;
     let subscriber = session
@@ -28,7 +22,7 @@ pub(super) fn host_down(
     // Sized as the world sizes its own, and made before any agent starts, as on its host.
     let ports = services.world_ports(n, 2 * near_words)?;
     let bell = Bell::open_or_create(run)?;
-    let _ = ready.send(());
+    let _ = relay.ready.send(());
     while !stop.load(Ordering::SeqCst) {
         let sample = match subscriber.recv_timeout(Duration::from_millis(100)) {
             Ok(Some(s)) => s,
@@ -100,13 +94,7 @@ pub(super) fn host_up(
     robots: &[u32],
     stop: &AtomicBool,
 ) -> Result<(), BridgeError> {
-    let Relay {
-        session,
-        run,
-        n,
-        ready,
-    } = relay;
-    let n = *n;
+    let (session, run, n) = (&relay.session, &relay.run, relay.n);
     let node = run.quiet_node("bridge-up", false)?;
     let services = Services::open(&node, run, n)?;
     let groups: BTreeSet<usize> = robots
@@ -132,7 +120,7 @@ pub(super) fn host_up(
         .express(true)
         .wait()
         .map_err(zerr("declaring the uplink publisher"))?;
-    let _ = ready.send(());
+    let _ = relay.ready.send(());
     let mine: HashSet<u32> = robots.iter().copied().collect();
     let mut batch = UplinkBatch::default();
     // This bridge is its host's collector: it sleeps until an agent's uplink is in.

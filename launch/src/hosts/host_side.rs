@@ -322,14 +322,8 @@ fn spawn_agent(
         .filter(|(r, _)| *r as usize == robot)
         .flat_map(|(_, a)| a);
     program
-        .command()
-        .args(["--run-id", p.run.as_str(), "--mode", req.mode.as_str()])
-        .args(["--robot", &robot.to_string()])
-        .arg("--scenario")
-        .arg(&p.scenario_file)
+        .robot(&p.run, req.mode, robot, &p.scenario_file)
         .args(extra)
-        .stdin(Stdio::null())
-        .stdout(Stdio::null())
         .stderr(log.try_clone().map_err(|e| BridgeError::Io {
             what: "sharing agents.log".into(),
             source: e,

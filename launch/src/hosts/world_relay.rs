@@ -10,13 +10,7 @@ pub(super) fn world_down(
     remote: &[u32],
     shared: &Shared,
 ) -> Result<(), BridgeError> {
-    let Relay {
-        session,
-        run,
-        n,
-        ready,
-    } = relay;
-    let n = *n;
+    let (session, run, n) = (&relay.session, &relay.run, relay.n);
     let node = run.quiet_node("bridge-down", false)?;
     let services = Services::open(&node, run, n)?;
     let state = services
@@ -59,7 +53,7 @@ pub(super) fn world_down(
             }
         });
     }
-    let _ = ready.send(());
+    let _ = relay.ready.send(());
     let mut done = false;
     let mut sent = Instant::now();
     let mut seen = bell.tick();
@@ -156,13 +150,7 @@ pub(super) fn world_up(
     link_timeout: Duration,
     shared: &Shared,
 ) -> Result<(), BridgeError> {
-    let Relay {
-        session,
-        run,
-        n,
-        ready,
-    } = relay;
-    let n = *n;
+    let (session, run, n) = (&relay.session, &relay.run, relay.n);
     let node = run.quiet_node("bridge-up", false)?;
     let services = Services::open(&node, run, n)?;
     let publishers = remote_publishers(&services, plan, n)?;
@@ -171,7 +159,7 @@ pub(super) fn world_up(
     let remote = plan.remote_hosts();
     let subscribers = subscribe_hosts(session, run, plan, &remote, &tx)?;
     drop(tx);
-    let _ = ready.send(());
+    let _ = relay.ready.send(());
     let robots_of: BTreeMap<u32, Vec<usize>> =
         remote.iter().map(|&h| (h, plan.robots_of(h))).collect();
     let mut last_seen: BTreeMap<u32, Instant> = BTreeMap::new();
