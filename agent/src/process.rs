@@ -194,7 +194,7 @@ fn attach(
         let done = handle.handle()?;
         let news = done.is_some() || handle.expected() != before;
         if let Some(w) = last.take() {
-            handle.wakeups.record(w, news);
+            handle.wakeups.record(w);
         }
         if let Some(ticks) = done {
             return Ok(AgentExit::Finished { ticks });
@@ -219,7 +219,7 @@ fn attach(
             return Ok(AgentExit::Stopped);
         }
         match w {
-            Woke::Hinted => silent = Duration::ZERO,
+            Woke::Hinted | Woke::Missed => silent = Duration::ZERO,
             Woke::TimedOut | Woke::Interrupted => silent += nap,
         }
         last = Some(w);

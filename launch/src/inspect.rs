@@ -126,7 +126,7 @@ impl Inspector {
     /// signal asked this process to stop.
     pub fn wait_tick(&self, seen: protocol::wake::Stamp, timeout: Duration) -> bool {
         let w = self.bell.wait_tick(seen, timeout);
-        w == Woke::Hinted || !shm::stop_requested(&self.node)
+        matches!(w, Woke::Hinted | Woke::Missed) || !shm::stop_requested(&self.node)
     }
 
     /// The tick of the newest snapshot, without waiting (for progress display).

@@ -56,6 +56,8 @@ pub enum Woke {
     Hinted,
     /// The timeout ran out.
     TimedOut,
+    /// The timeout ran out although the word had already moved: a wake-up that did not come.
+    Missed,
     /// A signal interrupted the wait (the caller looks whether it asks to stop).
     Interrupted,
 }
@@ -158,6 +160,7 @@ impl Bell {
             }
             match sleep_on(w, seen.0, timeout) {
                 Woke::Hinted => continue,
+                Woke::TimedOut if w.load(SeqCst) != seen.0 => return Woke::Missed,
                 other => return other,
             }
         }
@@ -211,7 +214,10 @@ impl Bell {
         let r = if reached(now, target) {
             Woke::Hinted
         } else {
-            sleep_on(&w.arrivals.0, now, timeout)
+            match sleep_on(&w.arrivals.0, now, timeout) {
+                Woke::TimedOut if reached(w.arrivals.0.load(SeqCst), target) => Woke::Missed,
+                other => other,
+            }
         };
         w.collecting.0.store(0, SeqCst);
         r
@@ -294,18 +300,20 @@ pub struct WakeCounts {
     pub waits: u64,
     /// Waits that ended by a wake-up.
     pub hinted: u64,
-    /// Waits that ran out their timeout although what they waited for was there: a lost
-    /// wake-up. 0 in a healthy run.
+    /// Waits that ran out their timeout although the word they waited on had already moved
+    /// ([`Woke::Missed`]): a lost wake-up. 0 in a healthy run.
     pub found_by_timeout: u64,
 }
 
 impl WakeCounts {
-    /// Counts a wait, given how it ended and whether the look after it found what it waited for.
-    pub fn record(&mut self, woke: Woke, found: bool) {
+    /// Counts a wait, by how it ended. Only the word decides: data that a look finds after a
+    /// timeout may have come after it (published, its ring not yet made), which is no lost
+    /// wake-up.
+    pub fn record(&mut self, woke: Woke) {
         self.waits += 1;
         match woke {
             Woke::Hinted => self.hinted += 1,
-            Woke::TimedOut if found => self.found_by_timeout += 1,
+            Woke::Missed => self.found_by_timeout += 1,
             Woke::TimedOut | Woke::Interrupted => {}
         }
     }

@@ -191,3 +191,30 @@ pub fn recorded_frame(log: &std::path::Path, tick: u64) -> world::runlog::TickFr
         .find(|f| f.tick == tick)
         .unwrap_or_else(|| panic!("tick {tick} is not in {}", log.display()))
 }
+
+/// Runs `launch` with `args` to its end.
+pub fn launch(args: &[&str]) -> std::process::Output {
+    std::process::Command::new(bin("launch"))
+        .args(args)
+        .output()
+        .expect("launch runs")
+}
+
+/// The standard output of a run that succeeded (else a failure showing its standard error).
+pub fn ok(o: std::process::Output) -> String {
+    assert!(
+        o.status.success(),
+        "failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+/// A JSON array of numbers.
+pub fn floats(v: &serde_json::Value) -> Vec<f64> {
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect()
+}

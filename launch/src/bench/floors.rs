@@ -191,7 +191,7 @@ pub fn futex_peer(run: &str, ticks: u64) -> anyhow::Result<()> {
     let mut seen = bell.tick();
     bell.arrived(1);
     for _ in 0..ticks {
-        if bell.wait_tick(seen, Duration::from_secs(10)) != Woke::Hinted {
+        if bell.wait_tick(seen, Duration::from_secs(10)) == Woke::TimedOut {
             anyhow::bail!("no ring for 10 s");
         }
         seen = bell.tick();

@@ -36,6 +36,26 @@ fn a_ring_between_the_stamp_and_the_wait_is_not_slept_through() {
     assert_ne!(agent.tick(), seen);
 }
 
+/// A word moved without its wake-up (a ring that forgot FUTEX_WAKE) is told from a plain
+/// timeout: the wait says it missed a wake-up.
+#[test]
+fn a_move_without_a_wake_is_a_missed_wake_up() {
+    let t = TestBell::new();
+    let (waker, waiter) = (t.open(), t.open());
+    let seen = waiter.tick();
+    let h = std::thread::spawn(move || waiter.wait_tick(seen, Duration::from_millis(300)));
+    std::thread::sleep(Duration::from_millis(50));
+    waker.words().tick.0.fetch_add(1, SeqCst);
+    assert_eq!(h.join().unwrap(), Woke::Missed);
+    let collector = t.open();
+    let seen = collector.arrivals();
+    let h =
+        std::thread::spawn(move || collector.wait_arrivals(seen, 1, Duration::from_millis(300)));
+    std::thread::sleep(Duration::from_millis(50));
+    waker.words().arrivals.0.fetch_add(1, SeqCst);
+    assert_eq!(h.join().unwrap(), Woke::Missed);
+}
+
 #[test]
 fn a_wait_with_no_ring_times_out() {
     let t = TestBell::new();
@@ -173,10 +193,10 @@ fn an_inspector_never_creates_a_bell_and_a_foreign_file_is_refused() {
 #[test]
 fn counts_tell_hints_from_lost_wakeups() {
     let mut c = WakeCounts::default();
-    c.record(Woke::Hinted, true);
-    c.record(Woke::TimedOut, false);
-    c.record(Woke::TimedOut, true);
-    c.record(Woke::Interrupted, true);
+    c.record(Woke::Hinted);
+    c.record(Woke::TimedOut);
+    c.record(Woke::Missed);
+    c.record(Woke::Interrupted);
     assert_eq!(
         c,
         WakeCounts {

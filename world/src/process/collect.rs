@@ -53,7 +53,7 @@ impl Ctx<'_> {
             let seen = self.bell.arrivals();
             have += self.take_inputs(k, attempt, realtime)?;
             if let Some(w) = last.take() {
-                self.wakeups.record(w, have == need);
+                self.wakeups.record(w);
             }
             // A restarted process announced itself while its robot still counted as up: its
             // old process is gone.

@@ -21,7 +21,7 @@ impl Ctx<'_> {
             self.admit_hellos()?;
             let missing = self.gate.pids.iter().filter(|p| p.is_none()).count();
             if let Some(w) = last.take() {
-                self.wakeups.record(w, missing == 0);
+                self.wakeups.record(w);
             }
             if missing == 0 {
                 break;
@@ -68,7 +68,7 @@ impl Ctx<'_> {
             let holding = held.elapsed() < hold;
             let paused = self.args.pause_at_start && !self.bell.start_asked();
             if let Some(w) = last.take() {
-                self.wakeups.record(w, !paused);
+                self.wakeups.record(w);
             }
             if !holding && !paused {
                 break;

@@ -1,0 +1,300 @@
+//! Recording and replaying a run, re-publishing a replay, exporting it for Foxglove, and its
+//! figures: each against real runs of the `launch` program.
+
+use serde_json::Value;
+use std::path::Path;
+use std::process::{Command, Stdio};
+use tests::{floats, launch, ok};
+
+/// `launch replay DIR` fails, without a panic, with a message holding every needle.
+fn replay_fails_naming(dir: &Path, needles: &[&str]) {
+    let o = launch(&["replay", dir.to_str().unwrap()]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!err.contains("panicked"), "{err}");
+    for n in needles {
+        assert!(err.contains(n), "'{n}' missing from: {err}");
+    }
+}
+
+fn short_run(dir: &Path) -> Value {
+    ok(launch(&[
+        "run",
+        "--transport",
+        "in-process",
+        "-n",
+        "8",
+        "--duration",
+        "10",
+        "--set",
+        "obstacle_offset=16",
+        "--out",
+        dir.to_str().unwrap(),
+    ]));
+    serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap()
+}
+
+#[test]
+fn replay_reproduces_the_summary_and_bad_recordings_name_the_frame() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    let original = short_run(&run);
+    let out = ok(launch(&["replay", run.to_str().unwrap()]));
+    assert!(out.contains("trajectory hash"));
+    let replayed: Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("replay/summary.json")).unwrap())
+            .unwrap();
+    assert_eq!(replayed["transport"], "replay");
+    for mode in ["nominal", "tunable"] {
+        assert_eq!(
+            tests::physics(&replayed["modes"][mode]),
+            tests::physics(&original["modes"][mode]),
+            "{mode}"
+        );
+    }
+    assert_eq!(replayed["comparison"], original["comparison"]);
+
+    let log = run.join("tunable/run.log");
+    let bytes = std::fs::read(&log).unwrap();
+    let broken = dir.path().join("broken");
+    std::fs::create_dir_all(broken.join("tunable")).unwrap();
+    let target = broken.join("tunable/run.log");
+    let check = |needles: &[&str]| replay_fails_naming(&broken, needles);
+    std::fs::write(&target, &bytes[..bytes.len() / 2]).unwrap();
+    check(&["truncated", "frame"]);
+    let mut flipped = bytes.clone();
+    let at = bytes.len() / 3;
+    flipped[at] ^= 0x5a;
+    std::fs::write(&target, &flipped).unwrap();
+    check(&["corrupted", "frame"]);
+    std::fs::write(&target, b"not a recording").unwrap();
+    check(&["not a run.log"]);
+    let mut older = bytes.clone();
+    older[7] = b'1';
+    std::fs::write(&target, &older).unwrap();
+    check(&["format version 1", "reads 3"]);
+
+    // A well-formed full recording whose broadcast names a robot the run does not have.
+    let header = world::runlog::RunLogReader::open(&log).unwrap().header;
+    assert!(matches!(
+        world::runlog::RunLogReader::open(&log).unwrap().format(),
+        world::runlog::Format::Sealed { .. }
+    ));
+    let full = world::runlog::Header {
+        format_version: world::runlog::FORMAT_VERSION,
+        ..header.clone()
+    };
+    let mut writer = world::runlog::RunLogWriter::create(&target, full).unwrap();
+    for mut f in tests::recorded_frames(&log).0 {
+        if f.tick == 3 {
+            f.broadcasts.push(protocol::ScaleBroadcast {
+                effective_tick: 4,
+                sender: 99,
+                reserved: 0,
+                alpha: 1.0,
+                gamma: 1.0,
+            });
+        }
+        let up: Vec<bool> = (0..f.states.len() as u32)
+            .map(|i| !f.down.contains(&i))
+            .collect();
+        writer
+            .tick(f.tick, &f.states, &f.inputs, &f.broadcasts, &up)
+            .unwrap();
+    }
+    writer.finish().unwrap();
+    check(&["tick 3", "sender 99", "8 robots"]);
+
+    let o = launch(&[
+        "export",
+        broken.to_str().unwrap(),
+        "--mcap",
+        dir.path().join("broken.mcap").to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && !err.contains("panicked"), "{err}");
+    assert!(err.contains("tick 3") && err.contains("sender 99"), "{err}");
+}
+
+/// A sealed recording names the first tick whose hash, or whose key state, is not the
+/// trajectory the replay re-derives.
+#[test]
+fn a_sealed_recording_names_the_tick_it_stops_matching() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    short_run(&run);
+    let log = run.join("tunable/run.log");
+    let header = world::runlog::RunLogReader::open(&log).unwrap().header;
+    let broken = dir.path().join("broken");
+    std::fs::create_dir_all(broken.join("tunable")).unwrap();
+    let target = broken.join("tunable/run.log");
+    let check = |needles: &[&str]| replay_fails_naming(&broken, needles);
+
+    let frames = tests::recorded_frames(&log).0;
+    let hashes: Vec<u64> = {
+        let mut h = Vec::new();
+        let law = launch::inprocess::ReferenceLaw;
+        world::runlog::replay_observed(&log, &law, |w, _| {
+            h.push(w.running_hash());
+            Ok(())
+        })
+        .unwrap();
+        h
+    };
+    let sealed = |hash_at: u64, state_at: u64| {
+        let mut w =
+            world::runlog::SealedRunLogWriter::create(&target, header.clone(), 1000).unwrap();
+        for (f, &h) in frames.iter().zip(&hashes) {
+            let mut states = f.states.clone();
+            if f.tick == state_at {
+                states[2].x[0] += 1e-9;
+            }
+            let up = vec![true; states.len()];
+            let hash = if f.tick == hash_at { h ^ 1 } else { h };
+            w.tick(f.tick, hash, &states, &up).unwrap();
+        }
+        w.finish().unwrap();
+    };
+    sealed(u64::MAX, u64::MAX);
+    ok(launch(&["replay", broken.to_str().unwrap()]));
+    sealed(700, u64::MAX);
+    check(&["tick 700", "hash differs"]);
+    sealed(u64::MAX, 1000);
+    check(&["tick 1000", "robot 2's recorded state differs"]);
+}
+
+#[test]
+fn export_writes_an_mcap_that_reads_back() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    short_run(&run);
+    let file = dir.path().join("run.mcap");
+    ok(launch(&[
+        "export",
+        run.to_str().unwrap(),
+        "--mcap",
+        file.to_str().unwrap(),
+        "--every",
+        "50",
+    ]));
+    let bytes = std::fs::read(&file).unwrap();
+    let summary = mcap::Summary::read(&bytes)
+        .unwrap()
+        .expect("a summary section");
+    let mut topics: Vec<String> = summary.channels.values().map(|c| c.topic.clone()).collect();
+    topics.sort();
+    let expected: Vec<String> = ["alpha", "barycenter", "cost", "energy", "scene"]
+        .iter()
+        .flat_map(|t| ["nominal", "tunable", "guarded"].map(|m| format!("/{m}/{t}")))
+        .collect::<std::collections::BTreeSet<_>>()
+        .into_iter()
+        .collect();
+    assert_eq!(topics, expected);
+    let schemas: std::collections::BTreeSet<String> =
+        summary.schemas.values().map(|s| s.name.clone()).collect();
+    assert!(schemas.contains("foxglove.SceneUpdate"), "{schemas:?}");
+    for c in summary.channels.values() {
+        assert_eq!(c.message_encoding, "json");
+        let s = c.schema.as_ref().unwrap();
+        assert_eq!(s.encoding, "jsonschema");
+    }
+    // 2000 ticks, one message every 50 and at the last tick: 41 per channel, 5 channels a mode.
+    let stats = summary.stats.unwrap();
+    assert_eq!(stats.message_count, 41 * 15);
+    for n in stats.channel_message_counts.values() {
+        assert_eq!(*n, 41);
+    }
+    let scene = mcap::MessageStream::new(&bytes)
+        .unwrap()
+        .map(Result::unwrap)
+        .find(|m| m.channel.topic == "/tunable/scene")
+        .unwrap();
+    let v: Value = serde_json::from_slice(&scene.data).unwrap();
+    assert_eq!(
+        v["entities"][0]["spheres"].as_array().unwrap().len(),
+        8,
+        "one sphere per robot"
+    );
+}
+
+#[test]
+fn report_writes_all_five_figures() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    short_run(&run);
+    let figures = run.join("figures");
+    for stem in [
+        "1-cost",
+        "2-barycenter-deviation",
+        "3-alpha",
+        "4-energy",
+        "5-top-view",
+    ] {
+        for ext in ["png", "svg"] {
+            let f = figures.join(format!("{stem}.{ext}"));
+            let len = std::fs::metadata(&f).map(|m| m.len()).unwrap_or(0);
+            assert!(len > 10_000, "{} has {len} bytes", f.display());
+        }
+    }
+    let md = std::fs::read_to_string(run.join("report.md")).unwrap();
+    assert!(
+        md.contains("figures/1-cost.png") && md.contains("| `alpha_0` | 30.0 |"),
+        "{md}"
+    );
+    std::fs::remove_dir_all(&figures).unwrap();
+    let out = ok(launch(&["report", run.to_str().unwrap()]));
+    assert_eq!(out.lines().filter(|l| l.starts_with("figure")).count(), 5);
+    assert!(figures.join("5-top-view.png").exists());
+}
+
+#[test]
+fn a_replay_can_be_republished_and_echoed() {
+    let dir = tempfile::tempdir().unwrap();
+    let run_dir = dir.path().join("run");
+    short_run(&run_dir);
+    let id = tests::run_id("republish");
+    let mut child = Command::new(tests::bin("launch"))
+        .args([
+            "replay",
+            run_dir.to_str().unwrap(),
+            "--publish",
+            "--rate",
+            "500",
+            "--run-id",
+            &id,
+        ])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let run = format!("{id}-tunable");
+    tests::wait_live(&run);
+    let msg: Value = serde_json::from_str(&ok(launch(&[
+        "topics",
+        "echo",
+        "world/state",
+        "--run",
+        &run,
+        "--robot",
+        "5",
+        "--once",
+        "--format",
+        "json",
+    ])))
+    .unwrap();
+    let rec = tests::recorded_frame(
+        &run_dir.join("tunable/run.log"),
+        msg["header"]["tick"].as_u64().unwrap(),
+    );
+    assert_eq!(
+        floats(&msg["robots"][0]["state"]["x"]),
+        rec.states[5].x.to_vec()
+    );
+    let status = child.wait().unwrap();
+    assert!(status.success());
+    let mut out = String::new();
+    std::io::Read::read_to_string(&mut child.stdout.take().unwrap(), &mut out).unwrap();
+    assert!(out.contains("re-published 2000 ticks"), "{out}");
+    let r = protocol::shm::RunId::new(&run).unwrap();
+    assert!(r.leftovers().is_empty(), "{:?}", r.leftovers());
+}
