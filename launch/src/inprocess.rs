@@ -65,6 +65,15 @@ impl world::runlog::Predict for Crowd {
     }
 }
 
+/// Which run.log an in-process run writes into `<out>/<mode>/`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RunLog {
+    /// Sealed, written directly: the inputs are the control law's by construction.
+    Sealed,
+    /// Every tick's state, inputs and broadcasts (`launch run --full-log`).
+    Full,
+}
+
 /// Runs one mode of a scenario; writes `<out>/<mode>/*.csv` when `out` is given.
 pub fn run_mode(
     scenario: &Scenario,
@@ -72,7 +81,7 @@ pub fn run_mode(
     out: Option<&Path>,
     record_every: u64,
 ) -> Result<ModeOutcome, WorldError> {
-    run_mode_with_progress(scenario, mode, out, record_every, |_| {})
+    run_mode_with_progress(scenario, mode, out, record_every, RunLog::Sealed, |_| {})
 }
 
 /// [`run_mode`], calling `progress` with the tick every 100 ticks.
@@ -81,9 +90,10 @@ pub fn run_mode_with_progress(
     mode: Mode,
     out: Option<&Path>,
     record_every: u64,
+    log: RunLog,
     progress: impl Fn(u64),
 ) -> Result<ModeOutcome, WorldError> {
-    run_mode_observed(scenario, mode, out, record_every, |world, _| {
+    run_mode_observed(scenario, mode, out, record_every, log, |world, _| {
         if world.tick() % 100 == 0 {
             progress(world.tick());
         }
@@ -97,12 +107,17 @@ pub fn run_mode_observed(
     mode: Mode,
     out: Option<&Path>,
     record_every: u64,
+    log: RunLog,
     mut observe: impl FnMut(&World, &[AgentStep]),
 ) -> Result<ModeOutcome, WorldError> {
     let mut world = World::new(scenario, mode)?;
     if let Some(dir) = out {
-        let recorder = Recorder::create(&dir.join(mode.as_str()), record_every, scenario, mode)?;
-        world = world.with_recorder(recorder.sealed_by_construction(crate::seal::KEY_EVERY)?);
+        let mut recorder =
+            Recorder::create(&dir.join(mode.as_str()), record_every, scenario, mode)?;
+        if log == RunLog::Sealed {
+            recorder = recorder.sealed_by_construction(crate::seal::KEY_EVERY)?;
+        }
+        world = world.with_recorder(recorder);
     }
     let mut crowd = Crowd::new(scenario, mode);
     let mut inputs: Vec<ControlInput> = Vec::with_capacity(scenario.robots);
@@ -130,7 +145,7 @@ pub fn run_modes(
     out: Option<&Path>,
     record_every: u64,
 ) -> Result<Vec<ModeOutcome>, WorldError> {
-    run_modes_with_progress(scenario, modes, out, record_every, None)
+    run_modes_with_progress(scenario, modes, out, record_every, RunLog::Sealed, None)
 }
 
 /// [`run_modes`] with progress bars.
@@ -139,6 +154,7 @@ pub fn run_modes_with_progress(
     modes: &[Mode],
     out: Option<&Path>,
     record_every: u64,
+    log: RunLog,
     progress: Option<&crate::progress::Progress>,
 ) -> Result<Vec<ModeOutcome>, WorldError> {
     std::thread::scope(|scope| {
@@ -146,7 +162,7 @@ pub fn run_modes_with_progress(
             .iter()
             .map(|&m| {
                 scope.spawn(move || {
-                    run_mode_with_progress(scenario, m, out, record_every, |t| {
+                    run_mode_with_progress(scenario, m, out, record_every, log, |t| {
                         if let Some(p) = progress {
                             p.set(m, t);
                         }

@@ -29,7 +29,15 @@ pub fn run_observed(
     mode: Mode,
     observe: impl FnMut(&World, &[AgentStep]),
 ) -> world::ModeOutcome {
-    launch::inprocess::run_mode_observed(scenario, mode, None, 20, observe).expect("run finishes")
+    launch::inprocess::run_mode_observed(
+        scenario,
+        mode,
+        None,
+        20,
+        launch::inprocess::RunLog::Sealed,
+        observe,
+    )
+    .expect("run finishes")
 }
 
 /// A run id unique to this test process and name.

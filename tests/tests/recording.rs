@@ -298,3 +298,28 @@ fn a_replay_can_be_republished_and_echoed() {
     let r = protocol::shm::RunId::new(&run).unwrap();
     assert!(r.leftovers().is_empty(), "{:?}", r.leftovers());
 }
+
+/// `--full-log` keeps every tick in run.log, in process too, and that recording replays.
+#[test]
+fn a_full_log_is_kept_in_full_and_replays() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    ok(launch(&[
+        "run",
+        "--transport",
+        "in-process",
+        "-n",
+        "8",
+        "--duration",
+        "2",
+        "--mode",
+        "tunable",
+        "--full-log",
+        "--out",
+        run.to_str().unwrap(),
+    ]));
+    let log = run.join("tunable/run.log");
+    let reader = world::runlog::RunLogReader::open(&log).unwrap();
+    assert_eq!(reader.format(), world::runlog::Format::Full);
+    ok(launch(&["replay", run.to_str().unwrap()]));
+}

@@ -202,6 +202,11 @@ impl Executable for Run {
                 &modes,
                 Some(&out),
                 self.record_every,
+                if self.full_log {
+                    inprocess::RunLog::Full
+                } else {
+                    inprocess::RunLog::Sealed
+                },
                 Some(&progress),
             )?,
             RunTransport::Iceoryx2 => {
