@@ -198,12 +198,20 @@ struct Ctx<'a> {
 
 /// Runs the world of one run until its last tick; writes `<out>/outcome.bin` and the CSVs.
 /// The world owns the run: once every agent has let go after the last tick, it removes the
-/// run's shared memory.
+/// run's shared memory; so it does after a failure that no process of the run outlives.
 pub fn run(args: &WorldArgs) -> Result<WorldExit, ProcessError> {
     let run = RunId::new(&args.run_id)?;
     let result = run_until_done(args, &run);
     RunEntry::unregister(run.as_str());
-    let (exit, released) = result?;
+    let (exit, released) = match result {
+        Ok(done) => done,
+        Err(e) => {
+            if run.live_nodes() == 0 {
+                run.remove_leftovers();
+            }
+            return Err(e);
+        }
+    };
     if released {
         let removed = run.remove_leftovers();
         tracing::debug!(run = %run, removed, "removed the run's shared memory");

@@ -126,6 +126,17 @@ mod tests {
     }
 
     #[test]
+    fn a_world_that_fails_alone_leaves_no_memory_behind() {
+        let run = TestRun::new("alone");
+        let a = args(&run.0, &["--startup-timeout", "0.2"]);
+        assert!(matches!(
+            super::super::run(&a),
+            Err(ProcessError::MissingAgents { .. })
+        ));
+        assert_eq!(run.0.leftovers(), Vec::<std::path::PathBuf>::new());
+    }
+
+    #[test]
     fn a_start_asked_before_the_paused_world_looks_is_taken() {
         let run = TestRun::new("paused");
         let a = args(&run.0, &["--pause-at-start"]);
