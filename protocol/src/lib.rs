@@ -20,10 +20,13 @@
 //! | `swarm::AlphaHeader` | 16 | effective_tick u64 (0), count u32 (8), reserved u32 (12) | |
 //! | `swarm::Uplink` | 184 | kind u32 (0), protocol_version u32 (4), scenario_hash u64 (8), robot u32 (16), pid u32 (20), has_broadcast u32 (24), attempt u32 (28), host u32 (32), reserved u32 (36), input ControlInput (40), broadcast ScaleBroadcast (128), wakeups WakeCounts (160) | kind 1 hello, 2 input, 3 gone; host: index in the hosts file, 0 = the world's |
 //! | `swarm::WakeCounts` | 24 | waits u64 (0), hinted u64 (8), found_by_timeout u64 (16) | the sender's waits so far |
+//! | `swarm::ViewHeader` | 104 | tick u64 (0), t f64 (8), scenario_hash u64 (16), robots u32 (24), down u32 (28), h_s f64 (32), h0 f64 (40), supplied f64 (48), dissipated f64 (56), injected f64 (64), deadline_misses u64 (72), latency_p50_us f64 (80), latency_p99_us f64 (88), flags u32 (96), reserved u32 (100) | flags 1: the run's last frame |
+//! | `swarm::ViewEntry` | 72 | x [f64; 3] (0), alpha f64 (24), gamma f64 (32), tank f64 (40), s_norm f64 (48), obstacle_distance f64 (56), status u32 (64), contact u32 (68) | status as in SnapshotEntry |
 //!
 //! `world/state` carries a `SnapshotHeader` and a slice of `SnapshotEntry`, `swarm/alpha` an
 //! `AlphaHeader` and a slice of `ScaleBroadcast`, `world/near` a `NearHeader` and a slice of
-//! `u32`; each `agent/input/<g>` carries one `Uplink` per message.
+//! `u32`; each `agent/input/<g>` carries one `Uplink` per message; `world/view` (only while
+//! viewed) a `ViewHeader` and a slice of `ViewEntry`.
 
 pub mod energy;
 pub mod hosts;

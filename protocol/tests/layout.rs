@@ -1,7 +1,9 @@
 //! The wire layout of every message, as the protocol crate's documentation states it. Other
 //! programs (the Python example, iceoryx2's tools) rely on it: a change here is a protocol change.
 
-use protocol::shm::{AlphaHeader, NearHeader, SnapshotEntry, SnapshotHeader, Uplink};
+use protocol::shm::{
+    AlphaHeader, NearHeader, SnapshotEntry, SnapshotHeader, Uplink, ViewEntry, ViewHeader,
+};
 use protocol::{ControlInput, RobotState, Scale, ScaleBroadcast, Sensed};
 use std::mem::{align_of, offset_of, size_of};
 
@@ -37,6 +39,13 @@ fn compiled() -> Vec<Layout> {
             reserved, input, broadcast, wakeups,
         }),
         layout!("swarm::WakeCounts", protocol::wake::WakeCounts, { waits, hinted, found_by_timeout }),
+        layout!("swarm::ViewHeader", ViewHeader, {
+            tick, t, scenario_hash, robots, down, h_s, h0, supplied, dissipated, injected,
+            deadline_misses, latency_p50_us, latency_p99_us, flags, reserved,
+        }),
+        layout!("swarm::ViewEntry", ViewEntry, {
+            x, alpha, gamma, tank, s_norm, obstacle_distance, status, contact,
+        }),
     ]
 }
 

@@ -12,6 +12,8 @@
 //!   ([`AlphaHeader`] + `[ScaleBroadcast]`), published just before the snapshot of tick k+1.
 //! - `<run>/agent/input`: every agent publishes its [`Uplink`] (hello, then one input per tick,
 //!   carrying its own broadcast) and notifies the event service of the same name; the world listens.
+//! - `<run>/world/view`: only with the world's `--view-rate`, what a viewer sees of a tick
+//!   ([`ViewHeader`] + `[ViewEntry; N]`), at most that many times per wall-clock second.
 
 use crate::message::{ControlInput, Member, RobotState, ScaleBroadcast, Sensed};
 use iceoryx2::config::Config;
@@ -25,11 +27,13 @@ mod messages;
 mod registry;
 mod run_id;
 mod services;
+mod view;
 
 pub use messages::*;
 pub use registry::*;
 pub use run_id::*;
 pub use services::*;
+pub use view::*;
 
 /// Bumped whenever a message layout or the meaning of a field changes.
 pub const PROTOCOL_VERSION: u32 = 6;

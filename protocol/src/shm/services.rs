@@ -53,6 +53,9 @@ pub const NEAR: &str = "world/near";
 
 pub const ALPHA: &str = "swarm/alpha";
 
+/// What a viewer sees of a tick (only with the world's `--view-rate`; see [`super::view`]).
+pub const VIEW: &str = "world/view";
+
 /// The prefix of the input services, `agent/input/<g>`.
 pub const INPUT: &str = "agent/input";
 
@@ -62,6 +65,7 @@ pub const PUBSUB: &[(&str, &str, &str)] = &[
     (NEAR, "[u32]", "swarm::NearHeader"),
     (ALPHA, "[swarm::ScaleBroadcast]", "swarm::AlphaHeader"),
     (INPUT, "swarm::Uplink", "()"), // one service per group: agent/input/<g>
+    (VIEW, "[swarm::ViewEntry]", "swarm::ViewHeader"),
 ];
 
 /// The run's event services.
