@@ -10,6 +10,7 @@ mod record;
 pub mod runlog;
 mod sensing;
 mod summary;
+pub mod view;
 mod world;
 
 pub use initial::*;

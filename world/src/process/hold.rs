@@ -26,7 +26,7 @@ pub(super) struct Ticks {
     pub(super) next_relay: Vec<ScaleBroadcast>,
     /// When this tick's snapshot went out.
     pub(super) asked: Instant,
-    received: Vec<ControlInput>,
+    pub(super) received: Vec<ControlInput>,
 }
 
 impl Ticks {
@@ -151,6 +151,8 @@ impl Ctx<'_> {
             t.received.push(input.value());
         }
         t.next_relay.sort_by_key(|b| b.sender);
+        self.offer_view()?;
+        let t = &mut self.ticks;
         self.world.advance(&t.received, &t.next_relay)?;
         std::mem::swap(&mut t.relay, &mut t.next_relay);
         for i in 0..self.n {

@@ -15,6 +15,7 @@ mod inputs;
 mod issue;
 mod shutdown;
 mod startup;
+mod view;
 
 use crate::{LatencyHistogram, ModeOutcome, Recorder, World, WorldError};
 use gate::Gate;
@@ -68,6 +69,10 @@ pub struct WorldArgs {
     /// With --sync realtime, a robot whose input misses this many deadlines in a row is taken down.
     #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u32).range(1..))]
     pub max_misses: u32,
+    /// Publish what a viewer sees on `<run>/world/view`, at most this many frames per
+    /// wall-clock second (`launch run --view`).
+    #[arg(long)]
+    pub view_rate: Option<f64>,
 }
 
 /// How ticks are paced.
@@ -194,6 +199,8 @@ struct Ctx<'a> {
     wakeups: WakeCounts,
     /// Each robot's waits, as its last accepted uplink reported them.
     agent_wakeups: Vec<WakeCounts>,
+    /// The view frames, with `--view-rate`.
+    view: Option<view::ViewOut>,
 }
 
 /// Runs the world of one run until its last tick; writes `<out>/outcome.bin` and the CSVs.
@@ -259,6 +266,7 @@ impl<'a> Ctx<'a> {
         let inputs = Inputs::new(&services)?;
         let bell = Bell::open_or_create(run)?;
         let pacing = issue::Pacing::new(args, scenario.dt)?;
+        let view = view::ViewOut::open(&node, run, n, args.view_rate)?;
         let registry = RunEntry::for_this_world(run, args.mode.as_str(), n, args.out.clone(), hash);
         registry.register()?;
         if let Some(dir) = &args.out {
@@ -292,6 +300,7 @@ impl<'a> Ctx<'a> {
             by_host: Default::default(),
             wakeups: WakeCounts::default(),
             agent_wakeups: vec![WakeCounts::default(); n],
+            view,
         })
     }
 

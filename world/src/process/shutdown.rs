@@ -4,7 +4,7 @@
 use super::{Ctx, ProcessError, WorldExit};
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::PortFactory;
-use protocol::shm::Services;
+use protocol::shm::{self, Services};
 use std::time::{Duration, Instant};
 
 /// How long the world waits for its agents to let go after the last tick.
@@ -23,6 +23,7 @@ fn nodes<P: PortFactory<Service = ipc::Service>>(service: &P) -> usize {
 impl Ctx<'_> {
     /// Writes the outcome; true in the result when every agent had let go at the end.
     pub(super) fn shut_down(mut self, stopped: bool) -> Result<(WorldExit, bool), ProcessError> {
+        self.last_view()?;
         let f = self.world.faults_mut();
         f.input_latency = self.latency.summary();
         if self.remote {
@@ -47,22 +48,24 @@ impl Ctx<'_> {
         tracing::info!(run = %self.run, ticks = outcome.summary.ticks, "run finished");
         // Agents exit on the last snapshot; the world lets go last, so that it removes the services.
         let deadline = Instant::now() + LET_GO;
-        while others(&self.services) > 0 && Instant::now() < deadline {
+        let view = self.view.as_ref().map(|v| v.service());
+        while others(&self.services, view) > 0 && Instant::now() < deadline {
             if self.node.wait(Duration::from_millis(10)).is_err() {
                 break;
             }
             self.run.sweep_nodes();
         }
-        let released = others(&self.services) == 0;
+        let released = others(&self.services, view) == 0;
         Ok((WorldExit::Finished(Box::new(outcome)), released))
     }
 }
 
-/// Nodes other than this one on the run's services.
-fn others(s: &Services) -> usize {
+/// Nodes other than this one on the run's services (and on its view, a viewer's).
+fn others(s: &Services, view: Option<&shm::ViewService>) -> usize {
     [nodes(&s.state), nodes(&s.near), nodes(&s.alpha)]
         .into_iter()
         .chain(s.state_event.iter().map(nodes))
+        .chain(view.map(nodes))
         .chain(s.inputs().map(|(_, g)| nodes(g)))
         .map(|k| k - 1)
         .sum::<usize>()
