@@ -100,8 +100,40 @@ pub fn run_mode_with_progress(
     })
 }
 
+/// The live view of one in-process mode: a frame when one is due, and the last.
+struct InProcessView {
+    paced: crate::view::PacedView,
+    frame: world::view::ViewFrame,
+    inputs: Vec<ControlInput>,
+}
+
+impl InProcessView {
+    fn new(server: &crate::view::ViewServer, scenario: &Scenario, mode: Mode) -> Self {
+        Self {
+            paced: server.mode(scenario, mode),
+            frame: Default::default(),
+            inputs: Vec::new(),
+        }
+    }
+
+    /// Called with the world at tick k and the steps of tick k; none after the last tick.
+    fn offer(&mut self, world: &World, steps: &[AgentStep]) {
+        let last = world.is_done();
+        if !last && !self.paced.due() {
+            return;
+        }
+        self.inputs.clear();
+        self.inputs.extend(steps.iter().map(|s| s.input));
+        self.frame.fill(world, &self.inputs);
+        if last {
+            self.frame.header.flags |= protocol::shm::ViewHeader::DONE;
+        }
+        self.paced.log(&self.frame);
+    }
+}
+
 /// [`run_mode`], calling `observe` with the world at tick k and every agent's step for tick k,
-/// before the world advances.
+/// before the world advances, and once more with the world after its last tick and no steps.
 pub fn run_mode_observed(
     scenario: &Scenario,
     mode: Mode,
@@ -131,6 +163,7 @@ pub fn run_mode_observed(
         broadcasts.extend(steps.iter().filter_map(|s| s.broadcast));
         world.advance(&inputs, &broadcasts)?;
     }
+    observe(&world, &[]);
     let outcome = world.finish()?;
     if let Some(dir) = out {
         outcome.write(&dir.join(mode.as_str()).join("outcome.bin"))?;
@@ -145,26 +178,46 @@ pub fn run_modes(
     out: Option<&Path>,
     record_every: u64,
 ) -> Result<Vec<ModeOutcome>, WorldError> {
-    run_modes_with_progress(scenario, modes, out, record_every, RunLog::Sealed, None)
+    run_modes_with_progress(
+        scenario,
+        modes,
+        out,
+        record_every,
+        RunLog::Sealed,
+        Watchers::default(),
+    )
 }
 
-/// [`run_modes`] with progress bars.
+/// Who watches an in-process run while it goes: progress bars, the live view.
+#[derive(Clone, Copy, Default)]
+pub struct Watchers<'a> {
+    pub progress: Option<&'a crate::progress::Progress>,
+    pub view: Option<&'a crate::view::ViewServer>,
+}
+
+/// [`run_modes`] with progress bars and a live view.
 pub fn run_modes_with_progress(
     scenario: &Scenario,
     modes: &[Mode],
     out: Option<&Path>,
     record_every: u64,
     log: RunLog,
-    progress: Option<&crate::progress::Progress>,
+    watchers: Watchers<'_>,
 ) -> Result<Vec<ModeOutcome>, WorldError> {
     std::thread::scope(|scope| {
         let handles: Vec<_> = modes
             .iter()
             .map(|&m| {
                 scope.spawn(move || {
-                    run_mode_with_progress(scenario, m, out, record_every, log, |t| {
-                        if let Some(p) = progress {
-                            p.set(m, t);
+                    let mut view = watchers.view.map(|v| InProcessView::new(v, scenario, m));
+                    run_mode_observed(scenario, m, out, record_every, log, |world, steps| {
+                        if let Some(p) = watchers.progress
+                            && world.tick() % 100 == 0
+                        {
+                            p.set(m, world.tick());
+                        }
+                        if let Some(v) = &mut view {
+                            v.offer(world, steps);
                         }
                     })
                 })

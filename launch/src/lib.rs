@@ -19,5 +19,6 @@ pub mod report;
 pub mod republish;
 pub mod seal;
 pub mod supervisor;
+pub mod view;
 
 pub use report::{RunSummary, Transport};

@@ -119,6 +119,13 @@ pub struct Run {
     /// Test only: ROBOT:MS makes that robot's agent sleep MS ms before answering each tick.
     #[arg(long, hide = true, value_parser = parse_slow_agent)]
     pub slow_agent: Vec<(usize, f64)>,
+    /// Serve the run live to Foxglove (WebSocket protocol) on ADDR while it runs; see
+    /// docs/foxglove.md. Viewing only reads: the trajectory is the same.
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = "127.0.0.1:8765")]
+    pub view: Option<std::net::SocketAddr>,
+    /// With --view: at most this many frames per wall-clock second.
+    #[arg(long, default_value_t = 30.0)]
+    pub view_rate: f64,
     /// No progress bars.
     #[arg(long, short = 'q')]
     pub quiet: bool,
@@ -195,6 +202,7 @@ impl Executable for Run {
         );
         let hosts = self.connect_hosts(scenario.robots)?;
         let plan = hosts.as_ref().map(|h| h.plan.clone());
+        let view = self.start_view()?;
         let progress = crate::progress::Progress::new(&scenario, &modes, self.quiet);
         let outcomes = match self.transport {
             RunTransport::InProcess => inprocess::run_modes_with_progress(
@@ -207,7 +215,10 @@ impl Executable for Run {
                 } else {
                     inprocess::RunLog::Sealed
                 },
-                Some(&progress),
+                inprocess::Watchers {
+                    progress: Some(&progress),
+                    view: view.as_ref(),
+                },
             )?,
             RunTransport::Iceoryx2 => {
                 multiprocess::install_signal_forwarding();
@@ -217,7 +228,11 @@ impl Executable for Run {
                 }
                 let opts = self.process_options(run_id, hosts)?;
                 let follower = progress.follow(opts.run_id.to_string());
+                let viewers = view
+                    .as_ref()
+                    .map(|v| crate::view::Followers::start(v, &scenario, &opts.run_id, &modes));
                 let result = multiprocess::run_modes(&scenario, &modes, &out, &opts);
+                drop(viewers);
                 progress.finish();
                 if let Some(f) = follower {
                     let _ = f.join();
@@ -226,6 +241,9 @@ impl Executable for Run {
             }
         };
         progress.finish();
+        if let Some(v) = view {
+            v.stop();
+        }
         if !self.full_log {
             crate::seal::seal_run(&out, &modes);
         }
@@ -261,6 +279,22 @@ impl Executable for Run {
 }
 
 impl Run {
+    /// With --view: the Foxglove server, listening.
+    fn start_view(&self) -> anyhow::Result<Option<crate::view::ViewServer>> {
+        let Some(addr) = self.view else {
+            return Ok(None);
+        };
+        let server = crate::view::ViewServer::start(crate::view::ViewOptions {
+            addr,
+            rate: self.view_rate,
+        })?;
+        eprintln!(
+            "view: Foxglove WebSocket on ws://{} (open it in Foxglove: Open connection; layout docs/foxglove-layout.json)",
+            server.addr()
+        );
+        Ok(Some(server))
+    }
+
     /// With --hosts: the other hosts of the hosts file, connected.
     fn connect_hosts(&self, robots: usize) -> anyhow::Result<Option<crate::hosts::HostsRun>> {
         Ok(match &self.hosts {
@@ -311,6 +345,9 @@ impl Run {
                     a.push("--pause-at-start".to_string());
                 }
                 a.extend(["--max-misses".to_string(), self.max_misses.to_string()]);
+                if self.view.is_some() {
+                    a.extend(["--view-rate".to_string(), self.view_rate.to_string()]);
+                }
                 a
             },
             pause_at_start: self.pause_at_start,

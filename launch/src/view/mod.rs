@@ -1,0 +1,15 @@
+//! Foxglove: a run's 3-D scene and plots as Foxglove's own messages, served live over the
+//! Foxglove WebSocket protocol (`launch run --view`) or written to MCAP (`launch export
+//! --mcap`) through the same channels, with Foxglove's SDK.
+
+mod channels;
+mod live;
+mod plots;
+mod scene;
+mod server;
+
+pub use channels::{LogTime, ModeChannels, TOPICS, topic, topics};
+pub use live::Followers;
+pub use plots::{AlphaPlot, BarycenterPlot, Contact, EnergyPlot, TankPlot, TimingPlot};
+pub use scene::{ROOT_FRAME, SceneState, alpha_color, mode_offset, transforms};
+pub use server::{PacedView, ViewError, ViewOptions, ViewServer};
