@@ -1,5 +1,6 @@
 //! Helpers for the integration tests: the workspace's binaries, and in-process runs shared by tests.
 
+pub mod clients;
 pub mod sim;
 
 use agent::AgentStep;

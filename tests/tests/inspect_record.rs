@@ -211,38 +211,7 @@ fn a_resume_nobody_takes_is_reported() {
 
 #[test]
 fn the_python_example_attaches_to_a_live_run() {
-    let venv = Path::new(env!("CARGO_TARGET_TMPDIR")).join("pyvenv-iceoryx2-0.10.0");
-    let python = venv.join("bin/python");
-    if !python.exists() {
-        let made = Command::new("python3")
-            .args(["-m", "venv"])
-            .arg(&venv)
-            .status();
-        // Never a pass that did not run: without Python the test fails and says why.
-        assert!(
-            made.is_ok_and(|s| s.success()),
-            "cannot run here: python3 -m venv is not available"
-        );
-    }
-    let pip = Command::new(&python)
-        .args([
-            "-m",
-            "pip",
-            "install",
-            "--quiet",
-            "--disable-pip-version-check",
-            "iceoryx2==0.10.0",
-        ])
-        .output()
-        .unwrap();
-    assert!(
-        pip.status.success(),
-        "cannot run here: PyPI could not be reached to install iceoryx2==0.10.0: {}",
-        String::from_utf8_lossy(&pip.stderr)
-            .lines()
-            .last()
-            .unwrap_or_default()
-    );
+    let python = tests::clients::python("iceoryx2-0.10.0", &["iceoryx2==0.10.0"]);
     let dir = tempfile::tempdir().unwrap();
     let id = tests::run_id("python");
     let run = format!("{id}-tunable");

@@ -164,60 +164,6 @@ fn a_sealed_recording_names_the_tick_it_stops_matching() {
 }
 
 #[test]
-fn export_writes_an_mcap_that_reads_back() {
-    let dir = tempfile::tempdir().unwrap();
-    let run = dir.path().join("run");
-    short_run(&run);
-    let file = dir.path().join("run.mcap");
-    ok(launch(&[
-        "export",
-        run.to_str().unwrap(),
-        "--mcap",
-        file.to_str().unwrap(),
-        "--every",
-        "50",
-    ]));
-    let bytes = std::fs::read(&file).unwrap();
-    let summary = mcap::Summary::read(&bytes)
-        .unwrap()
-        .expect("a summary section");
-    let mut topics: Vec<String> = summary.channels.values().map(|c| c.topic.clone()).collect();
-    topics.sort();
-    let expected: Vec<String> = ["alpha", "barycenter", "cost", "energy", "scene"]
-        .iter()
-        .flat_map(|t| ["nominal", "tunable", "guarded"].map(|m| format!("/{m}/{t}")))
-        .collect::<std::collections::BTreeSet<_>>()
-        .into_iter()
-        .collect();
-    assert_eq!(topics, expected);
-    let schemas: std::collections::BTreeSet<String> =
-        summary.schemas.values().map(|s| s.name.clone()).collect();
-    assert!(schemas.contains("foxglove.SceneUpdate"), "{schemas:?}");
-    for c in summary.channels.values() {
-        assert_eq!(c.message_encoding, "json");
-        let s = c.schema.as_ref().unwrap();
-        assert_eq!(s.encoding, "jsonschema");
-    }
-    // 2000 ticks, one message every 50 and at the last tick: 41 per channel, 5 channels a mode.
-    let stats = summary.stats.unwrap();
-    assert_eq!(stats.message_count, 41 * 15);
-    for n in stats.channel_message_counts.values() {
-        assert_eq!(*n, 41);
-    }
-    let scene = mcap::MessageStream::new(&bytes)
-        .unwrap()
-        .map(Result::unwrap)
-        .find(|m| m.channel.topic == "/tunable/scene")
-        .unwrap();
-    let v: Value = serde_json::from_slice(&scene.data).unwrap();
-    assert_eq!(
-        v["entities"][0]["spheres"].as_array().unwrap().len(),
-        8,
-        "one sphere per robot"
-    );
-}
-
-#[test]
 fn report_writes_all_five_figures() {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");

@@ -1,0 +1,365 @@
+//! Foxglove, checked with clients we did not write: a live run served over the Foxglove
+//! WebSocket protocol and read by Foxglove's own protocol client (`@foxglove/ws-protocol`, run
+//! by node) with Foxglove's published schemas; an exported MCAP file read by the `mcap` package
+//! from PyPI with Foxglove's published protobuf classes. Every robot position they show is
+//! checked against run.log at the same tick, and viewing leaves the trajectory hash unchanged.
+
+use serde_json::Value;
+use std::collections::BTreeSet;
+use std::io::{BufRead, BufReader};
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+use tests::{floats, launch, ok};
+
+/// Robot positions by tick, as replay re-derives them from a run.log.
+fn positions(log: &Path, ticks: &BTreeSet<u64>) -> Vec<(u64, Vec<[f64; 3]>)> {
+    let mut out = Vec::new();
+    world::runlog::replay_observed(log, &launch::inprocess::ReferenceLaw, |w, _| {
+        if ticks.contains(&w.tick()) {
+            out.push((w.tick(), w.states().iter().map(|s| s.x).collect()));
+        }
+        Ok(())
+    })
+    .unwrap();
+    out
+}
+
+/// The tick of simulated time t at the paper's dt.
+fn tick_of(t: f64) -> u64 {
+    (t / 0.005).round() as u64
+}
+
+/// Checks every scene's robot spheres against the recording: `scenes` are (t, positions).
+fn check_scenes(log: &Path, scenes: &[(f64, Vec<Vec<f64>>)]) {
+    assert!(!scenes.is_empty(), "no scene to check");
+    let ticks: BTreeSet<u64> = scenes.iter().map(|(t, _)| tick_of(*t)).collect();
+    let recorded = positions(log, &ticks);
+    for (t, spheres) in scenes {
+        let tick = tick_of(*t);
+        let (_, xs) = recorded
+            .iter()
+            .find(|(k, _)| *k == tick)
+            .unwrap_or_else(|| panic!("tick {tick} is not in {}", log.display()));
+        assert_eq!(
+            spheres.len(),
+            xs.len(),
+            "one sphere per robot at tick {tick}"
+        );
+        for (i, (s, x)) in spheres.iter().zip(xs).enumerate() {
+            assert_eq!(s.as_slice(), x, "robot {i} at tick {tick}");
+        }
+    }
+}
+
+/// `launch run ... --view 127.0.0.1:0`, and the address it serves on (from its standard error).
+fn viewed_run(out: &Path, id: &str, args: &[&str]) -> (Child, String) {
+    // The client's packages first: the run does not wait for them.
+    tests::clients::node_packages();
+    let mut child = Command::new(tests::bin("launch"))
+        .args([
+            "run",
+            "-q",
+            "--view",
+            "127.0.0.1:0",
+            "--run-id",
+            id,
+            "--out",
+        ])
+        .arg(out)
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut err = BufReader::new(child.stderr.take().unwrap());
+    let mut line = String::new();
+    let started = Instant::now();
+    let url = loop {
+        line.clear();
+        assert!(
+            err.read_line(&mut line).unwrap() > 0,
+            "launch ended before serving"
+        );
+        if let Some(rest) = line.split("ws://").nth(1) {
+            break format!("ws://{}", rest.split_whitespace().next().unwrap());
+        }
+        assert!(
+            started.elapsed() < Duration::from_secs(30),
+            "no view address"
+        );
+    };
+    // Keep draining its standard error, so that it never blocks on a full pipe.
+    std::thread::spawn(move || std::io::copy(&mut err, &mut std::io::sink()));
+    (child, url)
+}
+
+/// Foxglove's protocol client on `url`: `count` messages of each of `topics`, as JSON lines.
+fn foxglove_client(url: &str, topics: &[&str], count: usize) -> Vec<Value> {
+    let js = tests::clients::node_packages();
+    let o = Command::new("node")
+        .arg(js.join("foxglove-client.mjs"))
+        .arg(url)
+        .args(["--topics", &topics.join(","), "--count", &count.to_string()])
+        .output()
+        .expect("node runs (Node.js is needed for this test)");
+    assert!(
+        o.status.success(),
+        "the Foxglove client failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    String::from_utf8_lossy(&o.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{e}: {l}")))
+        .collect()
+}
+
+/// Every topic docs/foxglove-layout.json names: the 3-D panel's topics and the plots' paths.
+fn layout_topics() -> BTreeSet<String> {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/foxglove-layout.json");
+    let layout: Value = serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+    let mut topics = BTreeSet::new();
+    for (id, panel) in layout["configById"].as_object().unwrap() {
+        if let Some(t) = panel["topics"].as_object() {
+            topics.extend(t.keys().cloned());
+        }
+        for p in panel["paths"].as_array().into_iter().flatten() {
+            let path = p["value"].as_str().unwrap();
+            topics.insert(path.split('.').next().unwrap().to_string());
+        }
+        assert!(
+            layout["layout"].to_string().contains(id),
+            "panel {id} is not laid out"
+        );
+    }
+    topics
+}
+
+/// The robots entity's sphere positions of a decoded SceneUpdate, with its time.
+fn scene_of(message: &Value) -> (f64, Vec<Vec<f64>>) {
+    let robots = message["entities"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|e| e["id"] == "robots")
+        .expect("a robots entity");
+    let ts = &robots["timestamp"];
+    let t = ts["seconds"].as_f64().unwrap() + ts["nanos"].as_f64().unwrap() * 1e-9;
+    let spheres = robots["spheres"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| {
+            let p = &s["pose"]["position"];
+            ["x", "y", "z"].map(|k| p[k].as_f64().unwrap()).to_vec()
+        })
+        .collect();
+    (t, spheres)
+}
+
+#[test]
+fn a_live_run_is_served_to_foxglove_as_its_run_log_records_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("viewed");
+    let id = tests::run_id("view");
+    let args = [
+        "-n",
+        "8",
+        "--duration",
+        "30",
+        "--set",
+        "obstacle_offset=16",
+        "--sync",
+        "paced",
+        "--rate",
+        "1000",
+        "--view-rate",
+        "20",
+    ];
+    let (child, url) = viewed_run(&out, &id, &args);
+    // A first viewer takes a few frames and disconnects mid-run; a second connects later.
+    let first = foxglove_client(&url, &["/tunable/scene", "/guarded/energy"], 3);
+    std::thread::sleep(Duration::from_millis(700));
+    let second = foxglove_client(&url, &["/tunable/scene"], 3);
+    let o = child.wait_with_output().unwrap();
+    assert!(o.status.success(), "the viewed run failed");
+
+    let advertised: BTreeSet<String> = first[0]["advertised"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c["topic"].as_str().unwrap().to_string())
+        .collect();
+    let expected: BTreeSet<String> = launch::view::topics(&protocol::Mode::ALL)
+        .into_iter()
+        .collect();
+    assert_eq!(advertised, expected, "every mode's topics");
+    let missing: Vec<String> = layout_topics().difference(&advertised).cloned().collect();
+    assert!(
+        missing.is_empty(),
+        "the layout names topics nobody advertises: {missing:?}"
+    );
+    for c in first[0]["advertised"].as_array().unwrap() {
+        let topic = c["topic"].as_str().unwrap();
+        if topic.ends_with("/scene") {
+            assert_eq!(c["schemaName"], "foxglove.SceneUpdate");
+        }
+        if topic.ends_with("/tf") {
+            assert_eq!(c["schemaName"], "foxglove.FrameTransforms");
+        }
+    }
+
+    let scenes: Vec<(f64, Vec<Vec<f64>>)> = first
+        .iter()
+        .chain(&second)
+        .filter(|m| m["topic"] == "/tunable/scene")
+        .map(|m| scene_of(&m["message"]))
+        .collect();
+    assert_eq!(scenes.len(), 6);
+    assert!(
+        scenes[5].0 > scenes[0].0,
+        "the later viewer saw a later part of the run"
+    );
+    check_scenes(&out.join("tunable/run.log"), &scenes);
+    let energy: Vec<&Value> = first
+        .iter()
+        .filter(|m| m["topic"] == "/guarded/energy")
+        .collect();
+    assert_eq!(energy.len(), 3);
+    for e in energy {
+        let m = &e["message"];
+        let margin = m["h0"].as_f64().unwrap() + m["supplied"].as_f64().unwrap()
+            - m["h_s"].as_f64().unwrap();
+        assert_eq!(m["passivity_margin"].as_f64().unwrap(), margin);
+    }
+
+    // Viewing only reads: the same trajectories as an unviewed run of the same scenario.
+    let viewed = tests::summary(&out);
+    let reference = tests::in_process(&dir.path().join("reference"), &args[..6]);
+    for mode in ["nominal", "tunable", "guarded"] {
+        assert_eq!(
+            viewed["modes"][mode]["trajectory_hash"], reference["modes"][mode]["trajectory_hash"],
+            "{mode}"
+        );
+    }
+    tests::assert_clean(&id, &["nominal", "tunable", "guarded"]);
+}
+
+#[test]
+fn an_in_process_run_is_served_to_foxglove_too() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("viewed");
+    let id = tests::run_id("view-ip");
+    let (child, url) = viewed_run(
+        &out,
+        &id,
+        &[
+            "--transport",
+            "in-process",
+            "--mode",
+            "nominal",
+            "-n",
+            "125",
+        ],
+    );
+    let got = foxglove_client(&url, &["/nominal/scene"], 2);
+    let o = child.wait_with_output().unwrap();
+    assert!(o.status.success(), "the viewed run failed");
+    let scenes: Vec<(f64, Vec<Vec<f64>>)> = got
+        .iter()
+        .filter(|m| m["topic"] == "/nominal/scene")
+        .map(|m| scene_of(&m["message"]))
+        .collect();
+    assert_eq!(scenes.len(), 2);
+    check_scenes(&out.join("nominal/run.log"), &scenes);
+}
+
+#[test]
+fn an_exported_mcap_reads_back_with_foxglove_published_schemas() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    ok(launch(&[
+        "run",
+        "--transport",
+        "in-process",
+        "-n",
+        "8",
+        "--duration",
+        "10",
+        "--set",
+        "obstacle_offset=16",
+        "-q",
+        "--out",
+        run.to_str().unwrap(),
+    ]));
+    let file = dir.path().join("run.mcap");
+    ok(launch(&[
+        "export",
+        run.to_str().unwrap(),
+        "--mcap",
+        file.to_str().unwrap(),
+        "--every",
+        "50",
+    ]));
+    let python = tests::clients::python(
+        "foxglove-mcap",
+        &["mcap==1.6.0", "foxglove-schemas-protobuf==0.4.0"],
+    );
+    let reader = Path::new(env!("CARGO_MANIFEST_DIR")).join("py/read_mcap.py");
+    let o = Command::new(python)
+        .arg(reader)
+        .arg(&file)
+        .arg("/guarded/scene")
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let read: Value = serde_json::from_slice(&o.stdout).unwrap();
+    let topics: BTreeSet<String> = read["channels"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c["topic"].as_str().unwrap().to_string())
+        .collect();
+    let expected: BTreeSet<String> = launch::view::topics(&protocol::Mode::ALL)
+        .into_iter()
+        .collect();
+    assert_eq!(topics, expected);
+    for c in read["channels"].as_array().unwrap() {
+        assert_eq!(c["message_encoding"], "protobuf");
+        assert_eq!(c["schema_encoding"], "protobuf");
+        let topic = c["topic"].as_str().unwrap();
+        if topic.ends_with("/scene") {
+            assert_eq!(c["schema"], "foxglove.SceneUpdate");
+        }
+    }
+    // 2,000 ticks, one message every 50 and at the last tick: 41 per channel.
+    for (topic, n) in read["counts"].as_object().unwrap() {
+        assert_eq!(n.as_u64(), Some(41), "{topic}");
+    }
+    let scenes: Vec<(f64, Vec<Vec<f64>>)> = read["scenes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| {
+            let robots = s["entities"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .find(|e| e["id"] == "robots")
+                .unwrap();
+            assert_eq!(robots["frame_id"], "guarded");
+            let t = robots["t"].as_f64().unwrap();
+            assert_eq!(s["log_time"].as_u64().unwrap(), (t * 1e9).round() as u64);
+            let spheres = robots["spheres"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(floats)
+                .collect();
+            (t, spheres)
+        })
+        .collect();
+    assert_eq!(scenes.len(), 41);
+    check_scenes(&run.join("guarded/run.log"), &scenes);
+}
