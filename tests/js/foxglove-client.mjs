@@ -9,10 +9,8 @@
 // {"topic", "logTime", "message"} per message, until every topic has N messages (or the server
 // closes the connection).
 import wsProtocol from "@foxglove/ws-protocol";
-import schemas from "@foxglove/schemas/internal.js";
-import protobuf from "protobufjs";
-import descriptor from "protobufjs/ext/descriptor/index.js";
 import WebSocket from "ws";
+import { decoderFor } from "./published.mjs";
 
 const { FoxgloveClient } = wsProtocol;
 const args = process.argv.slice(2);
@@ -25,41 +23,19 @@ const topics = opt("--topics", "").split(",").filter((t) => t.length > 0);
 const count = Number(opt("--count", "5"));
 const advertisedOnly = args.includes("--advertised-only");
 
-/// Foxglove's published schemas, as one protobufjs root.
-function publishedRoot() {
-  const root = new protobuf.Root();
-  const enums = Object.values(schemas.foxgloveEnumSchemas);
-  for (const s of Object.values(schemas.foxgloveMessageSchemas)) {
-    const text = schemas.generateProto(s, enums.filter((e) => e.parentSchemaName === s.name));
-    protobuf.parse(text, root, { keepCase: true });
-  }
-  for (const f of ["google/protobuf/timestamp.proto", "google/protobuf/duration.proto"]) {
-    root.addJSON(protobuf.common.get(f).nested);
-  }
-  root.resolveAll();
-  return root;
-}
-
-const published = publishedRoot();
-const decoders = new Map();
-
-function decoderFor(channel) {
-  if (channel.encoding !== "protobuf") {
-    throw new Error(`${channel.topic}: encoding ${channel.encoding}, expected protobuf`);
-  }
-  if (channel.schemaName.startsWith("foxglove.")) {
-    return published.lookupType(channel.schemaName);
-  }
-  const bytes = Buffer.from(channel.schema, "base64");
-  const set = descriptor.FileDescriptorSet.decode(bytes);
-  return protobuf.Root.fromDescriptor(set).lookupType(channel.schemaName);
-}
-
 // The SDK's server names the v1 protocol of the spec `foxglove.sdk.v1` (inline schemas in
 // its advertisements, as in `foxglove.websocket.v1`, which this client's version names).
 const client = new FoxgloveClient({
   ws: new WebSocket(url, [FoxgloveClient.SUPPORTED_SUBPROTOCOL, "foxglove.sdk.v1"]),
 });
+const decoders = new Map();
+
+// Every run of this client is bounded: what it waits for comes within --timeout seconds.
+const timeoutS = Number(opt("--timeout", "30"));
+setTimeout(() => {
+  console.error(`timed out after ${timeoutS} s`);
+  finish(4);
+}, timeoutS * 1000);
 const seen = new Map(topics.map((t) => [t, 0]));
 const subscriptions = new Map();
 let advertised = [];

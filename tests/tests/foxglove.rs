@@ -52,28 +52,67 @@ fn check_scenes(log: &Path, scenes: &[(f64, Vec<Vec<f64>>)]) {
     }
 }
 
-/// `launch run ... --view 127.0.0.1:0`, and the address it serves on (from its standard error).
-fn viewed_run(out: &Path, id: &str, args: &[&str]) -> (Child, String) {
+/// `launch run ... --view 127.0.0.1:0`, and the address it serves on.
+fn viewed_run(out: &Path, id: &str, args: &[&str]) -> (Reaped, String) {
+    let mut c = Command::new(tests::bin("launch"));
+    c.args([
+        "run",
+        "-q",
+        "--view",
+        "127.0.0.1:0",
+        "--run-id",
+        id,
+        "--out",
+    ])
+    .arg(out)
+    .args(args);
+    serving(c)
+}
+
+/// A process that a failing test must not leave behind: killed when dropped, unless taken.
+struct Reaped(Option<Child>);
+
+impl Reaped {
+    fn id(&self) -> u32 {
+        self.0.as_ref().map_or(0, Child::id)
+    }
+
+    fn wait_with_output(mut self) -> std::io::Result<std::process::Output> {
+        self.0.take().expect("a child").wait_with_output()
+    }
+}
+
+impl Drop for Reaped {
+    /// Ctrl-C first, so that `launch` stops what it started; then, after 10 s, a kill.
+    fn drop(&mut self) {
+        let Some(c) = &mut self.0 else {
+            return;
+        };
+        let pid = nix::unistd::Pid::from_raw(c.id() as i32);
+        let _ = nix::sys::signal::kill(pid, nix::sys::signal::Signal::SIGINT);
+        let started = Instant::now();
+        while c.try_wait().ok().flatten().is_none() && started.elapsed() < Duration::from_secs(10) {
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        let _ = c.kill();
+        let _ = c.wait();
+    }
+}
+
+/// Starts `launch` and reads the address it serves on from its standard error.
+fn serving(mut command: Command) -> (Reaped, String) {
     // The client's packages first: the run does not wait for them.
     tests::clients::node_packages();
-    let mut child = Command::new(tests::bin("launch"))
-        .args([
-            "run",
-            "-q",
-            "--view",
-            "127.0.0.1:0",
-            "--run-id",
-            id,
-            "--out",
-        ])
-        .arg(out)
-        .args(args)
-        .stdin(Stdio::null())
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut err = BufReader::new(child.stderr.take().unwrap());
+    let mut child = Reaped(Some(
+        command
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap(),
+    ));
+    let stderr = child.0.as_mut().and_then(|c| c.stderr.take());
+    let mut err = BufReader::new(stderr.unwrap());
     let mut line = String::new();
     let started = Instant::now();
     let url = loop {
@@ -86,7 +125,7 @@ fn viewed_run(out: &Path, id: &str, args: &[&str]) -> (Child, String) {
             break format!("ws://{}", rest.split_whitespace().next().unwrap());
         }
         assert!(
-            started.elapsed() < Duration::from_secs(30),
+            started.elapsed() < Duration::from_secs(60),
             "no view address"
         );
     };
@@ -95,24 +134,33 @@ fn viewed_run(out: &Path, id: &str, args: &[&str]) -> (Child, String) {
     (child, url)
 }
 
-/// Foxglove's protocol client on `url`: `count` messages of each of `topics`, as JSON lines.
-fn foxglove_client(url: &str, topics: &[&str], count: usize) -> Vec<Value> {
+/// A node script of tests/js on `url` with `args`: its JSON lines.
+fn node(script: &str, url: &str, args: &[&str]) -> Vec<Value> {
     let js = tests::clients::node_packages();
     let o = Command::new("node")
-        .arg(js.join("foxglove-client.mjs"))
+        .arg(js.join(script))
         .arg(url)
-        .args(["--topics", &topics.join(","), "--count", &count.to_string()])
+        .args(args)
         .output()
         .expect("node runs (Node.js is needed for this test)");
     assert!(
         o.status.success(),
-        "the Foxglove client failed: {}",
+        "{script} failed: {}",
         String::from_utf8_lossy(&o.stderr)
     );
     String::from_utf8_lossy(&o.stdout)
         .lines()
         .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{e}: {l}")))
         .collect()
+}
+
+/// Foxglove's protocol client on `url`: `count` messages of each of `topics`, as JSON lines.
+fn foxglove_client(url: &str, topics: &[&str], count: usize) -> Vec<Value> {
+    node(
+        "foxglove-client.mjs",
+        url,
+        &["--topics", &topics.join(","), "--count", &count.to_string()],
+    )
 }
 
 /// Every topic docs/foxglove-layout.json names: the 3-D panel's topics and the plots' paths.
@@ -362,4 +410,98 @@ fn an_exported_mcap_reads_back_with_foxglove_published_schemas() {
         .collect();
     assert_eq!(scenes.len(), 41);
     check_scenes(&run.join("guarded/run.log"), &scenes);
+}
+
+#[test]
+fn a_recording_is_served_with_playback_control() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    ok(launch(&[
+        "run",
+        "--transport",
+        "in-process",
+        "--mode",
+        "tunable",
+        "-n",
+        "8",
+        "--duration",
+        "10",
+        "--set",
+        "obstacle_offset=16",
+        "-q",
+        "--out",
+        run.to_str().unwrap(),
+    ]));
+    let mut c = Command::new(tests::bin("launch"));
+    c.arg("replay")
+        .arg(&run)
+        .args(["--view", "127.0.0.1:0", "--view-rate", "50", "--every", "5"]);
+    let (child, url) = serving(c);
+    let got = node(
+        "playback-client.mjs",
+        &url,
+        &[
+            "--topic",
+            "/tunable/scene",
+            "--seek",
+            "5",
+            "--speed",
+            "4",
+            "--count",
+            "3",
+        ],
+    );
+    nix::sys::signal::kill(
+        nix::unistd::Pid::from_raw(child.id() as i32),
+        nix::sys::signal::Signal::SIGINT,
+    )
+    .unwrap();
+    let o = child.wait_with_output().unwrap();
+    assert!(
+        o.status.success(),
+        "the replay's server did not stop cleanly on Ctrl-C"
+    );
+
+    let info = &got[0]["serverInfo"];
+    assert!(
+        info["capabilities"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|c| c == "playbackControl"),
+        "{info}"
+    );
+    let seek = got
+        .iter()
+        .find(|m| m["playbackState"]["requestId"] == "seek")
+        .expect("the server answered the seek");
+    let state = &seek["playbackState"];
+    assert_eq!(state["status"], 1, "paused");
+    assert_eq!(state["didSeek"], true);
+    assert_eq!(state["currentTime"].as_u64(), Some(5_000_000_000));
+    let scenes: Vec<(f64, Vec<Vec<f64>>, &str)> = got
+        .iter()
+        .filter(|m| m["topic"] == "/tunable/scene")
+        .map(|m| {
+            let (t, s) = scene_of(&m["message"]);
+            (t, s, m["after"].as_str().unwrap())
+        })
+        .collect();
+    assert_eq!(scenes.len(), 4);
+    let (t_seek, _, after) = &scenes[0];
+    assert_eq!(*after, "seek");
+    assert!(
+        *t_seek <= 5.0 && *t_seek > 5.0 - 5.0 * 0.005 - 1e-9,
+        "the frame shown at 5 s is of t = {t_seek}"
+    );
+    for w in scenes.windows(2) {
+        assert!(
+            w[1].0 > w[0].0,
+            "played forward: {} then {}",
+            w[0].0,
+            w[1].0
+        );
+    }
+    let checked: Vec<(f64, Vec<Vec<f64>>)> = scenes.into_iter().map(|(t, s, _)| (t, s)).collect();
+    check_scenes(&run.join("tunable/run.log"), &checked);
 }

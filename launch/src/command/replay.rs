@@ -26,6 +26,16 @@ pub struct Replay {
     /// With --publish: the run id to publish under (default replay-<generated>).
     #[arg(long)]
     pub run_id: Option<String>,
+    /// Instead: serve the recording to Foxglove on ADDR, with its playback control (play,
+    /// pause, seek, speed), until Ctrl-C; see docs/foxglove.md.
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = "127.0.0.1:8765")]
+    pub view: Option<std::net::SocketAddr>,
+    /// With --view: frames sent per second of wall time, at most.
+    #[arg(long, default_value_t = 30.0)]
+    pub view_rate: f64,
+    /// With --view: one frame every K ticks of the recording.
+    #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(u64).range(1..))]
+    pub every: u64,
 }
 
 /// The recordings of a run directory, by mode.
@@ -65,6 +75,20 @@ pub fn replay_dir(dir: &Path) -> anyhow::Result<RunSummary> {
 
 impl Executable for Replay {
     fn execute(self) -> anyhow::Result<()> {
+        if let Some(addr) = self.view {
+            let tracks = crate::view::load_all(&recordings(&self.dir)?, self.every)
+                .with_context(|| format!("replaying {}", self.dir.display()))?;
+            let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+            let flag = stop.clone();
+            ctrlc::set_handler(move || flag.store(true, std::sync::atomic::Ordering::SeqCst))
+                .context("installing the Ctrl-C handler")?;
+            let options = crate::view::ViewOptions {
+                addr,
+                rate: self.view_rate,
+            };
+            crate::view::serve(tracks, options, &stop)?;
+            return Ok(());
+        }
         if self.publish {
             let log = self.dir.join(self.mode.as_str()).join("run.log");
             let base = match &self.run_id {

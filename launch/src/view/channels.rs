@@ -79,6 +79,11 @@ impl ModeChannels {
         }
     }
 
+    /// Forgets what the scene remembers (the barycentre's path), as after a seek.
+    pub fn reset(&mut self) {
+        self.state = SceneState::default();
+    }
+
     /// Messages logged so far, by topic.
     pub fn counts(&self) -> &BTreeMap<String, u64> {
         &self.counts

@@ -4,12 +4,14 @@
 
 mod channels;
 mod live;
+mod playback;
 mod plots;
 mod scene;
 mod server;
 
 pub use channels::{LogTime, ModeChannels, TOPICS, topic, topics};
 pub use live::Followers;
+pub use playback::{Track, load_all, serve};
 pub use plots::{AlphaPlot, BarycenterPlot, Contact, EnergyPlot, TankPlot, TimingPlot};
 pub use scene::{ROOT_FRAME, SceneState, alpha_color, mode_offset, transforms};
 pub use server::{PacedView, ViewError, ViewOptions, ViewServer};
