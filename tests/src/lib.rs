@@ -2,6 +2,7 @@
 
 pub mod clients;
 pub mod sim;
+pub mod view;
 
 use agent::AgentStep;
 use protocol::{Mode, Scenario};

@@ -298,3 +298,63 @@ fn a_world_held_before_tick_0_keeps_the_remote_agents() {
     let one = reference(&[EIGHT, &["--duration", "0.5", "--mode", "tunable"]].concat());
     assert_eq!(hash(&s, "tunable"), hash(&one, "tunable"));
 }
+
+#[test]
+#[ignore = "needs root and network namespaces: .ci/run runs it where it can"]
+fn a_run_over_hosts_is_viewed_from_the_worlds_host() {
+    let _one = tests::serial();
+    let Some(sim) = sim("a_run_over_hosts_is_viewed", "view") else {
+        return;
+    };
+    let args = [
+        EIGHT,
+        &[
+            "--duration",
+            "10",
+            "--mode",
+            "tunable",
+            "--sync",
+            "paced",
+            "--rate",
+            "500",
+            "--view",
+            "127.0.0.1:8765",
+            "--view-rate",
+            "20",
+        ],
+    ]
+    .concat();
+    let out = sim.dir.path().join("viewed");
+    let ns = sim.ns[0].clone();
+    let (run, seen) = std::thread::scope(|s| {
+        let run = s.spawn(|| sim.run(&out, &args, Duration::from_secs(120)));
+        // The client runs in the world host's network, where the view listens.
+        let wait = std::process::Command::new("ip")
+            .args(["netns", "exec", &ns, "bash", "-c"])
+            .arg("for i in $(seq 300); do (exec 3<>/dev/tcp/127.0.0.1/8765) 2>/dev/null && exit 0; sleep 0.1; done; exit 1")
+            .status()
+            .unwrap();
+        assert!(wait.success(), "the view never listened\n{}", sim.logs());
+        let mut node = std::process::Command::new("ip");
+        node.args(["netns", "exec", &ns, "node"]);
+        let seen = tests::view::node_in(
+            node,
+            "foxglove-client.mjs",
+            "ws://127.0.0.1:8765",
+            &["--topics", "/tunable/scene", "--count", "3"],
+        );
+        (run.join().unwrap(), seen)
+    });
+    let (ok, err) = run;
+    assert!(ok, "{err}\n{}", sim.logs());
+    let scenes: Vec<(f64, Vec<Vec<f64>>)> = seen
+        .iter()
+        .filter(|m| m["topic"] == "/tunable/scene")
+        .map(|m| tests::view::scene_of(&m["message"]))
+        .collect();
+    assert_eq!(scenes.len(), 3);
+    tests::view::check_scenes(&out.join("tunable/run.log"), &scenes);
+    let s = tests::summary(&out);
+    let one = reference(&args[..8]);
+    assert_eq!(hash(&s, "tunable"), hash(&one, "tunable"));
+}

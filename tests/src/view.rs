@@ -1,0 +1,103 @@
+//! What the Foxglove tests share: the node clients of `tests/js`, decoded scenes, and their
+//! check against a run's recording.
+
+use serde_json::Value;
+use std::collections::BTreeSet;
+use std::path::Path;
+use std::process::Command;
+
+/// Robot positions by tick, as replay re-derives them from a run.log.
+pub fn positions(log: &Path, ticks: &BTreeSet<u64>) -> Vec<(u64, Vec<[f64; 3]>)> {
+    let mut out = Vec::new();
+    world::runlog::replay_observed(log, &launch::inprocess::ReferenceLaw, |w, _| {
+        if ticks.contains(&w.tick()) {
+            out.push((w.tick(), w.states().iter().map(|s| s.x).collect()));
+        }
+        Ok(())
+    })
+    .unwrap();
+    out
+}
+
+/// The tick of simulated time t at the paper's dt.
+pub fn tick_of(t: f64) -> u64 {
+    (t / 0.005).round() as u64
+}
+
+/// Checks every scene's robot spheres against the recording: `scenes` are (t, positions).
+pub fn check_scenes(log: &Path, scenes: &[(f64, Vec<Vec<f64>>)]) {
+    assert!(!scenes.is_empty(), "no scene to check");
+    let ticks: BTreeSet<u64> = scenes.iter().map(|(t, _)| tick_of(*t)).collect();
+    let recorded = positions(log, &ticks);
+    for (t, spheres) in scenes {
+        let tick = tick_of(*t);
+        let (_, xs) = recorded
+            .iter()
+            .find(|(k, _)| *k == tick)
+            .unwrap_or_else(|| panic!("tick {tick} is not in {}", log.display()));
+        assert_eq!(
+            spheres.len(),
+            xs.len(),
+            "one sphere per robot at tick {tick}"
+        );
+        for (i, (s, x)) in spheres.iter().zip(xs).enumerate() {
+            assert_eq!(s.as_slice(), x, "robot {i} at tick {tick}");
+        }
+    }
+}
+
+/// A node script of tests/js on `url` with `args`: its JSON lines.
+pub fn node(script: &str, url: &str, args: &[&str]) -> Vec<Value> {
+    node_in(Command::new("node"), script, url, args)
+}
+
+/// [`node`], with `command` (`node`, or `ip netns exec NS node`) running the script.
+pub fn node_in(mut command: Command, script: &str, url: &str, args: &[&str]) -> Vec<Value> {
+    let js = crate::clients::node_packages();
+    let o = command
+        .arg(js.join(script))
+        .arg(url)
+        .args(args)
+        .output()
+        .expect("node runs (Node.js is needed for this test)");
+    assert!(
+        o.status.success(),
+        "{script} failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    String::from_utf8_lossy(&o.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{e}: {l}")))
+        .collect()
+}
+
+/// Foxglove's protocol client on `url`: `count` messages of each of `topics`, as JSON lines.
+pub fn foxglove_client(url: &str, topics: &[&str], count: usize) -> Vec<Value> {
+    node(
+        "foxglove-client.mjs",
+        url,
+        &["--topics", &topics.join(","), "--count", &count.to_string()],
+    )
+}
+
+/// The robots entity's sphere positions of a decoded SceneUpdate, with its time.
+pub fn scene_of(message: &Value) -> (f64, Vec<Vec<f64>>) {
+    let robots = message["entities"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|e| e["id"] == "robots")
+        .expect("a robots entity");
+    let ts = &robots["timestamp"];
+    let t = ts["seconds"].as_f64().unwrap() + ts["nanos"].as_f64().unwrap() * 1e-9;
+    let spheres = robots["spheres"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| {
+            let p = &s["pose"]["position"];
+            ["x", "y", "z"].map(|k| p[k].as_f64().unwrap()).to_vec()
+        })
+        .collect();
+    (t, spheres)
+}
