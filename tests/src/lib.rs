@@ -164,6 +164,17 @@ pub fn assert_clean(id: &str, modes: &[&str]) {
     }
 }
 
+/// A short run of 8 robots in process (2,000 ticks, an early contact) into `dir`, with
+/// `extra` arguments: its summary.
+pub fn short_run(dir: &std::path::Path, extra: &[&str]) -> serde_json::Value {
+    let args = [
+        &["-n", "8", "--duration", "10", "--set", "obstacle_offset=16"][..],
+        extra,
+    ]
+    .concat();
+    in_process(dir, &args)
+}
+
 /// `launch run --transport in-process -q --out OUT ARGS...`, which must succeed; its summary.
 pub fn in_process(out: &std::path::Path, args: &[&str]) -> serde_json::Value {
     let o = std::process::Command::new(bin("launch"))

@@ -101,3 +101,12 @@ pub fn scene_of(message: &Value) -> (f64, Vec<Vec<f64>>) {
         .collect();
     (t, spheres)
 }
+
+/// The decoded scenes of `topic` among a client's JSON lines: (t, robot positions).
+pub fn scenes(lines: &[Value], topic: &str) -> Vec<(f64, Vec<Vec<f64>>)> {
+    lines
+        .iter()
+        .filter(|m| m["topic"] == topic)
+        .map(|m| scene_of(&m["message"]))
+        .collect()
+}

@@ -10,7 +10,7 @@ use std::io::{BufRead, BufReader};
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
-use tests::view::{check_scenes, foxglove_client, node, scene_of};
+use tests::view::{check_scenes, foxglove_client, node, scene_of, scenes};
 use tests::{floats, launch, ok};
 
 /// `launch run ... --view 127.0.0.1:0`, and the address it serves on.
@@ -168,12 +168,11 @@ fn a_live_run_is_served_to_foxglove_as_its_run_log_records_it() {
         }
     }
 
-    let scenes: Vec<(f64, Vec<Vec<f64>>)> = first
-        .iter()
-        .chain(&second)
-        .filter(|m| m["topic"] == "/tunable/scene")
-        .map(|m| scene_of(&m["message"]))
-        .collect();
+    let scenes = [
+        scenes(&first, "/tunable/scene"),
+        scenes(&second, "/tunable/scene"),
+    ]
+    .concat();
     assert_eq!(scenes.len(), 6);
     assert!(
         scenes[5].0 > scenes[0].0,
@@ -224,11 +223,7 @@ fn an_in_process_run_is_served_to_foxglove_too() {
     let got = foxglove_client(&url, &["/nominal/scene"], 2);
     let o = child.wait_with_output().unwrap();
     assert!(o.status.success(), "the viewed run failed");
-    let scenes: Vec<(f64, Vec<Vec<f64>>)> = got
-        .iter()
-        .filter(|m| m["topic"] == "/nominal/scene")
-        .map(|m| scene_of(&m["message"]))
-        .collect();
+    let scenes = scenes(&got, "/nominal/scene");
     assert_eq!(scenes.len(), 2);
     check_scenes(&out.join("nominal/run.log"), &scenes);
 }
@@ -237,20 +232,7 @@ fn an_in_process_run_is_served_to_foxglove_too() {
 fn an_exported_mcap_reads_back_with_foxglove_published_schemas() {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
-    ok(launch(&[
-        "run",
-        "--transport",
-        "in-process",
-        "-n",
-        "8",
-        "--duration",
-        "10",
-        "--set",
-        "obstacle_offset=16",
-        "-q",
-        "--out",
-        run.to_str().unwrap(),
-    ]));
+    tests::short_run(&run, &[]);
     let file = dir.path().join("run.mcap");
     ok(launch(&[
         "export",
@@ -326,22 +308,7 @@ fn an_exported_mcap_reads_back_with_foxglove_published_schemas() {
 fn a_recording_is_served_with_playback_control() {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
-    ok(launch(&[
-        "run",
-        "--transport",
-        "in-process",
-        "--mode",
-        "tunable",
-        "-n",
-        "8",
-        "--duration",
-        "10",
-        "--set",
-        "obstacle_offset=16",
-        "-q",
-        "--out",
-        run.to_str().unwrap(),
-    ]));
+    tests::short_run(&run, &["--mode", "tunable"]);
     let mut c = Command::new(tests::bin("launch"));
     c.arg("replay")
         .arg(&run)

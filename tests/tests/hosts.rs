@@ -347,11 +347,7 @@ fn a_run_over_hosts_is_viewed_from_the_worlds_host() {
     });
     let (ok, err) = run;
     assert!(ok, "{err}\n{}", sim.logs());
-    let scenes: Vec<(f64, Vec<Vec<f64>>)> = seen
-        .iter()
-        .filter(|m| m["topic"] == "/tunable/scene")
-        .map(|m| tests::view::scene_of(&m["message"]))
-        .collect();
+    let scenes = tests::view::scenes(&seen, "/tunable/scene");
     assert_eq!(scenes.len(), 3);
     tests::view::check_scenes(&out.join("tunable/run.log"), &scenes);
     let s = tests::summary(&out);

@@ -17,28 +17,11 @@ fn replay_fails_naming(dir: &Path, needles: &[&str]) {
     }
 }
 
-fn short_run(dir: &Path) -> Value {
-    ok(launch(&[
-        "run",
-        "--transport",
-        "in-process",
-        "-n",
-        "8",
-        "--duration",
-        "10",
-        "--set",
-        "obstacle_offset=16",
-        "--out",
-        dir.to_str().unwrap(),
-    ]));
-    serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap()
-}
-
 #[test]
 fn replay_reproduces_the_summary_and_bad_recordings_name_the_frame() {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
-    let original = short_run(&run);
+    let original = tests::short_run(&run, &[]);
     let out = ok(launch(&["replay", run.to_str().unwrap()]));
     assert!(out.contains("trajectory hash"));
     let replayed: Value =
@@ -122,7 +105,7 @@ fn replay_reproduces_the_summary_and_bad_recordings_name_the_frame() {
 fn a_sealed_recording_names_the_tick_it_stops_matching() {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
-    short_run(&run);
+    tests::short_run(&run, &[]);
     let log = run.join("tunable/run.log");
     let header = world::runlog::RunLogReader::open(&log).unwrap().header;
     let broken = dir.path().join("broken");
@@ -167,7 +150,7 @@ fn a_sealed_recording_names_the_tick_it_stops_matching() {
 fn report_writes_all_five_figures() {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
-    short_run(&run);
+    tests::short_run(&run, &[]);
     let figures = run.join("figures");
     for stem in [
         "1-cost",
@@ -197,7 +180,7 @@ fn report_writes_all_five_figures() {
 fn a_replay_can_be_republished_and_echoed() {
     let dir = tempfile::tempdir().unwrap();
     let run_dir = dir.path().join("run");
-    short_run(&run_dir);
+    tests::short_run(&run_dir, &[]);
     let id = tests::run_id("republish");
     let mut child = Command::new(tests::bin("launch"))
         .args([
