@@ -95,6 +95,21 @@ fn serving(mut command: Command) -> (Reaped, String) {
     (child, url)
 }
 
+/// The topics of a list of channels.
+fn topic_set(channels: &Value) -> BTreeSet<String> {
+    let list = channels.as_array().expect("a list of channels");
+    list.iter()
+        .map(|c| c["topic"].as_str().unwrap().to_string())
+        .collect()
+}
+
+/// Every topic of the three modes.
+fn every_topic() -> BTreeSet<String> {
+    launch::view::topics(&protocol::Mode::ALL)
+        .into_iter()
+        .collect()
+}
+
 /// Every topic docs/foxglove-layout.json names: the 3-D panel's topics and the plots' paths.
 fn layout_topics() -> BTreeSet<String> {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/foxglove-layout.json");
@@ -143,16 +158,8 @@ fn a_live_run_is_served_to_foxglove_as_its_run_log_records_it() {
     let o = child.wait_with_output().unwrap();
     assert!(o.status.success(), "the viewed run failed");
 
-    let advertised: BTreeSet<String> = first[0]["advertised"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|c| c["topic"].as_str().unwrap().to_string())
-        .collect();
-    let expected: BTreeSet<String> = launch::view::topics(&protocol::Mode::ALL)
-        .into_iter()
-        .collect();
-    assert_eq!(advertised, expected, "every mode's topics");
+    let advertised = topic_set(&first[0]["advertised"]);
+    assert_eq!(advertised, every_topic(), "every mode's topics");
     let missing: Vec<String> = layout_topics().difference(&advertised).cloned().collect();
     assert!(
         missing.is_empty(),
@@ -255,16 +262,7 @@ fn an_exported_mcap_reads_back_with_foxglove_published_schemas() {
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let read: Value = serde_json::from_slice(&o.stdout).unwrap();
-    let topics: BTreeSet<String> = read["channels"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|c| c["topic"].as_str().unwrap().to_string())
-        .collect();
-    let expected: BTreeSet<String> = launch::view::topics(&protocol::Mode::ALL)
-        .into_iter()
-        .collect();
-    assert_eq!(topics, expected);
+    assert_eq!(topic_set(&read["channels"]), every_topic());
     for c in read["channels"].as_array().unwrap() {
         assert_eq!(c["message_encoding"], "protobuf");
         assert_eq!(c["schema_encoding"], "protobuf");
