@@ -446,6 +446,20 @@ pub fn list_services(insp: &Inspector, window: Duration) -> Result<Vec<ServiceRo
         subscribers: inputs.1.saturating_sub(s.inputs().count()),
         ..pubsub(shm::INPUT, "swarm::Uplink", inputs.0, 0, counts[2])
     });
+    // world/view exists only while the run is viewed (`--view`).
+    if let Ok(view) = shm::view_service(&insp.node, &insp.run, false) {
+        let d = view.dynamic_config();
+        rows.push(ServiceRow {
+            rate_hz: None,
+            ..pubsub(
+                shm::VIEW,
+                "swarm::ViewHeader + [swarm::ViewEntry]",
+                d.number_of_publishers(),
+                d.number_of_subscribers() + ours,
+                0,
+            )
+        });
+    }
     let d = s.state_event()?.dynamic_config();
     rows.push(ServiceRow {
         run: insp.entry.run_id.clone(),

@@ -140,7 +140,7 @@ fn a_live_run_is_served_to_foxglove_as_its_run_log_records_it() {
         "-n",
         "8",
         "--duration",
-        "30",
+        "60",
         "--set",
         "obstacle_offset=16",
         "--sync",
@@ -151,9 +151,19 @@ fn a_live_run_is_served_to_foxglove_as_its_run_log_records_it() {
         "20",
     ];
     let (child, url) = viewed_run(&out, &id, &args);
-    // A first viewer takes a few frames and disconnects mid-run; a second connects later.
+    // A first viewer takes a few frames and disconnects mid-run; a second connects later. The
+    // run lasts 12 s of wall time, room for both on a loaded machine.
     let first = foxglove_client(&url, &["/tunable/scene", "/guarded/energy"], 3);
-    std::thread::sleep(Duration::from_millis(700));
+    let list = ok(launch(&[
+        "topics",
+        "list",
+        "--run",
+        &format!("{id}-tunable"),
+    ]));
+    assert!(
+        list.contains("/world/view"),
+        "a viewed run lists world/view:\n{list}"
+    );
     let second = foxglove_client(&url, &["/tunable/scene"], 3);
     let o = child.wait_with_output().unwrap();
     assert!(o.status.success(), "the viewed run failed");
@@ -208,6 +218,51 @@ fn a_live_run_is_served_to_foxglove_as_its_run_log_records_it() {
         );
     }
     tests::assert_clean(&id, &["nominal", "tunable", "guarded"]);
+}
+
+#[test]
+fn a_real_time_run_is_viewed_with_its_timing() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("viewed");
+    let id = tests::run_id("view-rt");
+    let args = [
+        "-n",
+        "8",
+        "--duration",
+        "10",
+        "--set",
+        "obstacle_offset=16",
+        "--mode",
+        "tunable",
+        "--sync",
+        "realtime",
+        "--rate",
+        "400",
+        "--view-rate",
+        "20",
+    ];
+    let (child, url) = viewed_run(&out, &id, &args);
+    let got = foxglove_client(&url, &["/tunable/scene", "/tunable/timing"], 3);
+    let o = child.wait_with_output().unwrap();
+    assert!(o.status.success(), "the viewed run failed");
+    check_scenes(
+        &out.join("tunable/run.log"),
+        &scenes(&got, "/tunable/scene"),
+    );
+    let timing: Vec<&Value> = got
+        .iter()
+        .filter(|m| m["topic"] == "/tunable/timing")
+        .map(|m| &m["message"])
+        .collect();
+    assert_eq!(timing.len(), 3);
+    for w in timing.windows(2) {
+        assert!(w[1]["tick"].as_u64() > w[0]["tick"].as_u64(), "{w:?}");
+    }
+    let p99 = timing[2]["latency_p99_us"]
+        .as_f64()
+        .expect("a latency once inputs came");
+    assert!(p99 > 0.0 && p99 < 1e6, "input latency p99 {p99} µs");
+    tests::assert_clean(&id, &["tunable"]);
 }
 
 #[test]

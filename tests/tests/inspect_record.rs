@@ -40,6 +40,10 @@ fn topics_and_nodes_of_a_live_run_show_what_was_recorded() {
     tests::wait_live(&run);
 
     let list = ok(launch(&["topics", "list", "--run", &run]));
+    assert!(
+        !list.contains("world/view"),
+        "an unviewed run has no view:\n{list}"
+    );
     for needle in [
         format!("{run}/world/state"),
         format!("{run}/swarm/alpha"),
