@@ -43,9 +43,14 @@ pub fn export_mcap(dir: &Path, file: &Path, every: u64) -> Result<Counts, Export
     let ctx = Context::new();
     let options =
         foxglove::McapWriteOptions::default().compression(Some(foxglove::McapCompression::Lz4));
+    // An existing file is replaced, as before the SDK (its own constructor refuses one).
+    let out = std::fs::File::create(file).map_err(|e| ExportError::Mcap {
+        path: path.clone(),
+        source: foxglove::FoxgloveError::from(e),
+    })?;
     let mcap = ctx
         .mcap_writer_with_options(options)
-        .create_new_buffered_file(file)
+        .create(std::io::BufWriter::new(out))
         .map_err(|source| ExportError::Mcap {
             path: path.clone(),
             source,

@@ -296,14 +296,17 @@ fn an_exported_mcap_reads_back_with_foxglove_published_schemas() {
     let run = dir.path().join("run");
     tests::short_run(&run, &[]);
     let file = dir.path().join("run.mcap");
-    ok(launch(&[
-        "export",
-        run.to_str().unwrap(),
-        "--mcap",
-        file.to_str().unwrap(),
-        "--every",
-        "50",
-    ]));
+    // Twice: an existing file is replaced.
+    for _ in 0..2 {
+        ok(launch(&[
+            "export",
+            run.to_str().unwrap(),
+            "--mcap",
+            file.to_str().unwrap(),
+            "--every",
+            "50",
+        ]));
+    }
     let python = tests::clients::python(
         "foxglove-mcap",
         &["mcap==1.6.0", "foxglove-schemas-protobuf==0.4.0"],
