@@ -99,6 +99,8 @@ pub enum ProcessError {
     Wake(#[from] WakeError),
     #[error("invalid --{field} {value}: must be a non-negative number")]
     Duration { field: &'static str, value: f64 },
+    #[error("invalid --{field} {value}: must be a positive number")]
+    Positive { field: &'static str, value: f64 },
     #[error("after {waited:.1} s, {} of {robots} agents have not connected: robots {}", missing.len(), list(missing))]
     MissingAgents {
         waited: f64,

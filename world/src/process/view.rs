@@ -30,7 +30,7 @@ impl ViewOut {
             return Ok(None);
         };
         if !(rate.is_finite() && rate > 0.0) {
-            return Err(ProcessError::Duration {
+            return Err(ProcessError::Positive {
                 field: "view-rate",
                 value: rate,
             });
@@ -106,5 +106,24 @@ impl Ctx<'_> {
             Some(v) => v.offer(&self.world, &[], &self.latency, ViewHeader::DONE),
             None => Ok(()),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::fixture::TestRun;
+    use super::*;
+
+    #[test]
+    fn a_view_rate_must_be_positive() {
+        let run = TestRun::new("view-rate");
+        let node = run.0.quiet_node("test-view", false).unwrap();
+        for bad in [0.0, -1.0, f64::NAN] {
+            let e = ViewOut::open(&node, &run.0, 2, Some(bad))
+                .err()
+                .expect("refused");
+            assert!(e.to_string().contains("must be a positive number"), "{e}");
+        }
+        assert!(ViewOut::open(&node, &run.0, 2, None).unwrap().is_none());
     }
 }
