@@ -5,7 +5,7 @@
 use crate::agent_program::AgentProgram;
 use crate::supervisor::{Agents, Restart, Seen};
 use protocol::hosts::HostEventKind;
-use protocol::shm::{IpcError, RunId};
+use protocol::shm::{IpcError, RunEntry, RunId};
 use protocol::{Mode, Scenario};
 use std::fs::File;
 use std::path::{Path, PathBuf};
@@ -119,7 +119,8 @@ fn unregister(pids: &[u32]) {
     }
 }
 
-/// The processes of one mode; dropping it kills what still runs and removes the run's shared memory.
+/// The processes of one mode; dropping it kills what still runs and removes the run's shared
+/// memory and its registry entry.
 struct ModeProcesses {
     run: RunId,
     world: Child,
@@ -142,6 +143,7 @@ impl Drop for ModeProcesses {
         let _ = self.world.wait();
         self.agents.kill();
         unregister(&self.pids());
+        RunEntry::unregister(self.run.as_str());
         let removed = self.run.remove_leftovers();
         tracing::debug!(run = %self.run, removed, "removed the run's shared memory");
     }

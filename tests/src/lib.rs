@@ -144,7 +144,8 @@ pub fn wait_live(run: &str) {
     }
 }
 
-/// No file and no process of the given modes of run id `id` remain (they get 5 s to go).
+/// No file, no process and no registry entry of the given modes of run id `id` remain (they
+/// get 5 s to go).
 pub fn assert_clean(id: &str, modes: &[&str]) {
     for m in modes {
         let run = protocol::shm::RunId::new(id).unwrap().child(m).unwrap();
@@ -160,6 +161,10 @@ pub fn assert_clean(id: &str, modes: &[&str]) {
         assert!(
             processes_with(&[run.as_str()]).is_empty(),
             "processes of {run} remain"
+        );
+        assert!(
+            protocol::shm::RunEntry::find(run.as_str()).is_none(),
+            "{run} is still in the registry of runs"
         );
     }
 }

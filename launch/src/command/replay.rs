@@ -18,7 +18,7 @@ pub struct Replay {
     #[arg(long)]
     pub publish: bool,
     /// With --publish: ticks per second (default 1/dt, the recorded rate).
-    #[arg(long)]
+    #[arg(long, value_parser = world::process::positive_rate)]
     pub rate: Option<f64>,
     /// With --publish: the mode to re-publish.
     #[arg(long, value_enum, default_value = "tunable")]
@@ -31,7 +31,7 @@ pub struct Replay {
     #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = "127.0.0.1:8765")]
     pub view: Option<std::net::SocketAddr>,
     /// With --view: frames sent per second of wall time, at most.
-    #[arg(long, default_value_t = 30.0)]
+    #[arg(long, default_value_t = 30.0, value_parser = world::process::positive_rate)]
     pub view_rate: f64,
     /// With --view: one frame every K ticks of the recording.
     #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(u64).range(1..))]

@@ -98,7 +98,7 @@ pub struct Run {
     #[arg(long, value_enum, default_value = "lockstep")]
     pub sync: world::process::Sync,
     /// iceoryx2: ticks per wall-clock second with --sync paced|realtime (default 1/dt).
-    #[arg(long)]
+    #[arg(long, value_parser = world::process::positive_rate)]
     pub rate: Option<f64>,
     /// iceoryx2: what to do when an agent's process fails during a run.
     #[arg(long, value_enum, default_value = "on-failure")]
@@ -124,7 +124,7 @@ pub struct Run {
     #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = "127.0.0.1:8765")]
     pub view: Option<std::net::SocketAddr>,
     /// With --view: at most this many frames per wall-clock second.
-    #[arg(long, default_value_t = 30.0)]
+    #[arg(long, default_value_t = 30.0, value_parser = world::process::positive_rate)]
     pub view_rate: f64,
     /// No progress bars.
     #[arg(long, short = 'q')]

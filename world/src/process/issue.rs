@@ -23,7 +23,7 @@ impl Pacing {
             (_, None) => Some(1.0 / dt),
             (_, Some(r)) if r.is_finite() && r > 0.0 => Some(r),
             (_, Some(r)) => {
-                return Err(ProcessError::Duration {
+                return Err(ProcessError::Positive {
                     field: "rate",
                     value: r,
                 });
@@ -205,16 +205,25 @@ mod tests {
 
     #[test]
     fn a_rate_that_is_not_a_positive_number_is_refused() {
-        let args = <WorldArgs as clap::FromArgMatches>::from_arg_matches(
-            &<WorldArgs as clap::Args>::augment_args(clap::Command::new("world"))
-                .try_get_matches_from(["world", "--run-id", "x", "--sync", "paced", "--rate=-1"])
-                .unwrap(),
-        )
-        .unwrap();
+        let parse = |rate: &str| {
+            <WorldArgs as clap::Args>::augment_args(clap::Command::new("world"))
+                .try_get_matches_from(["world", "--run-id", "x", "--sync", "paced", rate])
+        };
+        for bad in [
+            "--rate=-1",
+            "--rate=0",
+            "--rate=inf",
+            "--rate=NaN",
+            "--rate=fast",
+        ] {
+            let e = parse(bad).unwrap_err().to_string();
+            assert!(e.contains("a rate must be a positive number"), "{bad}: {e}");
+        }
+        let m = parse("--rate=250").unwrap();
+        let mut args = <WorldArgs as clap::FromArgMatches>::from_arg_matches(&m).unwrap();
+        assert_eq!(Pacing::new(&args, 0.005).unwrap().rate, Some(250.0));
+        args.rate = Some(0.0);
         let e = Pacing::new(&args, 0.005).unwrap_err();
-        assert_eq!(
-            e.to_string(),
-            "invalid --rate -1: must be a non-negative number"
-        );
+        assert_eq!(e.to_string(), "invalid --rate 0: must be a positive number");
     }
 }

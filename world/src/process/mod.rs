@@ -61,7 +61,7 @@ pub struct WorldArgs {
     #[arg(long, value_enum, default_value = "lockstep")]
     pub sync: Sync,
     /// Ticks per wall-clock second with --sync paced|realtime (default 1/dt: real speed).
-    #[arg(long)]
+    #[arg(long, value_parser = positive_rate)]
     pub rate: Option<f64>,
     /// Write no run.log (the CSVs and outcome.bin only): for benchmarks.
     #[arg(long)]
@@ -71,7 +71,7 @@ pub struct WorldArgs {
     pub max_misses: u32,
     /// Publish what a viewer sees on `<run>/world/view`, at most this many frames per
     /// wall-clock second (`launch run --view`).
-    #[arg(long)]
+    #[arg(long, value_parser = positive_rate)]
     pub view_rate: Option<f64>,
 }
 
@@ -331,6 +331,16 @@ fn port<E: std::error::Error + Send + std::marker::Sync + 'static>(
     what: &str,
 ) -> impl FnOnce(E) -> ProcessError + '_ {
     move |e| ProcessError::Ipc(shm::port_error(what)(e))
+}
+
+/// A command-line rate (ticks or frames per wall-clock second): a finite number above zero.
+pub fn positive_rate(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(r) if r.is_finite() && r > 0.0 => Ok(r),
+        _ => Err(format!(
+            "'{s}': a rate must be a positive number per second"
+        )),
+    }
 }
 
 fn seconds(field: &'static str, value: f64) -> Result<Duration, ProcessError> {
