@@ -103,8 +103,10 @@ fn real_time_finds_a_killed_agent() {
         .concat(),
     );
     tests::wait_live(&run);
+    // The agent is found first: on a loaded machine, its search must not eat into the run.
+    let pid = agent_pid(&run, 5);
     std::thread::sleep(Duration::from_millis(1500));
-    let killed = kill9(agent_pid(&run, 5));
+    let killed = kill9(pid);
     let (status, err) = finish(child, Duration::from_secs(60));
     assert!(status.success(), "{err}");
     let m = &tests::summary(dir.path())["modes"]["tunable"];
