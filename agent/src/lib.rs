@@ -12,7 +12,7 @@ use tank::{Tank, TankParams};
 use nalgebra::Vector3;
 use protocol::{
     AlphaSchedule, ControlInput, Coupling, Group, Member, Mode, Scale, ScaleBroadcast, Scales,
-    Scenario, Sensed,
+    Scenario, Sensed, Tuning,
 };
 
 /// The parameters of the control law, resolved from a scenario.
@@ -59,6 +59,16 @@ impl ControlParams {
             alpha_schedule: s.alpha_schedule,
             seed: s.seed,
         }
+    }
+
+    /// The live-tunable parameters among these.
+    pub fn retune(&mut self, t: &Tuning) {
+        self.kappa_d = t.kappa_d;
+        self.delta = t.delta;
+        self.alpha_0 = t.alpha_0;
+        self.alpha_min = t.alpha_min;
+        self.alpha_max = t.alpha_max;
+        self.f_c = t.f_c;
     }
 
     /// F^c = (f_c, 0, 0).
@@ -290,6 +300,13 @@ impl Agent {
         let mut a = Self::new(id, scenario, mode);
         a.tank.level = 0.0;
         a
+    }
+
+    /// The parameters the world announces in effect from this tick on (live tuning); nothing
+    /// changes when they are those in effect.
+    pub fn retune(&mut self, t: &Tuning) {
+        self.params.retune(t);
+        self.tank.retune(t.tank_max, t.tank_fill);
     }
 
     /// The robot's energy tank (guarded mode).

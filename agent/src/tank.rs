@@ -132,6 +132,16 @@ impl Tank {
         }
     }
 
+    /// A live change of the tank's bound and fill fraction: a level above the new bound is let
+    /// go (spilled), as a refund that finds the tank full is.
+    pub fn retune(&mut self, max: f64, fill: f64) {
+        (self.params.max, self.params.fill) = (max, fill);
+        if self.level > max {
+            self.spilled += self.level - max;
+            self.level = max;
+        }
+    }
+
     /// Banks a step's fill b v_k·v̄ dt (times tank_fill) up to tank_max; a negative fill banks
     /// nothing and is owed by the next ones, so that the tank banks no more than the damping took.
     fn bank(&mut self, fill: f64) {

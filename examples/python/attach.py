@@ -51,6 +51,19 @@ class SnapshotEntry(ctypes.Structure):
         return "swarm::SnapshotEntry"
 
 
+class Tuning(ctypes.Structure):
+    _fields_ = [
+        ("kappa_d", ctypes.c_double),
+        ("delta", ctypes.c_double),
+        ("alpha_0", ctypes.c_double),
+        ("alpha_min", ctypes.c_double),
+        ("alpha_max", ctypes.c_double),
+        ("f_c", ctypes.c_double),
+        ("tank_max", ctypes.c_double),
+        ("tank_fill", ctypes.c_double),
+    ]
+
+
 class SnapshotHeader(ctypes.Structure):
     _fields_ = [
         ("protocol_version", ctypes.c_uint32),
@@ -62,6 +75,8 @@ class SnapshotHeader(ctypes.Structure):
         ("broadcasts", ctypes.c_uint32),
         ("attempt", ctypes.c_uint32),
         ("down", ctypes.c_uint32),
+        # The live-tunable parameters in effect at this tick.
+        ("tuning", Tuning),
     ]
 
     @staticmethod

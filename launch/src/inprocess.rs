@@ -32,7 +32,9 @@ impl Crowd {
         self.entries.extend(world.entries());
         let group = protocol::Group::new(&self.entries, world.near().view());
         self.steps.clear();
+        let tuning = world.tuning();
         for a in &mut self.agents {
+            a.retune(&tuning);
             let sensed = &self.entries[a.id].sensed;
             self.steps.push(a.step(tick, group, sensed, &scales));
         }

@@ -235,6 +235,11 @@ impl RunSummary {
                 );
             }
         }
+        for (mode, m) in &modes {
+            for c in &m.tuning {
+                let _ = writeln!(out, "tuned live, {mode}: {}", tuning_line(c));
+            }
+        }
         if let Some(r) = self.comparison.cost_median_ratio {
             let _ = writeln!(out, "cost median nominal / tunable: {r:.4e}");
         }
@@ -253,6 +258,21 @@ impl RunSummary {
         }
         out
     }
+}
+
+/// "from tick 1200 (t = 6 s): kappa_d 1 -> 2, f_c 0.5 -> 1".
+fn tuning_line(c: &world::TuningChange) -> String {
+    let changes: Vec<String> = c
+        .changes
+        .iter()
+        .map(|p| format!("{} {} -> {}", p.parameter, p.from, p.to))
+        .collect();
+    format!(
+        "from tick {} (t = {} s): {}",
+        c.tick,
+        c.t,
+        changes.join(", ")
+    )
 }
 
 /// "0-3,7" for [0, 1, 2, 3, 7].

@@ -167,6 +167,7 @@ impl Tick<'_> {
             broadcasts: relay.len() as u32,
             attempt: 0,
             down: w.up().iter().filter(|&&u| !u).count() as u32,
+            tuning: w.tuning(),
         };
         let mut entries = w.entries();
         snap.write_from_fn(|_| entries.next().expect("one entry per robot"))

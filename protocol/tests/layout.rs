@@ -2,9 +2,10 @@
 //! programs (the Python example, iceoryx2's tools) rely on it: a change here is a protocol change.
 
 use protocol::shm::{
-    AlphaHeader, NearHeader, SnapshotEntry, SnapshotHeader, Uplink, ViewEntry, ViewHeader,
+    AlphaHeader, NearHeader, SnapshotEntry, SnapshotHeader, TuneRequest, Uplink, ViewEntry,
+    ViewHeader,
 };
-use protocol::{ControlInput, RobotState, Scale, ScaleBroadcast, Sensed};
+use protocol::{ControlInput, RobotState, Scale, ScaleBroadcast, Sensed, Tuning};
 use std::mem::{align_of, offset_of, size_of};
 
 /// One message as the compiler lays it out: type name, size, and each field with its offset.
@@ -26,6 +27,10 @@ fn compiled() -> Vec<Layout> {
         layout!("swarm::SnapshotEntry", SnapshotEntry, { state, sensed, status, owner }),
         layout!("swarm::SnapshotHeader", SnapshotHeader, {
             protocol_version, flags, tick, t, scenario_hash, robots, broadcasts, attempt, down,
+            tuning,
+        }),
+        layout!("swarm::Tuning", Tuning, {
+            kappa_d, delta, alpha_0, alpha_min, alpha_max, f_c, tank_max, tank_fill,
         }),
         layout!("swarm::ControlInput", ControlInput, {
             tick, robot, limited, u, s_norm, d_norm, tank, paid, refused, filled,
@@ -41,11 +46,12 @@ fn compiled() -> Vec<Layout> {
         layout!("swarm::WakeCounts", protocol::wake::WakeCounts, { waits, hinted, found_by_timeout }),
         layout!("swarm::ViewHeader", ViewHeader, {
             tick, t, scenario_hash, robots, down, h_s, h0, supplied, dissipated, injected,
-            deadline_misses, latency_p50_us, latency_p99_us, flags, reserved,
+            deadline_misses, latency_p50_us, latency_p99_us, flags, reserved, tuned_at, tuning,
         }),
         layout!("swarm::ViewEntry", ViewEntry, {
             x, alpha, gamma, tank, s_norm, obstacle_distance, status, contact,
         }),
+        layout!("swarm::TuneRequest", TuneRequest, { seq, tuning }),
     ]
 }
 

@@ -3,8 +3,10 @@
 
 use serde_json::Value;
 use std::collections::BTreeSet;
+use std::io::{BufRead, BufReader};
 use std::path::Path;
-use std::process::Command;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
 
 /// Robot positions by tick, as replay re-derives them from a run.log.
 pub fn positions(log: &Path, ticks: &BTreeSet<u64>) -> Vec<(u64, Vec<[f64; 3]>)> {
@@ -109,4 +111,86 @@ pub fn scenes(lines: &[Value], topic: &str) -> Vec<(f64, Vec<Vec<f64>>)> {
         .filter(|m| m["topic"] == topic)
         .map(|m| scene_of(&m["message"]))
         .collect()
+}
+
+/// `launch run ... --view 127.0.0.1:0`, and the address it serves on.
+pub fn viewed_run(out: &Path, id: &str, args: &[&str]) -> (Reaped, String) {
+    let mut c = Command::new(crate::bin("launch"));
+    c.args([
+        "run",
+        "-q",
+        "--view",
+        "127.0.0.1:0",
+        "--run-id",
+        id,
+        "--out",
+    ])
+    .arg(out)
+    .args(args);
+    serving(c)
+}
+
+/// A process that a failing test must not leave behind: killed when dropped, unless taken.
+pub struct Reaped(Option<Child>);
+
+impl Reaped {
+    pub fn id(&self) -> u32 {
+        self.0.as_ref().map_or(0, Child::id)
+    }
+
+    pub fn wait_with_output(mut self) -> std::io::Result<std::process::Output> {
+        self.0.take().expect("a child").wait_with_output()
+    }
+}
+
+impl Drop for Reaped {
+    /// Ctrl-C first, so that `launch` stops what it started; then, after 10 s, a kill.
+    fn drop(&mut self) {
+        let Some(c) = &mut self.0 else {
+            return;
+        };
+        let pid = nix::unistd::Pid::from_raw(c.id() as i32);
+        let _ = nix::sys::signal::kill(pid, nix::sys::signal::Signal::SIGINT);
+        let started = Instant::now();
+        while c.try_wait().ok().flatten().is_none() && started.elapsed() < Duration::from_secs(10) {
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        let _ = c.kill();
+        let _ = c.wait();
+    }
+}
+
+/// Starts `launch` and reads the address it serves on from its standard error.
+pub fn serving(mut command: Command) -> (Reaped, String) {
+    // The client's packages first: the run does not wait for them.
+    crate::clients::node_packages();
+    let mut child = Reaped(Some(
+        command
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap(),
+    ));
+    let stderr = child.0.as_mut().and_then(|c| c.stderr.take());
+    let mut err = BufReader::new(stderr.unwrap());
+    let mut line = String::new();
+    let started = Instant::now();
+    let url = loop {
+        line.clear();
+        assert!(
+            err.read_line(&mut line).unwrap() > 0,
+            "launch ended before serving"
+        );
+        if let Some(rest) = line.split("ws://").nth(1) {
+            break format!("ws://{}", rest.split_whitespace().next().unwrap());
+        }
+        assert!(
+            started.elapsed() < Duration::from_secs(60),
+            "no view address"
+        );
+    };
+    // Keep draining its standard error, so that it never blocks on a full pipe.
+    std::thread::spawn(move || std::io::copy(&mut err, &mut std::io::sink()));
+    (child, url)
 }

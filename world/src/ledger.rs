@@ -18,6 +18,10 @@ pub struct EnergySummary {
     /// What robots going down or coming back changed in the storage: the coupling they cut or made.
     #[serde(default)]
     pub status_change: f64,
+    /// What live changes of α_0 did to the storage at the ticks they took effect (the pairs at
+    /// α_0 store more or less at once): the operator's change of the system, booked apart.
+    #[serde(default)]
+    pub tuning: f64,
     /// Σ dt (u_i - u_i^model)·v̄_i: what inputs other than the control law's (held inputs of
     /// late agents in real time) put in; ≈ 0 in lock-step.
     #[serde(default)]
@@ -27,9 +31,9 @@ pub struct EnergySummary {
     /// `passivity_slack_min` to judge a run.
     pub passivity_margin_min: f64,
     /// The passivity inequality over the worst stretch of the run: min over ticks k_1 ≤ k_2 of
-    /// supplied − ΔH_s − ΔΣT_i between them (robots going down or coming back aside). A passive
-    /// run keeps it ≥ 0 up to the ledger's integration error; energy a scale change creates
-    /// beyond what the group dissipates meanwhile makes it negative.
+    /// supplied − ΔH_s − ΔΣT_i between them (robots going down or coming back, and live changes
+    /// of α_0, aside). A passive run keeps it ≥ 0 up to the ledger's integration error; energy a
+    /// scale change creates beyond what the group dissipates meanwhile makes it negative.
     #[serde(default)]
     pub passivity_slack_min: f64,
     /// Guarded mode's energy tanks (null in the other modes).
@@ -86,12 +90,13 @@ pub struct Ledger {
     dissipated: f64,
     injected: f64,
     status_change: f64,
+    tuning: f64,
     input_mismatch: f64,
     residual_max: f64,
     margin_min: f64,
     /// Σ T_i(0), counted in the storage in guarded mode.
     margin_offset: f64,
-    /// The largest slack so far, supplied − ΔH_s − ΔΣT_i + status_change from tick 0.
+    /// The largest slack so far, supplied − ΔH_s − ΔΣT_i + status_change + tuning from tick 0.
     slack_peak: f64,
     /// The least slack gained over any stretch of ticks so far (≤ 0).
     slack_min: f64,
@@ -117,6 +122,7 @@ impl Ledger {
             dissipated: 0.0,
             injected: 0.0,
             status_change: 0.0,
+            tuning: 0.0,
             input_mismatch: 0.0,
             residual_max: 0.0,
             margin_min: 0.0,
@@ -155,6 +161,23 @@ impl Ledger {
         let change = self.storage(states, new, scales) - self.storage(states, old, scales);
         self.status_change += change;
         self.h += change;
+    }
+
+    /// Puts a live change of α_0 and f_c in effect at the current state: what α_0's change does
+    /// to the storage is booked apart, as [`EnergySummary::tuning`].
+    pub fn retune(
+        &mut self,
+        (alpha_0, f_c): (f64, f64),
+        states: &[RobotState],
+        edges: &[Edge],
+        scales: &Scales,
+    ) -> f64 {
+        let before = self.storage(states, edges, scales);
+        (self.alpha_0, self.f_c) = (alpha_0, f_c);
+        let change = self.storage(states, edges, scales) - before;
+        self.tuning += change;
+        self.h += change;
+        change
     }
 
     /// Books one step from tick k (`before`, edges and scales at k) to k+1 (`after`, edges and
@@ -223,6 +246,7 @@ impl Ledger {
         let residual = self.h - self.h0 - self.supplied + self.dissipated
             - self.injected
             - self.status_change
+            - self.tuning
             - self.input_mismatch;
         self.residual_max = self.residual_max.max(residual.abs());
         self.margin_min = self
@@ -233,7 +257,8 @@ impl Ledger {
     /// Books the passivity slack at the current tick, with the tanks' change since tick 0
     /// (ΣT_i(k) − ΣT_i(0); 0 outside guarded mode).
     pub fn observe_slack(&mut self, tanks_change: f64) {
-        let slack = self.supplied + self.status_change - (self.h - self.h0) - tanks_change;
+        let slack =
+            self.supplied + self.status_change + self.tuning - (self.h - self.h0) - tanks_change;
         self.slack_peak = self.slack_peak.max(slack);
         self.slack_min = self.slack_min.min(slack - self.slack_peak);
     }
@@ -270,6 +295,7 @@ impl Ledger {
             injected: self.injected,
             ledger_residual_max: self.residual_max,
             status_change: self.status_change,
+            tuning: self.tuning,
             input_mismatch: self.input_mismatch,
             passivity_margin_min: self.margin_min,
             passivity_slack_min: self.slack_min,

@@ -167,6 +167,19 @@ impl Recorder {
         }
     }
 
+    /// The tuning in effect from `tick` on, recorded before that tick's frame.
+    pub fn retuned(&mut self, tick: u64, tuning: &protocol::Tuning) -> std::io::Result<()> {
+        let r = protocol::Retuned {
+            tick,
+            tuning: *tuning,
+        };
+        match &mut self.log {
+            Some(Log::Full(log)) => log.retuned(&r),
+            Some(Log::Sealed(log)) => log.retuned(&r),
+            None => Ok(()),
+        }
+    }
+
     pub fn finish(mut self) -> std::io::Result<()> {
         match self.log {
             Some(Log::Full(log)) => log.finish()?,

@@ -240,6 +240,21 @@ pub struct ModeSummary {
     /// False when the run was stopped before its last tick (SIGINT/SIGTERM).
     #[serde(default = "yes")]
     pub complete: bool,
+    /// The live changes of the tuning (paced and real-time runs viewed in Foxglove), in order.
+    #[serde(default)]
+    pub tuning: Vec<TuningChange>,
+}
+
+/// A live change of the tunable parameters, in effect from `tick` on.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TuningChange {
+    pub tick: u64,
+    /// t = tick · dt.
+    pub t: f64,
+    /// Every parameter that changed, with its values before and after.
+    pub changes: Vec<protocol::tuning::ParameterChange>,
+    /// What the change did to the storage H_s at once (α_0's pairs), J.
+    pub storage_change: f64,
 }
 
 pub(crate) fn yes() -> bool {

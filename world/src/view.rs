@@ -43,7 +43,7 @@ pub fn header(world: &World) -> ViewHeader {
     ViewHeader {
         tick: world.tick(),
         t: world.time(),
-        scenario_hash: world.scenario().hash(),
+        scenario_hash: world.scenario_hash(),
         robots: world.states().len() as u32,
         down: world.up().iter().filter(|u| !**u).count() as u32,
         h_s: l.h(),
@@ -56,6 +56,8 @@ pub fn header(world: &World) -> ViewHeader {
         latency_p99_us: f64::NAN,
         flags: 0,
         reserved: 0,
+        tuned_at: world.tuned_at(),
+        tuning: world.tuning(),
     }
 }
 

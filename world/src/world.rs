@@ -8,7 +8,10 @@ mod tanks;
 
 /// The simulated world of one mode's run.
 pub struct World {
+    /// The run's scenario, with the live tuning in effect.
     scenario: Scenario,
+    /// The hash of the scenario the run started from, which names it to its processes.
+    scenario_hash: u64,
     mode: Mode,
     coupling: Coupling,
     field: ObstacleField,
@@ -47,6 +50,8 @@ pub struct World {
     /// Paid, refused and filled by robots before they went down.
     tank_retired: [f64; 3],
     startup_s: Option<f64>,
+    /// The live changes of the tuning, in the order they took effect.
+    retunes: Vec<TuningChange>,
 }
 
 impl World {
@@ -81,6 +86,7 @@ impl World {
         });
         let mut w = Self {
             scenario: scenario.clone(),
+            scenario_hash: scenario.hash(),
             mode,
             coupling,
             field,
@@ -115,6 +121,7 @@ impl World {
             faults: FaultSummary::default(),
             tank_retired: [0.0; 3],
             startup_s: None,
+            retunes: Vec::new(),
         };
         w.returning = vec![None; w.states.len()];
         w.observe_state();
@@ -127,8 +134,13 @@ impl World {
         self
     }
 
+    /// The scenario, with the live tuning in effect.
     pub fn scenario(&self) -> &Scenario {
         &self.scenario
+    }
+    /// The hash of the scenario the run started from.
+    pub fn scenario_hash(&self) -> u64 {
+        self.scenario_hash
     }
     pub fn mode(&self) -> Mode {
         self.mode
@@ -202,6 +214,52 @@ impl World {
                 },
                 owner,
             })
+    }
+
+    /// The live-tunable parameters in effect.
+    pub fn tuning(&self) -> Tuning {
+        Tuning::of(&self.scenario)
+    }
+
+    /// The tick from which the tuning in effect holds (0 before any live change).
+    pub fn tuned_at(&self) -> u64 {
+        self.retunes.last().map_or(0, |r| r.tick)
+    }
+
+    /// How many live changes of the tuning have taken effect.
+    pub fn retunes(&self) -> usize {
+        self.retunes.len()
+    }
+
+    /// Puts `tuning` in effect from the current tick on, after checking it as the scenario's
+    /// own values are checked: false when it is the tuning in effect already. The run.log
+    /// records it before this tick's frame, and the summary lists it.
+    pub fn retune(&mut self, tuning: Tuning) -> Result<bool, WorldError> {
+        let before = self.tuning();
+        if tuning == before {
+            return Ok(false);
+        }
+        let mut next = self.scenario.clone();
+        tuning.apply_to(&mut next);
+        next.validate()?;
+        self.scenario = next;
+        let storage_change = self.ledger.retune(
+            (tuning.alpha_0, tuning.f_c),
+            &self.states,
+            &self.edges,
+            &self.scales,
+        );
+        if let Some(rec) = &mut self.recorder {
+            rec.retuned(self.tick, &tuning)?;
+        }
+        self.resense();
+        self.retunes.push(TuningChange {
+            tick: self.tick,
+            t: self.time(),
+            changes: tuning.changes_from(&before),
+            storage_change,
+        });
+        Ok(true)
     }
 
     /// Records how long the processes took to reach tick 0; the timing clock restarts here.
@@ -494,6 +552,7 @@ impl World {
             faults: self.faults,
             startup_s: self.startup_s,
             complete: ticks >= self.ticks,
+            tuning: self.retunes,
         };
         Ok(ModeOutcome {
             mode: self.mode,

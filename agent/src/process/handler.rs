@@ -247,6 +247,7 @@ impl Handler<'_> {
             }
             None => agent.clone(),
         };
+        next.retune(&h.tuning);
         let step = next.step(h.tick, group, &me.sensed, &scales);
         if !self.delay.is_zero() {
             std::thread::sleep(self.delay);

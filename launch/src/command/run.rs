@@ -202,7 +202,7 @@ impl Executable for Run {
         );
         let hosts = self.connect_hosts(scenario.robots)?;
         let plan = hosts.as_ref().map(|h| h.plan.clone());
-        let view = self.start_view()?;
+        let view = self.start_view(&scenario)?;
         let progress = crate::progress::Progress::new(&scenario, &modes, self.quiet);
         let outcomes = match self.transport {
             RunTransport::InProcess => inprocess::run_modes_with_progress(
@@ -279,18 +279,28 @@ impl Executable for Run {
 }
 
 impl Run {
-    /// With --view: the Foxglove server, listening.
-    fn start_view(&self) -> anyhow::Result<Option<crate::view::ViewServer>> {
+    /// With --view: the Foxglove server, listening; in a paced or real-time run of processes,
+    /// it offers the live-tunable parameters of `scenario`.
+    fn start_view(&self, scenario: &Scenario) -> anyhow::Result<Option<crate::view::ViewServer>> {
         let Some(addr) = self.view else {
             return Ok(None);
         };
-        let server = crate::view::ViewServer::start(crate::view::ViewOptions {
+        let tunable =
+            self.transport == RunTransport::Iceoryx2 && self.sync != world::process::Sync::Lockstep;
+        let tuning = tunable.then(|| crate::view::LiveTuning::new(scenario));
+        let options = crate::view::ViewOptions {
             addr,
             rate: self.view_rate,
-        })?;
+        };
+        let server = crate::view::ViewServer::start(options, tuning)?;
         eprintln!(
-            "view: Foxglove WebSocket on ws://{} (open it in Foxglove: Open connection; layout docs/foxglove-layout.json)",
-            server.addr()
+            "view: Foxglove WebSocket on ws://{} (open it in Foxglove: Open connection; layout docs/foxglove-layout.json){}",
+            server.addr(),
+            if tunable {
+                "; tune kappa_d, delta, alpha_0, alpha_min, alpha_max, f_c, tank_max, tank_fill in its Parameters panel"
+            } else {
+                ""
+            }
         );
         Ok(Some(server))
     }

@@ -1,7 +1,7 @@
 //! A mode's Foxglove channels, and one frame logged to all of them. The same channels feed a
 //! live WebSocket server and an MCAP file: only the context's sink differs.
 
-use super::plots::{self, AlphaPlot, BarycenterPlot, EnergyPlot, TankPlot, TimingPlot};
+use super::plots::{self, AlphaPlot, BarycenterPlot, EnergyPlot, TankPlot, TimingPlot, TuningPlot};
 use super::scene::{SceneState, transforms};
 use foxglove::messages::{FrameTransforms, SceneUpdate};
 use foxglove::{Channel, Context};
@@ -19,6 +19,7 @@ pub const TOPICS: &[&str] = &[
     "tanks",
     "timing",
     "barycenter",
+    "tuning",
 ];
 
 /// The topic `/<mode>/<suffix>`.
@@ -54,6 +55,7 @@ pub struct ModeChannels {
     tanks: Channel<TankPlot>,
     timing: Channel<TimingPlot>,
     barycenter: Channel<BarycenterPlot>,
+    tuning: Channel<TuningPlot>,
     time: LogTime,
     counts: BTreeMap<String, u64>,
 }
@@ -74,6 +76,7 @@ impl ModeChannels {
             tanks: ch("tanks").build(),
             timing: ch("timing").build(),
             barycenter: ch("barycenter").build(),
+            tuning: ch("tuning").build(),
             time,
             counts: BTreeMap::new(),
         }
@@ -118,6 +121,7 @@ impl ModeChannels {
         if let Some(b) = plots::barycenter(frame) {
             log!(self.barycenter, b);
         }
+        log!(self.tuning, plots::tuning(frame));
     }
 }
 

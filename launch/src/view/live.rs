@@ -1,9 +1,12 @@
 //! The live view of a run whose world is a process: a thread per mode reads the world's view
 //! frames (`<run>-<mode>/world/view`) and logs them to the mode's channels. Reading only: the
-//! service drops what a slow reader has not taken, so the view never holds the run back.
+//! service drops what a slow reader has not taken, so the view never holds the run back. With
+//! live tuning, the same thread asks the mode's world for the tuning wanted
+//! (`<run>-<mode>/world/tune`) and reports when the world has put it in effect.
 
 use super::server::{PacedView, ViewServer};
-use protocol::shm::{self, RunEntry, RunId, ViewHeader};
+use super::tuning::LiveTuning;
+use protocol::shm::{self, RunEntry, RunId, TunePublisher, TuneRequest, ViewHeader};
 use protocol::{Mode, Scenario};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -25,10 +28,15 @@ impl Followers {
         let threads = modes
             .iter()
             .map(|&mode| {
-                let paced = view.mode(scenario, mode);
-                let id = format!("{base}-{mode}");
+                let follower = Follower {
+                    id: format!("{base}-{mode}"),
+                    mode,
+                    paced: view.mode(scenario, mode),
+                    tuning: view.tuning().cloned(),
+                    poll,
+                };
                 let stop = stop.clone();
-                std::thread::spawn(move || follow(&id, paced, &stop, poll))
+                std::thread::spawn(move || follower.follow(&stop))
             })
             .collect();
         Self { stop, threads }
@@ -44,50 +52,136 @@ impl Drop for Followers {
     }
 }
 
-/// One mode: waits for the world's view service, then logs the newest frame every poll.
-fn follow(id: &str, mut paced: PacedView, stop: &AtomicBool, poll: Duration) {
-    let Ok(run) = RunId::new(id) else {
-        return;
-    };
-    // No node in the run's namespace before its world has registered the run: `launch run`
-    // refuses a namespace that a live process already uses.
-    while !RunEntry::live().iter().any(|e| e.run_id == id) {
-        if stop.load(Ordering::Relaxed) {
+/// One mode's reader.
+struct Follower {
+    id: String,
+    mode: Mode,
+    paced: PacedView,
+    tuning: Option<Arc<LiveTuning>>,
+    poll: Duration,
+}
+
+impl Follower {
+    /// Waits for the world's view service, then logs the newest frame every poll (and asks
+    /// for the tuning wanted when it changed) until the last frame.
+    fn follow(mut self, stop: &AtomicBool) {
+        let Ok(run) = RunId::new(&self.id) else {
             return;
-        }
-        std::thread::sleep(poll);
-    }
-    let Ok(node) = run.quiet_node("viewer", false) else {
-        return;
-    };
-    let service = loop {
-        if stop.load(Ordering::Relaxed) {
-            return;
-        }
-        match shm::view_service(&node, &run, false) {
-            Ok(s) => break s,
-            Err(_) => std::thread::sleep(poll),
-        }
-    };
-    let Ok(subscriber) = service.subscriber_builder().create() else {
-        tracing::warn!(run = id, "the live view could not subscribe to world/view");
-        return;
-    };
-    let mut frame = ViewFrame::default();
-    while !stop.load(Ordering::Relaxed) {
-        let mut newest = false;
-        while let Ok(Some(sample)) = subscriber.receive() {
-            frame.header = *sample.user_header();
-            frame.robots.clear();
-            frame.robots.extend_from_slice(sample.payload());
-            newest = true;
-        }
-        if newest {
-            paced.log(&frame);
-            if frame.header.flags & ViewHeader::DONE != 0 {
+        };
+        // No node in the run's namespace before its world has registered the run: `launch
+        // run` refuses a namespace that a live process already uses.
+        while !RunEntry::live().iter().any(|e| e.run_id == self.id) {
+            if stop.load(Ordering::Relaxed) {
                 return;
             }
+            std::thread::sleep(self.poll);
         }
-        std::thread::sleep(poll);
+        let Ok(node) = run.quiet_node("viewer", false) else {
+            return;
+        };
+        let service = loop {
+            if stop.load(Ordering::Relaxed) {
+                return;
+            }
+            match shm::view_service(&node, &run, false) {
+                Ok(s) => break s,
+                Err(_) => std::thread::sleep(self.poll),
+            }
+        };
+        let Ok(subscriber) = service.subscriber_builder().create() else {
+            tracing::warn!(
+                run = self.id,
+                "the live view could not subscribe to world/view"
+            );
+            return;
+        };
+        let mut tuner = self.tuning.clone().map(|live| Tuner::new(live, self.mode));
+        let mut frame = ViewFrame::default();
+        while !stop.load(Ordering::Relaxed) {
+            if let Some(t) = &mut tuner {
+                t.ask(&node, &run);
+            }
+            let mut newest = false;
+            while let Ok(Some(sample)) = subscriber.receive() {
+                frame.header = *sample.user_header();
+                frame.robots.clear();
+                frame.robots.extend_from_slice(sample.payload());
+                newest = true;
+            }
+            if newest {
+                if let Some(t) = &mut tuner {
+                    t.seen(&frame.header);
+                }
+                self.paced.log(&frame);
+                if frame.header.flags & ViewHeader::DONE != 0 {
+                    return;
+                }
+            }
+            std::thread::sleep(self.poll);
+        }
+    }
+}
+
+/// A mode's side of the live tuning: what it asked its world for, and what it saw in effect.
+struct Tuner {
+    live: Arc<LiveTuning>,
+    mode: Mode,
+    publisher: Option<(shm::TuneService, TunePublisher)>,
+    asked: u64,
+    in_effect: Option<(u64, protocol::Tuning)>,
+}
+
+impl Tuner {
+    fn new(live: Arc<LiveTuning>, mode: Mode) -> Self {
+        Self {
+            live,
+            mode,
+            publisher: None,
+            asked: 0,
+            in_effect: None,
+        }
+    }
+
+    /// Asks the world for the tuning wanted, once per change.
+    fn ask(
+        &mut self,
+        node: &iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>,
+        run: &RunId,
+    ) {
+        let wanted = self.live.wanted();
+        if wanted.seq <= self.asked {
+            return;
+        }
+        if self.publisher.is_none() {
+            let Ok(service) = shm::tune_service(node, run, false) else {
+                return;
+            };
+            let Ok(publisher) = service.publisher_builder().create() else {
+                return;
+            };
+            self.publisher = Some((service, publisher));
+        }
+        let Some((_, publisher)) = &self.publisher else {
+            return;
+        };
+        let request = TuneRequest {
+            seq: wanted.seq,
+            tuning: wanted.tuning,
+        };
+        match publisher.send_copy(request) {
+            Ok(_) => self.asked = wanted.seq,
+            Err(e) => tracing::warn!(mode = %self.mode, "asking for a live tuning: {e:?}"),
+        }
+    }
+
+    /// A frame's tuning: a new one in effect is reported.
+    fn seen(&mut self, h: &ViewHeader) {
+        match self.in_effect {
+            Some((_, before)) if before != h.tuning => self
+                .live
+                .in_effect(self.mode, h.tuned_at, &before, &h.tuning),
+            _ => {}
+        }
+        self.in_effect = Some((h.tuned_at, h.tuning));
     }
 }

@@ -8,10 +8,12 @@ mod playback;
 mod plots;
 mod scene;
 mod server;
+mod tuning;
 
 pub use channels::{LogTime, ModeChannels, TOPICS, topic, topics};
 pub use live::Followers;
 pub use playback::{Track, load_all, serve};
-pub use plots::{AlphaPlot, BarycenterPlot, Contact, EnergyPlot, TankPlot, TimingPlot};
+pub use plots::{AlphaPlot, BarycenterPlot, Contact, EnergyPlot, TankPlot, TimingPlot, TuningPlot};
 pub use scene::{ROOT_FRAME, SceneState, alpha_color, mode_offset, transforms};
 pub use server::{PacedView, ViewError, ViewOptions, ViewServer};
+pub use tuning::{LiveTuning, Wanted};

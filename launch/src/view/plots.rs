@@ -1,5 +1,6 @@
 //! The plottable channels of a mode, as messages whose schema the SDK derives: α and cost of
-//! the robots in contact, the energy ledger, the tanks, and the run's timing.
+//! the robots in contact, the energy ledger, the tanks, the run's timing, and the tuning in
+//! effect.
 
 use super::scene::{barycenter_of, stamp};
 use foxglove::messages::Timestamp;
@@ -48,6 +49,23 @@ pub struct EnergyPlot {
     pub passivity_margin: f64,
 }
 
+/// `/<mode>/tuning`: the live-tunable parameters in effect (they change only when an operator
+/// tunes a paced or real-time run).
+#[derive(Debug, Clone, PartialEq, foxglove::Encode)]
+pub struct TuningPlot {
+    pub timestamp: Timestamp,
+    pub t: f64,
+    pub tick: u64,
+    pub kappa_d: f64,
+    pub delta: f64,
+    pub alpha_0: f64,
+    pub alpha_min: f64,
+    pub alpha_max: f64,
+    pub f_c: f64,
+    pub tank_max: f64,
+    pub tank_fill: f64,
+}
+
 /// `/<mode>/tanks`: every robot's tank level (guarded mode; 0 otherwise), J.
 #[derive(Debug, Clone, PartialEq, foxglove::Encode)]
 pub struct TankPlot {
@@ -82,7 +100,8 @@ pub struct BarycenterPlot {
 }
 
 pub fn alpha(frame: &ViewFrame, s: &Scenario) -> AlphaPlot {
-    let p = agent::ControlParams::new(s);
+    let mut p = agent::ControlParams::new(s);
+    p.retune(&frame.header.tuning);
     let up = frame
         .robots
         .iter()
@@ -126,6 +145,23 @@ pub fn energy(frame: &ViewFrame) -> EnergyPlot {
         dissipated: h.dissipated,
         injected: h.injected,
         passivity_margin: h.passivity_margin(),
+    }
+}
+
+pub fn tuning(frame: &ViewFrame) -> TuningPlot {
+    let (h, p) = (&frame.header, &frame.header.tuning);
+    TuningPlot {
+        timestamp: stamp(h.t),
+        t: h.t,
+        tick: h.tick,
+        kappa_d: p.kappa_d,
+        delta: p.delta,
+        alpha_0: p.alpha_0,
+        alpha_min: p.alpha_min,
+        alpha_max: p.alpha_max,
+        f_c: p.f_c,
+        tank_max: p.tank_max,
+        tank_fill: p.tank_fill,
     }
 }
 

@@ -1,6 +1,7 @@
 //! The live view's Foxglove WebSocket server, and the pace at which a run offers it frames.
 
 use super::channels::{LogTime, ModeChannels};
+use super::tuning::LiveTuning;
 use foxglove::{Context, WebSocketServer, WebSocketServerHandle};
 use protocol::{Mode, Scenario};
 use std::net::SocketAddr;
@@ -32,29 +33,46 @@ pub struct ViewOptions {
 /// The Foxglove WebSocket server of a live run.
 pub struct ViewServer {
     ctx: Arc<Context>,
-    handle: WebSocketServerHandle,
+    handle: Arc<WebSocketServerHandle>,
     options: ViewOptions,
+    tuning: Option<Arc<LiveTuning>>,
 }
 
 impl ViewServer {
-    /// Serves on `options.addr` (port 0: any free port).
-    pub fn start(options: ViewOptions) -> Result<Self, ViewError> {
+    /// Serves on `options.addr` (port 0: any free port); with `tuning`, offers the run's
+    /// tunable parameters (Foxglove's parameters capability).
+    pub fn start(options: ViewOptions, tuning: Option<Arc<LiveTuning>>) -> Result<Self, ViewError> {
         if !(options.rate.is_finite() && options.rate > 0.0) {
             return Err(ViewError::Rate(options.rate));
         }
         let ctx = Context::new();
         let addr = options.addr;
-        let handle = WebSocketServer::new()
+        let mut server = WebSocketServer::new()
             .name("swarm-passivity")
             .bind(addr.ip().to_string(), addr.port())
-            .context(&ctx)
-            .start_blocking()
-            .map_err(|source| ViewError::Serve { addr, source })?;
+            .context(&ctx);
+        if let Some(t) = &tuning {
+            server = server.parameter_handler(t.clone());
+        }
+        let handle = Arc::new(
+            server
+                .start_blocking()
+                .map_err(|source| ViewError::Serve { addr, source })?,
+        );
+        if let Some(t) = &tuning {
+            t.attach(handle.clone());
+        }
         Ok(Self {
             ctx,
             handle,
             options,
+            tuning,
         })
+    }
+
+    /// The run's live tuning, when it offers one.
+    pub fn tuning(&self) -> Option<&Arc<LiveTuning>> {
+        self.tuning.as_ref()
     }
 
     /// The address it listens on.
@@ -78,7 +96,12 @@ impl ViewServer {
 
     /// Stops serving; clients are disconnected.
     pub fn stop(self) {
-        let _ = self.handle.stop();
+        if let Some(t) = &self.tuning {
+            t.detach();
+        }
+        if let Ok(handle) = Arc::try_unwrap(self.handle) {
+            let _ = handle.stop();
+        }
     }
 }
 

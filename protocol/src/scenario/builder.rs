@@ -123,6 +123,19 @@ impl ScenarioBuilder {
         })
     }
 
+    /// Starts from a resolved scenario (its fields as a TOML table).
+    pub fn from_scenario(s: &Scenario) -> Result<Self, ScenarioError> {
+        let syntax = |reason: String| ScenarioError::Syntax {
+            origin: format!("scenario {}", s.name),
+            reason,
+        };
+        let value = toml::Value::try_from(s).map_err(|e| syntax(e.to_string()))?;
+        let table = value
+            .try_into::<toml::Table>()
+            .map_err(|e| syntax(e.to_string()))?;
+        Ok(Self { table })
+    }
+
     /// Merges a TOML document (`origin` names it in errors, e.g. the file path).
     pub fn merge_toml(mut self, text: &str, origin: &str) -> Result<Self, ScenarioError> {
         let doc: toml::Table = text.parse().map_err(|e: toml::de::Error| {

@@ -23,6 +23,8 @@ pub struct SnapshotHeader {
     pub attempt: u32,
     /// How many robots are down at this tick ([`SnapshotEntry::status`]).
     pub down: u32,
+    /// The live-tunable parameters in effect at this tick: the scenario's until a change.
+    pub tuning: crate::Tuning,
 }
 
 impl SnapshotHeader {

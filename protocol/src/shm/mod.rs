@@ -14,6 +14,9 @@
 //!   carrying its own broadcast) and notifies the event service of the same name; the world listens.
 //! - `<run>/world/view`: only with the world's `--view-rate`, what a viewer sees of a tick
 //!   ([`ViewHeader`] + `[ViewEntry; N]`), at most that many times per wall-clock second.
+//! - `<run>/world/tune`: only in a paced or real-time run, changes of the live-tunable
+//!   parameters ([`TuneRequest`]); the world applies the newest when it issues a tick, and every
+//!   snapshot carries the tuning in effect ([`SnapshotHeader::tuning`]).
 
 use crate::message::{ControlInput, Member, RobotState, ScaleBroadcast, Sensed};
 use iceoryx2::config::Config;
@@ -27,16 +30,18 @@ mod messages;
 mod registry;
 mod run_id;
 mod services;
+mod tune;
 mod view;
 
 pub use messages::*;
 pub use registry::*;
 pub use run_id::*;
 pub use services::*;
+pub use tune::*;
 pub use view::*;
 
 /// Bumped whenever a message layout or the meaning of a field changes.
-pub const PROTOCOL_VERSION: u32 = 6;
+pub const PROTOCOL_VERSION: u32 = 7;
 
 /// The largest event id of `world/state`'s event service.
 pub const EVENT_ID_MAX: usize = 1;

@@ -56,6 +56,9 @@ pub const ALPHA: &str = "swarm/alpha";
 /// What a viewer sees of a tick (only with the world's `--view-rate`; see [`super::view`]).
 pub const VIEW: &str = "world/view";
 
+/// Live parameter changes asked of a paced or real-time run (see [`super::tune`]).
+pub const TUNE: &str = "world/tune";
+
 /// The prefix of the input services, `agent/input/<g>`.
 pub const INPUT: &str = "agent/input";
 
@@ -66,6 +69,7 @@ pub const PUBSUB: &[(&str, &str, &str)] = &[
     (ALPHA, "[swarm::ScaleBroadcast]", "swarm::AlphaHeader"),
     (INPUT, "swarm::Uplink", "()"), // one service per group: agent/input/<g>
     (VIEW, "[swarm::ViewEntry]", "swarm::ViewHeader"),
+    (TUNE, "swarm::TuneRequest", "()"),
 ];
 
 /// The run's event services.

@@ -35,6 +35,10 @@ pub struct ViewHeader {
     /// [`ViewHeader::DONE`] on the run's last frame.
     pub flags: u32,
     pub reserved: u32,
+    /// The tick from which `tuning` is in effect (0: the scenario's own, from the start).
+    pub tuned_at: u64,
+    /// The live-tunable parameters in effect at this tick.
+    pub tuning: crate::Tuning,
 }
 
 impl ViewHeader {

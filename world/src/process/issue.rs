@@ -80,6 +80,7 @@ impl Ctx<'_> {
                     return Ok(State::Finish { stopped: true });
                 }
             }
+            self.retune()?;
         }
         let done = self.world.is_done();
         self.publish(k, attempt, done)?;
@@ -126,6 +127,7 @@ impl Ctx<'_> {
             broadcasts: relay.len() as u32,
             attempt,
             down: self.world.up().iter().filter(|&&u| !u).count() as u32,
+            tuning: self.world.tuning(),
         };
         {
             let mut entries = self.world.entries();

@@ -15,6 +15,7 @@ mod inputs;
 mod issue;
 mod shutdown;
 mod startup;
+mod tune;
 mod view;
 
 use crate::{LatencyHistogram, ModeOutcome, Recorder, World, WorldError};
@@ -203,6 +204,8 @@ struct Ctx<'a> {
     agent_wakeups: Vec<WakeCounts>,
     /// The view frames, with `--view-rate`.
     view: Option<view::ViewOut>,
+    /// Live tuning requests, in a paced or real-time run.
+    tune: Option<tune::TuneIn>,
 }
 
 /// Runs the world of one run until its last tick; writes `<out>/outcome.bin` and the CSVs.
@@ -269,6 +272,7 @@ impl<'a> Ctx<'a> {
         let bell = Bell::open_or_create(run)?;
         let pacing = issue::Pacing::new(args, scenario.dt)?;
         let view = view::ViewOut::open(&node, run, n, args.view_rate)?;
+        let tune = tune::TuneIn::open(&node, run, args.sync)?;
         let registry = RunEntry::for_this_world(run, args.mode.as_str(), n, args.out.clone(), hash);
         registry.register()?;
         if let Some(dir) = &args.out {
@@ -303,6 +307,7 @@ impl<'a> Ctx<'a> {
             wakeups: WakeCounts::default(),
             agent_wakeups: vec![WakeCounts::default(); n],
             view,
+            tune,
         })
     }
 

@@ -32,7 +32,13 @@ impl RunLogWriter {
             inputs: inputs.to_vec(),
             broadcasts: broadcasts.to_vec(),
             down: (0..up.len() as u32).filter(|&i| !up[i as usize]).collect(),
+            retuned: None,
         }))
+    }
+
+    /// A live change of the tuning, in effect from its tick (written before that tick's frame).
+    pub fn retuned(&mut self, r: &protocol::Retuned) -> std::io::Result<()> {
+        self.out.frame(&FullFrame::Retuned(r.clone()))
     }
 
     pub fn finish(self) -> std::io::Result<()> {

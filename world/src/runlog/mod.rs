@@ -8,6 +8,9 @@
 //!   that differ from what the reference control law gives on the replayed state; every
 //!   `key_every`-th tick the full state. Blocks of ticks are lz4-compressed.
 //!
+//! In both, a live change of the tuning is a frame of its own ([`protocol::Retuned`]) before
+//! the tick it takes effect at; replay puts it in effect at that tick.
+//!
 //! [`replay`] reads either: it drives the world again from the recorded inputs (a sealed
 //! recording's are re-derived by the control law and corrected by its exceptions), and checks
 //! every tick (a full recording's every state bit for bit; a sealed one's hash at every tick and
@@ -54,6 +57,9 @@ pub struct TickFrame {
     pub broadcasts: Vec<ScaleBroadcast>,
     /// The robots that are down at tick k (their inputs are the world's brake, -b v_i).
     pub down: Vec<u32>,
+    /// The tuning that takes effect at tick k, when it changes there (a frame of its own).
+    #[serde(skip)]
+    pub retuned: Option<protocol::Tuning>,
 }
 
 /// Which of the two formats a recording is in.
@@ -125,6 +131,8 @@ pub enum RunLogError {
 enum FullFrame {
     Header(Box<Header>),
     Tick(TickFrame),
+    /// Appended: recordings without live changes read as before.
+    Retuned(protocol::Retuned),
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -135,6 +143,8 @@ enum SealedFrame {
     },
     /// lz4 (size prepended) of the bincode of a `Vec<sealed::SealedTick>`.
     Block(Vec<u8>),
+    /// Before the block that holds its tick.
+    Retuned(protocol::Retuned),
 }
 
 /// Reads a recording frame by frame.
@@ -142,6 +152,8 @@ pub struct RunLogReader {
     frames: FrameReader,
     format: Format,
     pending: VecDeque<sealed::SealedTick>,
+    /// Live changes of the tuning read ahead of their ticks.
+    retuned: VecDeque<protocol::Retuned>,
     pub header: Header,
 }
 
@@ -174,6 +186,7 @@ impl RunLogReader {
             frames,
             format,
             pending: VecDeque::new(),
+            retuned: VecDeque::new(),
             header,
         })
     }
@@ -193,11 +206,26 @@ impl RunLogReader {
                 path: self.frames.path.clone(),
             });
         }
-        match self.frames.next::<FullFrame>()? {
-            None => Ok(None),
-            Some(FullFrame::Tick(t)) => Ok(Some(t)),
-            Some(FullFrame::Header(_)) => Err(self.second_header()),
+        loop {
+            match self.frames.next::<FullFrame>()? {
+                None => return Ok(None),
+                Some(FullFrame::Tick(mut t)) => {
+                    t.retuned = self.retuned_at(t.tick);
+                    return Ok(Some(t));
+                }
+                Some(FullFrame::Retuned(r)) => self.retuned.push_back(r),
+                Some(FullFrame::Header(_)) => return Err(self.second_header()),
+            }
         }
+    }
+
+    /// The tuning that takes effect at `tick`, if the recording changes it there.
+    fn retuned_at(&mut self, tick: u64) -> Option<protocol::Tuning> {
+        let mut at = None;
+        while self.retuned.front().is_some_and(|r| r.tick <= tick) {
+            at = self.retuned.pop_front().map(|r| r.tuning);
+        }
+        at
     }
 
     /// The next tick of a sealed recording, or None at its end.
@@ -211,6 +239,7 @@ impl RunLogReader {
                         .map_err(|reason| self.frames.corrupted(start, reason))?;
                     self.pending.extend(ticks);
                 }
+                Some(SealedFrame::Retuned(r)) => self.retuned.push_back(r),
                 Some(SealedFrame::Header { .. }) => return Err(self.second_header()),
             }
         }

@@ -86,6 +86,12 @@ pub fn seal(
     let mut stats = SealStats::default();
     let (mut inputs, mut broadcasts, mut previous) = (Vec::new(), Vec::new(), Vec::new());
     drive_full(&mut log, &mut world, &mut |world, f| {
+        if let Some(tuning) = f.retuned {
+            out.retuned(&protocol::Retuned {
+                tick: f.tick,
+                tuning,
+            })?;
+        }
         predictor.predict(world, &previous, &mut inputs, &mut broadcasts);
         let kept: Vec<(u32, ControlInput)> = (f.inputs.iter().enumerate())
             .filter(|&(i, r)| inputs.get(i).is_none_or(|p| !same_input(p, r)))
@@ -143,6 +149,14 @@ fn set_down(world: &mut World, down: &[u32]) {
     }
 }
 
+/// Puts the frame's change of the tuning in effect, if any.
+fn retune(log: &RunLogReader, world: &mut World, f: &TickFrame) -> Result<(), RunLogError> {
+    if let Some(t) = f.retuned {
+        world.retune(t).map_err(world_err(log.path(), f.tick))?;
+    }
+    Ok(())
+}
+
 /// Calls `observe`, then advances the world by the frame's inputs and broadcasts.
 fn step(
     log: &RunLogReader,
@@ -179,6 +193,7 @@ fn drive_full(
                 robot,
             });
         }
+        retune(log, world, &f)?;
         set_down(world, &f.down);
         step(log, world, &f, observe)?;
     }
@@ -199,10 +214,13 @@ fn drive_sealed(
         inputs: Vec::new(),
         broadcasts: Vec::new(),
         down: Vec::new(),
+        retuned: None,
     };
     let (mut predicted, mut previous) = (Vec::new(), Vec::new());
     while let Some(t) = log.next_sealed()? {
         tick_order(log, world, t.tick)?;
+        f.tick = t.tick;
+        f.retuned = log.retuned_at(t.tick);
         let n = world.states().len();
         let diverged = |robot| RunLogError::Diverged {
             path: log.path().to_string(),
@@ -224,6 +242,7 @@ fn drive_sealed(
                 tick: t.tick,
             });
         }
+        retune(log, world, &f)?;
         set_down(world, &t.down);
         predictor.predict(world, &previous, &mut f.inputs, &mut predicted);
         for &(i, input) in &t.inputs {
@@ -236,7 +255,6 @@ fn drive_sealed(
             Some(own) => f.broadcasts = own,
             None => f.broadcasts.clone_from(&predicted),
         }
-        f.tick = t.tick;
         f.states.clear();
         f.states.extend_from_slice(world.states());
         f.down = t.down;

@@ -104,6 +104,13 @@ impl SealedWriter {
         Ok(())
     }
 
+    /// A live change of the tuning: the ticks before it go out first, so that a reader meets it
+    /// before the block that holds its tick.
+    pub(super) fn retuned(&mut self, r: &protocol::Retuned) -> std::io::Result<()> {
+        self.flush_block()?;
+        self.out.frame(&SealedFrame::Retuned(r.clone()))
+    }
+
     fn flush_block(&mut self) -> std::io::Result<()> {
         if self.block.is_empty() {
             return Ok(());
@@ -158,6 +165,11 @@ impl SealedRunLogWriter {
             inputs: Vec::new(),
             broadcasts: None,
         })
+    }
+
+    /// A live change of the tuning, in effect from its tick.
+    pub fn retuned(&mut self, r: &protocol::Retuned) -> std::io::Result<()> {
+        self.out.retuned(r)
     }
 
     pub fn finish(self) -> std::io::Result<()> {
