@@ -165,4 +165,74 @@ mod tests {
             "{err}"
         );
     }
+
+    /// A guarded run tuned twice while it goes: the recording keeps both changes, sealing keeps
+    /// no input (the law applies them as the agents did), and either form replays the run, its
+    /// energy books (α_0's change booked apart) and its list of changes.
+    #[test]
+    fn a_run_tuned_while_it_goes_seals_and_replays_with_its_changes() {
+        let dir = tempfile::tempdir().unwrap();
+        let s = scenario();
+        let mode = Mode::Guarded;
+        let recorder = Recorder::create(&dir.path().join(mode.as_str()), 20, &s, mode).unwrap();
+        let mut world = World::new(&s, mode).unwrap().with_recorder(recorder);
+        let mut crowd = Crowd::new(&s, mode);
+        let (mut inputs, mut broadcasts) =
+            (Vec::<ControlInput>::new(), Vec::<ScaleBroadcast>::new());
+        while !world.is_done() {
+            let mut t = world.tuning();
+            match world.tick() {
+                200 => (t.kappa_d, t.alpha_0, t.tank_max) = (2.0, 40.0, 1.0),
+                600 => t.f_c = 0.8,
+                _ => {}
+            }
+            world.retune(t).unwrap();
+            let steps = crowd.step(&world, &broadcasts);
+            inputs.clear();
+            inputs.extend(steps.iter().map(|s| s.input));
+            broadcasts.clear();
+            broadcasts.extend(steps.iter().filter_map(|s| s.broadcast));
+            world.advance(&inputs, &broadcasts).unwrap();
+        }
+        let run = world.finish().unwrap();
+        let changes: Vec<(u64, usize)> = (run.summary.tuning.iter())
+            .map(|c| (c.tick, c.changes.len()))
+            .collect();
+        assert_eq!(changes, [(200, 3), (600, 1)]);
+        let e = &run.summary.energy;
+        let booked = run.summary.tuning[0].storage_change;
+        assert!(booked > 0.0 && e.tuning == booked, "{e:?}");
+        assert!(e.ledger_residual_max < 1.0, "{e:?}");
+        let mode_dir = dir.path().join("guarded");
+        let log = mode_dir.join("run.log");
+        let from_full = world::runlog::replay(&log, &ReferenceLaw).unwrap();
+        let stats = seal_mode(&mode_dir).unwrap().expect("a full recording");
+        assert_eq!((stats.inputs_kept, stats.broadcasts_kept), (0, 0));
+        let from_sealed = world::runlog::replay(&log, &ReferenceLaw).unwrap();
+        for replayed in [&from_full, &from_sealed] {
+            assert_eq!(
+                replayed.summary.trajectory_hash,
+                run.summary.trajectory_hash
+            );
+            assert_eq!(replayed.summary.tuning, run.summary.tuning);
+            assert_eq!(replayed.summary.energy, run.summary.energy);
+        }
+        let untuned = crate::inprocess::run_mode(&s, mode, None, 20).unwrap();
+        assert_ne!(untuned.summary.trajectory_hash, run.summary.trajectory_hash);
+    }
+
+    /// What the world refuses of a change: the scenario's own checks, with the field named.
+    #[test]
+    fn a_change_the_scenario_refuses_is_not_made() {
+        let mut world = World::new(&scenario(), Mode::Tunable).unwrap();
+        let mut t = world.tuning();
+        t.alpha_min = 50.0;
+        let e = world.retune(t).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "invalid scenario: alpha_0 = 30 must lie in [alpha_min, alpha_max] = [50, 100]"
+        );
+        assert_eq!(world.tuning(), protocol::Tuning::of(&scenario()));
+        assert_eq!(world.retunes(), 0);
+    }
 }
