@@ -301,9 +301,9 @@ fn a_world_held_before_tick_0_keeps_the_remote_agents() {
 
 #[test]
 #[ignore = "needs root and network namespaces: .ci/run runs it where it can"]
-fn a_run_over_hosts_is_viewed_from_the_worlds_host() {
+fn a_run_over_hosts_is_viewed_and_tuned_from_the_worlds_host() {
     let _one = tests::serial();
-    let Some(sim) = sim("a_run_over_hosts_is_viewed", "view") else {
+    let Some(sim) = sim("a_run_over_hosts_is_viewed_and_tuned", "view") else {
         return;
     };
     let args = [
@@ -321,6 +321,7 @@ fn a_run_over_hosts_is_viewed_from_the_worlds_host() {
             "127.0.0.1:8765",
             "--view-rate",
             "20",
+            "--full-log",
         ],
     ]
     .concat();
@@ -343,6 +344,15 @@ fn a_run_over_hosts_is_viewed_from_the_worlds_host() {
             "ws://127.0.0.1:8765",
             &["--topics", "/tunable/scene", "--count", "3"],
         );
+        // Then tuned from the same host: the agents on the other hosts get the change too.
+        let mut node = std::process::Command::new("ip");
+        node.args(["netns", "exec", &ns, "node"]);
+        tests::view::node_in(
+            node,
+            "tune-client.mjs",
+            "ws://127.0.0.1:8765",
+            &["--mode", "tunable", "--set", "kappa_d=2,f_c=0.7"],
+        );
         (run.join().unwrap(), seen)
     });
     let (ok, err) = run;
@@ -350,7 +360,16 @@ fn a_run_over_hosts_is_viewed_from_the_worlds_host() {
     let scenes = tests::view::scenes(&seen, "/tunable/scene");
     assert_eq!(scenes.len(), 3);
     tests::view::check_scenes(&out.join("tunable/run.log"), &scenes);
+    // The change is listed, and the run over hosts is the one-host run of its recording: the
+    // control law in process, tuned at the recorded tick, gives every agent's input on every
+    // host, and the same trajectory.
     let s = tests::summary(&out);
-    let one = reference(&args[..8]);
-    assert_eq!(hash(&s, "tunable"), hash(&one, "tunable"));
+    let tuning = s["modes"]["tunable"]["tuning"].as_array().unwrap();
+    assert_eq!(tuning.len(), 1, "{tuning:?}");
+    let sealed = sim.dir.path().join("sealed.log");
+    let law = launch::inprocess::ReferenceLaw;
+    let stats = world::runlog::seal(&out.join("tunable/run.log"), &sealed, &law, 100).unwrap();
+    assert_eq!((stats.inputs_kept, stats.broadcasts_kept), (0, 0));
+    let one = world::runlog::replay(&sealed, &law).unwrap();
+    assert_eq!(hash(&s, "tunable"), one.summary.trajectory_hash);
 }
