@@ -14,7 +14,7 @@ use top_view::top_view;
 use world::ModeOutcome;
 
 const FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
-const SIZE: (u32, u32) = (1200, 720);
+pub(crate) const SIZE: (u32, u32) = (1200, 720);
 
 /// Why a report could not be made.
 #[derive(Debug, thiserror::Error)]
@@ -29,11 +29,11 @@ type Res = Result<(), String>;
 /// A polyline in data coordinates.
 type Curve = Vec<(f64, f64)>;
 
-fn draw_err<E: std::fmt::Debug>(e: E) -> String {
+pub(crate) fn draw_err<E: std::fmt::Debug>(e: E) -> String {
     format!("{e:?}")
 }
 
-fn register_font() {
+pub(crate) fn register_font() {
     static ONCE: Once = Once::new();
     ONCE.call_once(|| {
         for style in [FontStyle::Normal, FontStyle::Bold] {
@@ -107,7 +107,7 @@ fn title(s: &Scenario, what: &str, modes: &str) -> String {
     format!("{} — {what} — {modes}, seed {}", s.name, s.seed)
 }
 
-fn mode_color(m: Mode) -> RGBColor {
+pub(crate) fn mode_color(m: Mode) -> RGBColor {
     match m {
         Mode::Nominal => RGBColor(200, 30, 30),
         Mode::Tunable => RGBColor(20, 150, 60),
@@ -116,7 +116,7 @@ fn mode_color(m: Mode) -> RGBColor {
 }
 
 /// The frame every figure shares: a titled chart with room for axis labels.
-fn frame<'a, 'b, DB: DrawingBackend>(
+pub(crate) fn frame<'a, 'b, DB: DrawingBackend>(
     root: &'a DrawingArea<DB, Shift>,
     caption: String,
 ) -> ChartBuilder<'a, 'b, DB> {
@@ -463,6 +463,7 @@ macro_rules! render {
         png
     }};
 }
+pub(crate) use render;
 
 /// Writes every figure and `report.md` into `dir`; returns the figure paths (PNG).
 pub fn write_report(dir: &Path, summary: &RunSummary) -> Result<Vec<PathBuf>, FigureError> {

@@ -19,6 +19,7 @@ pub mod report;
 pub mod republish;
 pub mod seal;
 pub mod supervisor;
+pub mod sweep;
 pub mod view;
 
 pub use report::{RunSummary, Transport};

@@ -15,9 +15,11 @@ use std::time::{Duration, Instant};
 
 mod floors;
 mod memory;
+mod sweep;
 
 pub use floors::*;
 use memory::*;
+pub use sweep::{SweepBench, sweep_bench, sweep_table};
 
 /// What the figures were measured on.
 #[derive(Debug, Clone, Serialize, Deserialize)]

@@ -24,6 +24,13 @@ pub struct BenchCmd {
     /// Ticks of the real-time run (the scenario as given, `--sync realtime`); 0 for none.
     #[arg(long, default_value_t = 4000)]
     pub realtime_ticks: u64,
+    /// Measure `launch sweep` instead: cases per second on one core and on every core, and the
+    /// memory over a longer study (the scenario as given; default paper-64, 10 s).
+    #[arg(long)]
+    pub sweep: bool,
+    /// With --sweep: cases of each timed study.
+    #[arg(long, default_value_t = 24, value_parser = clap::value_parser!(u64).range(1..))]
+    pub sweep_cases: u64,
     /// Output directory for bench.json and the runs' logs (default runs/bench-<UTC timestamp>).
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -33,6 +40,9 @@ pub struct BenchCmd {
 
 impl Executable for BenchCmd {
     fn execute(self) -> anyhow::Result<()> {
+        if self.sweep {
+            return self.sweep_bench();
+        }
         let exe = std::env::current_exe().context("locating the launch executable")?;
         let base = self.scenario.build()?;
         let out = self.out.clone().unwrap_or_else(bench::default_dir);
@@ -87,6 +97,34 @@ impl Executable for BenchCmd {
         };
         print!("{}", bench::table(&b));
         let path = out.join("bench.json");
+        std::fs::write(&path, serde_json::to_string_pretty(&b)? + "\n")
+            .with_context(|| format!("writing {}", path.display()))?;
+        println!("wrote {}", path.display());
+        Ok(())
+    }
+}
+
+impl BenchCmd {
+    /// `--sweep`: the study benchmark; writes sweep-bench.json.
+    fn sweep_bench(&self) -> anyhow::Result<()> {
+        let out = self.out.clone().unwrap_or_else(bench::default_dir);
+        let s = &self.scenario;
+        let mut sets = s.sets.clone();
+        sets.push(format!("robots={}", s.robots.unwrap_or(64)));
+        let base = crate::sweep::Base {
+            preset: s.preset.clone(),
+            scenario: s.scenario.clone(),
+            sets,
+            duration: Some(s.duration.unwrap_or(10.0)),
+        };
+        eprintln!(
+            "sweep: {} cases on 1 job, on every core, then {} on every core...",
+            self.sweep_cases,
+            5 * self.sweep_cases
+        );
+        let b = bench::sweep_bench(&base, self.sweep_cases as usize, &out)?;
+        print!("{}", bench::sweep_table(&b));
+        let path = out.join("sweep-bench.json");
         std::fs::write(&path, serde_json::to_string_pretty(&b)? + "\n")
             .with_context(|| format!("writing {}", path.display()))?;
         println!("wrote {}", path.display());

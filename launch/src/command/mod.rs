@@ -10,6 +10,7 @@ mod replay;
 mod report;
 mod resume;
 mod run;
+mod sweep;
 mod topics;
 mod world;
 
@@ -23,6 +24,7 @@ pub use replay::Replay;
 pub use report::Report;
 pub use resume::Resume;
 pub use run::Run;
+pub use sweep::Sweep;
 pub use topics::Topics;
 pub use world::World;
 
@@ -80,6 +82,8 @@ pub enum Command {
     Export(Export),
     /// Re-derive a run's summary from its recordings (<mode>/run.log) alone.
     Replay(Replay),
+    /// Run a parameter study (axes of values, seeds, sizes) in process on every core.
+    Sweep(Sweep),
     /// Run the agents a world's host asks for: this machine is one host of a hosts file.
     Host(Host),
     /// Act as the world process of a run (what `launch run` starts; also by hand).
@@ -93,6 +97,7 @@ impl Executable for Command {
         match self {
             Command::Run(c) => c.execute(),
             Command::Replay(c) => c.execute(),
+            Command::Sweep(c) => c.execute(),
             Command::Export(c) => c.execute(),
             Command::Report(c) => c.execute(),
             Command::Topics(c) => c.execute(),

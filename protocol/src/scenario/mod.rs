@@ -118,8 +118,9 @@ impl FromStr for Mode {
         match s {
             "nominal" => Ok(Self::Nominal),
             "tunable" => Ok(Self::Tunable),
+            "guarded" => Ok(Self::Guarded),
             other => Err(format!(
-                "unknown mode '{other}' (expected nominal or tunable)"
+                "unknown mode '{other}' (expected nominal, tunable or guarded)"
             )),
         }
     }

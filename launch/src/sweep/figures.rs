@@ -1,0 +1,349 @@
+//! A study's figures (PNG and SVG, in the run figures' style): for each swept axis, the cost
+//! ratio and the barycentre deviation per value as box plots over the other axes and seeds; a
+//! heat map of their medians over seeds when two axes are swept.
+
+use super::aggregate::{DEVIATION_MAX_PCT, RATIO_MIN, Spread, ratio_of};
+use super::{Row, SweepError, SweepFile};
+use crate::figures::{FigureError, SIZE, draw_err, frame, mode_color, register_font, render};
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use protocol::Mode;
+use std::path::{Path, PathBuf};
+
+type Res = Result<(), String>;
+
+/// What a figure plots of a row.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Measure {
+    Ratio,
+    Deviation,
+}
+
+impl Measure {
+    fn of(self, r: &Row) -> Option<f64> {
+        match self {
+            Measure::Ratio => ratio_of(r).filter(|v| *v > 0.0),
+            Measure::Deviation => r.barycenter_dev_pct_max,
+        }
+    }
+    fn label(self) -> &'static str {
+        match self {
+            Measure::Ratio => "cost median ratio nominal / mode",
+            Measure::Deviation => "barycentre deviation max [%]",
+        }
+    }
+    fn stem(self) -> &'static str {
+        match self {
+            Measure::Ratio => "ratio",
+            Measure::Deviation => "deviation",
+        }
+    }
+    /// Where the paper's claim draws the line.
+    fn claim(self) -> f64 {
+        match self {
+            Measure::Ratio => RATIO_MIN,
+            Measure::Deviation => DEVIATION_MAX_PCT,
+        }
+    }
+}
+
+/// Writes every figure of the study into `dir`; returns the PNG paths.
+pub fn write(f: &SweepFile, dir: &Path) -> Result<Vec<PathBuf>, SweepError> {
+    register_font();
+    std::fs::create_dir_all(dir).map_err(|source| SweepError::Io {
+        path: dir.display().to_string(),
+        source,
+    })?;
+    let axes: Vec<&super::Axis> = f.study.axes.iter().filter(|a| a.field != "seed").collect();
+    let modes: Vec<Mode> = f
+        .study
+        .modes
+        .iter()
+        .copied()
+        .filter(|&m| m != Mode::Nominal)
+        .collect();
+    let draw = || -> Result<Vec<PathBuf>, FigureError> {
+        let mut out = Vec::new();
+        for m in [Measure::Ratio, Measure::Deviation] {
+            if axes.is_empty() {
+                let stem = format!("{}-over-seeds", m.stem());
+                let cats = vec![("all".to_string(), None)];
+                out.push(render!(dir, stem, boxes(f, m, "", &cats, &modes)));
+            }
+            for a in &axes {
+                let stem = format!("{}-by-{}", m.stem(), a.field);
+                let cats: Vec<(String, Option<(&str, &str)>)> = (a.values.iter())
+                    .map(|v| (v.clone(), Some((a.field.as_str(), v.as_str()))))
+                    .collect();
+                out.push(render!(dir, stem, boxes(f, m, &a.field, &cats, &modes)));
+            }
+            if let [x, y] = axes.as_slice() {
+                for &mode in &modes {
+                    let stem = format!("{}-heatmap-{mode}", m.stem());
+                    out.push(render!(dir, stem, heatmap(f, m, (x, y), mode)));
+                }
+            }
+        }
+        Ok(out)
+    };
+    draw().map_err(|e| SweepError::Figure(e.to_string()))
+}
+
+/// The rows of mode `m` whose axis `field` has `value` (every row when none).
+fn rows_at<'a>(
+    f: &'a SweepFile,
+    mode: Mode,
+    at: Option<(&'a str, &'a str)>,
+) -> impl Iterator<Item = &'a Row> + 'a {
+    f.rows.iter().filter(move |r| {
+        r.mode == mode && at.is_none_or(|(k, v)| r.axes.iter().any(|(a, b)| a == k && b == v))
+    })
+}
+
+type Category<'a> = (String, Option<(&'a str, &'a str)>);
+
+/// One box (quartiles, median, whiskers to min and max) per category and mode.
+fn boxes<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    f: &SweepFile,
+    m: Measure,
+    axis: &str,
+    cats: &[Category<'_>],
+    modes: &[Mode],
+) -> Res {
+    root.fill(&WHITE).map_err(draw_err)?;
+    let spreads: Vec<Vec<Option<Spread>>> = cats
+        .iter()
+        .map(|(_, at)| {
+            modes
+                .iter()
+                .map(|&mode| Spread::of(rows_at(f, mode, *at).filter_map(|r| m.of(r))))
+                .collect()
+        })
+        .collect();
+    let all = spreads.iter().flatten().flatten();
+    let (mut lo, mut hi) = (m.claim(), m.claim());
+    for s in all {
+        lo = lo.min(s.min);
+        hi = hi.max(s.max);
+    }
+    let n = cats.len() as f64;
+    let caption = format!(
+        "{} — {} by {} over seeds",
+        f.base_scenario.name,
+        m.label(),
+        if axis.is_empty() { "mode" } else { axis }
+    );
+    let labels: Vec<String> = cats.iter().map(|(l, _)| l.clone()).collect();
+    let x_fmt = |x: &f64| {
+        let i = x.round();
+        if (x - i).abs() < 1e-6 && i >= 0.0 && (i as usize) < labels.len() {
+            labels[i as usize].clone()
+        } else {
+            String::new()
+        }
+    };
+    let xs = -0.5..n - 0.5;
+    let width = 0.7 / modes.len().max(1) as f64;
+    let place = |ci: usize, mi: usize| ci as f64 - 0.35 + width * (mi as f64 + 0.5);
+    macro_rules! body {
+        ($chart:expr) => {{
+            let mut chart = $chart;
+            chart
+                .configure_mesh()
+                .x_labels(cats.len() + 1)
+                .x_label_formatter(&x_fmt)
+                .y_label_formatter(&|v: &f64| match m {
+                    Measure::Ratio => format!("{v:.0e}"),
+                    Measure::Deviation => format!("{v}"),
+                })
+                .x_desc(if axis.is_empty() { "all cases" } else { axis })
+                .y_desc(m.label())
+                .label_style(("sans-serif", 16))
+                .draw()
+                .map_err(draw_err)?;
+            chart
+                .draw_series(std::iter::once(PathElement::new(
+                    vec![(-0.5, m.claim()), (n - 0.5, m.claim())],
+                    BLACK.stroke_width(1),
+                )))
+                .map_err(draw_err)?
+                .label(format!("claim: {}", m.claim()))
+                .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK));
+            for (mi, &mode) in modes.iter().enumerate() {
+                let color = mode_color(mode);
+                let mut shapes = Vec::new();
+                for (ci, s) in spreads.iter().enumerate() {
+                    let Some(s) = s[mi] else { continue };
+                    let x = place(ci, mi);
+                    let (l, r) = (x - width * 0.4, x + width * 0.4);
+                    shapes.push(Rectangle::new(
+                        [(l, s.q1), (r, s.q3)],
+                        color.mix(0.25).filled(),
+                    ));
+                    shapes.push(Rectangle::new(
+                        [(l, s.q1), (r, s.q3)],
+                        color.stroke_width(2),
+                    ));
+                    shapes.push(Rectangle::new(
+                        [(l, s.median), (r, s.median)],
+                        color.stroke_width(3),
+                    ));
+                    shapes.push(Rectangle::new(
+                        [(x, s.min), (x, s.q1)],
+                        color.stroke_width(1),
+                    ));
+                    shapes.push(Rectangle::new(
+                        [(x, s.q3), (x, s.max)],
+                        color.stroke_width(1),
+                    ));
+                }
+                chart
+                    .draw_series(shapes)
+                    .map_err(draw_err)?
+                    .label(mode.as_str())
+                    .legend(move |(x, y)| {
+                        Rectangle::new([(x, y - 5), (x + 20, y + 5)], color.filled())
+                    });
+            }
+            chart
+                .configure_series_labels()
+                .background_style(WHITE.mix(0.8))
+                .border_style(BLACK)
+                .label_font(("sans-serif", 14))
+                .draw()
+                .map_err(draw_err)?;
+        }};
+    }
+    match m {
+        Measure::Ratio => {
+            let ys = (lo.max(1e-12) / 2.0)..(hi * 2.0);
+            body!(
+                frame(root, caption)
+                    .build_cartesian_2d(xs, ys.log_scale())
+                    .map_err(draw_err)?
+            )
+        }
+        Measure::Deviation => {
+            let ys = 0.0..(hi * 1.1).max(1e-9);
+            body!(
+                frame(root, caption)
+                    .build_cartesian_2d(xs, ys)
+                    .map_err(draw_err)?
+            )
+        }
+    }
+    Ok(())
+}
+
+/// The median over seeds of each pair of values of two axes, as coloured cells with the value.
+fn heatmap<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    f: &SweepFile,
+    m: Measure,
+    (x, y): (&super::Axis, &super::Axis),
+    mode: Mode,
+) -> Res {
+    root.fill(&WHITE).map_err(draw_err)?;
+    let cell = |xv: &str, yv: &str| {
+        Spread::of(
+            f.rows
+                .iter()
+                .filter(|r| r.mode == mode)
+                .filter(|r| r.axes.iter().any(|(a, b)| *a == x.field && b == xv))
+                .filter(|r| r.axes.iter().any(|(a, b)| *a == y.field && b == yv))
+                .filter_map(|r| m.of(r)),
+        )
+        .map(|s| s.median)
+    };
+    let grid: Vec<Vec<Option<f64>>> = (x.values.iter())
+        .map(|xv| y.values.iter().map(|yv| cell(xv, yv)).collect())
+        .collect();
+    let scale = |v: f64| match m {
+        Measure::Ratio => v.max(1e-12).log10(),
+        Measure::Deviation => v,
+    };
+    let known: Vec<f64> = grid.iter().flatten().flatten().map(|&v| scale(v)).collect();
+    let lo = known.iter().copied().fold(f64::INFINITY, f64::min);
+    let hi = known.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let caption = format!(
+        "{} — {} ({mode}), median over seeds",
+        f.base_scenario.name,
+        m.label().replace(" / mode", &format!(" / {mode}"))
+    );
+    let (nx, ny) = (x.values.len() as f64, y.values.len() as f64);
+    let xl = |v: &f64| label_at(&x.values, *v);
+    let yl = |v: &f64| label_at(&y.values, *v);
+    let mut chart = frame(root, caption)
+        .build_cartesian_2d(-0.5..nx - 0.5, -0.5..ny - 0.5)
+        .map_err(draw_err)?;
+    chart
+        .configure_mesh()
+        .disable_mesh()
+        .x_labels(x.values.len() + 1)
+        .y_labels(y.values.len() + 1)
+        .x_label_formatter(&xl)
+        .y_label_formatter(&yl)
+        .x_desc(x.field.as_str())
+        .y_desc(y.field.as_str())
+        .label_style(("sans-serif", 16))
+        .draw()
+        .map_err(draw_err)?;
+    for (i, col) in grid.iter().enumerate() {
+        for (j, v) in col.iter().enumerate() {
+            let (cx, cy) = (i as f64, j as f64);
+            let (fill, text, ink) = match v {
+                Some(v) => {
+                    let t = if hi > lo {
+                        (scale(*v) - lo) / (hi - lo)
+                    } else {
+                        0.5
+                    };
+                    let shown = match m {
+                        Measure::Ratio => format!("{v:.1e}"),
+                        Measure::Deviation => format!("{v:.2} %"),
+                    };
+                    (ramp(t), shown, if t < 0.5 { WHITE } else { BLACK })
+                }
+                None => (RGBColor(220, 220, 220), "-".into(), BLACK),
+            };
+            chart
+                .draw_series([Rectangle::new(
+                    [(cx - 0.5, cy - 0.5), (cx + 0.5, cy + 0.5)],
+                    fill.filled(),
+                )])
+                .map_err(draw_err)?;
+            chart
+                .draw_series([Text::new(
+                    text,
+                    (cx - 0.2, cy),
+                    ("sans-serif", 18).into_font().color(&ink),
+                )])
+                .map_err(draw_err)?;
+        }
+    }
+    Ok(())
+}
+
+fn label_at(values: &[String], v: f64) -> String {
+    let i = v.round();
+    if (v - i).abs() < 1e-6 && i >= 0.0 && (i as usize) < values.len() {
+        values[i as usize].clone()
+    } else {
+        String::new()
+    }
+}
+
+/// A colour from dark violet (0) through teal to yellow (1), viridis' three anchors.
+fn ramp(t: f64) -> RGBColor {
+    const STOPS: [(f64, f64, f64); 3] = [
+        (68.0, 1.0, 84.0),
+        (33.0, 145.0, 140.0),
+        (253.0, 231.0, 37.0),
+    ];
+    let t = t.clamp(0.0, 1.0) * 2.0;
+    let i = (t.floor() as usize).min(1);
+    let (a, b, u) = (STOPS[i], STOPS[i + 1], t - i as f64);
+    let mix = |p: f64, q: f64| (p + (q - p) * u).round() as u8;
+    RGBColor(mix(a.0, b.0), mix(a.1, b.1), mix(a.2, b.2))
+}
