@@ -128,7 +128,8 @@ struct Tuner {
     mode: Mode,
     publisher: Option<(shm::TuneService, TunePublisher)>,
     asked: u64,
-    in_effect: Option<(u64, protocol::Tuning)>,
+    /// The tuning of the last frame seen.
+    in_effect: Option<protocol::Tuning>,
 }
 
 impl Tuner {
@@ -176,12 +177,12 @@ impl Tuner {
 
     /// A frame's tuning: a new one in effect is reported.
     fn seen(&mut self, h: &ViewHeader) {
-        match self.in_effect {
-            Some((_, before)) if before != h.tuning => self
-                .live
-                .in_effect(self.mode, h.tuned_at, &before, &h.tuning),
-            _ => {}
+        if let Some(before) = self.in_effect
+            && before != h.tuning
+        {
+            self.live
+                .in_effect(self.mode, h.tuned_at, &before, &h.tuning);
         }
-        self.in_effect = Some((h.tuned_at, h.tuning));
+        self.in_effect = Some(h.tuning);
     }
 }
