@@ -90,12 +90,23 @@ fn build_id_of(exe: &Path) -> Option<u64> {
     if !exe.is_file() {
         return None;
     }
-    let out = Command::new(exe)
-        .arg("--build-id")
-        .stdin(Stdio::null())
-        .stderr(Stdio::null())
-        .output()
-        .ok()?;
+    // An executable just written can be busy for a moment (ETXTBSY) while another thread's
+    // child still holds the writer's descriptor between its fork and its exec: try again.
+    let mut tries = 0;
+    let out = loop {
+        match Command::new(exe)
+            .arg("--build-id")
+            .stdin(Stdio::null())
+            .stderr(Stdio::null())
+            .output()
+        {
+            Err(e) if e.raw_os_error() == Some(nix::libc::ETXTBSY) && tries < 20 => {
+                tries += 1;
+                std::thread::sleep(std::time::Duration::from_millis(10));
+            }
+            other => break other.ok()?,
+        }
+    };
     if !out.status.success() {
         return None;
     }
