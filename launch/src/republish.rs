@@ -84,7 +84,7 @@ pub fn republish(
             world::runlog::replay_observed(log, &crate::inprocess::ReferenceLaw, |w, frame| {
                 let r = waitset
                     .wait_and_process_once(|_| CallbackProgression::Continue)
-                    .map_err(|e| std::io::Error::other(format!("{e:?}")))?;
+                    .map_err(std::io::Error::other)?;
                 if matches!(
                     r,
                     WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt

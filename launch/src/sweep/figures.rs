@@ -175,28 +175,7 @@ fn boxes<DB: DrawingBackend>(
                 let mut shapes = Vec::new();
                 for (ci, s) in spreads.iter().enumerate() {
                     let Some(s) = s[mi] else { continue };
-                    let x = place(ci, mi);
-                    let (l, r) = (x - width * 0.4, x + width * 0.4);
-                    shapes.push(Rectangle::new(
-                        [(l, s.q1), (r, s.q3)],
-                        color.mix(0.25).filled(),
-                    ));
-                    shapes.push(Rectangle::new(
-                        [(l, s.q1), (r, s.q3)],
-                        color.stroke_width(2),
-                    ));
-                    shapes.push(Rectangle::new(
-                        [(l, s.median), (r, s.median)],
-                        color.stroke_width(3),
-                    ));
-                    shapes.push(Rectangle::new(
-                        [(x, s.min), (x, s.q1)],
-                        color.stroke_width(1),
-                    ));
-                    shapes.push(Rectangle::new(
-                        [(x, s.q3), (x, s.max)],
-                        color.stroke_width(1),
-                    ));
+                    shapes.extend(box_shapes(s, place(ci, mi), width * 0.4, color));
                 }
                 chart
                     .draw_series(shapes)
@@ -234,6 +213,19 @@ fn boxes<DB: DrawingBackend>(
         }
     }
     Ok(())
+}
+
+/// A box of half-width `half` at `x`: the quartiles filled and outlined, the median, and the
+/// whiskers to the minimum and maximum.
+fn box_shapes(s: Spread, x: f64, half: f64, color: RGBColor) -> [Rectangle<(f64, f64)>; 5] {
+    let (l, r) = (x - half, x + half);
+    [
+        Rectangle::new([(l, s.q1), (r, s.q3)], color.mix(0.25).filled()),
+        Rectangle::new([(l, s.q1), (r, s.q3)], color.stroke_width(2)),
+        Rectangle::new([(l, s.median), (r, s.median)], color.stroke_width(3)),
+        Rectangle::new([(x, s.min), (x, s.q1)], color.stroke_width(1)),
+        Rectangle::new([(x, s.q3), (x, s.max)], color.stroke_width(1)),
+    ]
 }
 
 /// The median over seeds of each pair of values of two axes, as coloured cells with the value.
