@@ -35,7 +35,7 @@ pub struct Near {
     /// Scratch, kept to reuse its memory.
     order: Vec<u32>,
     keys: Vec<[i64; 3]>,
-    cells: FxHashMap<[i64; 3], (u32, u32)>,
+    cells: Cells,
 }
 
 impl Near {
@@ -69,6 +69,13 @@ impl Near {
         reach: f64,
     ) {
         let r = |i: usize, j: usize| (Vector3::from(x(i)) - Vector3::from(x(j))).norm();
+        // r_ij <= reach, decided on the squared distance away from the boundary (no square
+        // root), and as r_ij itself within a few ulps of it: the same answer as `r <= reach`.
+        let (inside, outside) = (reach * reach * (1.0 - 1e-9), reach * reach * (1.0 + 1e-9));
+        let within = |i: usize, j: usize| {
+            let d2 = (Vector3::from(x(i)) - Vector3::from(x(j))).norm_squared();
+            d2 <= inside || (d2 <= outside && d2.sqrt() <= reach)
+        };
         self.reach = reach;
         self.offsets.clear();
         self.indices.clear();
@@ -109,7 +116,7 @@ impl Near {
         self.order.clear();
         self.order.extend(0..n as u32);
         self.order.sort_unstable_by_key(|&i| (keys[i as usize], i));
-        self.cells.clear();
+        self.cells.clear(keys);
         let mut start = 0;
         for k in 1..=n {
             if k == n || keys[self.order[k] as usize] != keys[self.order[start] as usize] {
@@ -123,13 +130,12 @@ impl Near {
             for dx in -1..=1 {
                 for dy in -1..=1 {
                     for dz in -1..=1 {
-                        let Some(&(a, b)) = self.cells.get(&[c[0] + dx, c[1] + dy, c[2] + dz])
-                        else {
+                        let Some((a, b)) = self.cells.get([c[0] + dx, c[1] + dy, c[2] + dz]) else {
                             continue;
                         };
                         for &j in &self.order[a as usize..b as usize] {
                             let j = j as usize;
-                            if j != i && r(i, j) <= reach {
+                            if j != i && within(i, j) {
                                 self.indices.push(j as u32);
                             }
                         }
@@ -189,6 +195,78 @@ impl Near {
     /// The number of robots down.
     pub fn down_count(&self) -> usize {
         self.down.len()
+    }
+}
+
+/// The grid's occupied cells by key, each a range of the cell-sorted robots: a dense box of
+/// cells when the robots' cells span few (an index, where a hash look-up cost a fifth of the
+/// world's tick at N = 1,024), a hash map when they are spread far apart.
+#[derive(Debug, Clone, Default, PartialEq)]
+struct Cells {
+    /// The box's lowest key and its extent per axis; empty when the map is used.
+    low: [i64; 3],
+    extent: [i64; 3],
+    dense: Vec<(u32, u32)>,
+    sparse: FxHashMap<[i64; 3], (u32, u32)>,
+}
+
+/// The dense box may hold this many cells per robot (and a few more) before the map is used.
+const DENSE_CELLS_PER_ROBOT: usize = 8;
+
+impl Cells {
+    /// Empties the grid, and chooses its form for the cells of `keys`.
+    fn clear(&mut self, keys: &[[i64; 3]]) {
+        self.dense.clear();
+        self.sparse.clear();
+        self.extent = [0; 3];
+        let (mut low, mut high) = ([i64::MAX; 3], [i64::MIN; 3]);
+        for k in keys {
+            for a in 0..3 {
+                low[a] = low[a].min(k[a]);
+                high[a] = high[a].max(k[a]);
+            }
+        }
+        let limit = (DENSE_CELLS_PER_ROBOT * keys.len() + 64) as u64;
+        let mut cells = 1u64;
+        for a in 0..3 {
+            // Keys lie within ±2^40 (checked by the caller), so a span fits in u64.
+            cells = cells.saturating_mul((high[a] - low[a] + 1) as u64);
+        }
+        if keys.is_empty() || cells > limit {
+            return;
+        }
+        self.low = low;
+        self.extent = [0, 1, 2].map(|a| high[a] - low[a] + 1);
+        self.dense.resize(cells as usize, (0, 0));
+    }
+
+    /// The slot of a key inside the dense box, if it lies there.
+    fn slot(&self, k: [i64; 3]) -> Option<usize> {
+        let mut at = 0i64;
+        for a in 0..3 {
+            let d = k[a] - self.low[a];
+            if d < 0 || d >= self.extent[a] {
+                return None;
+            }
+            at = at * self.extent[a] + d;
+        }
+        Some(at as usize)
+    }
+
+    fn insert(&mut self, k: [i64; 3], range: (u32, u32)) {
+        if self.dense.is_empty() {
+            self.sparse.insert(k, range);
+        } else if let Some(at) = self.slot(k) {
+            self.dense[at] = range;
+        }
+    }
+
+    /// The robots of cell `k` as a range of the sorted order, if any are there.
+    fn get(&self, k: [i64; 3]) -> Option<(u32, u32)> {
+        if self.dense.is_empty() {
+            return self.sparse.get(&k).copied();
+        }
+        self.slot(k).map(|at| self.dense[at]).filter(|(a, b)| a < b)
     }
 }
 
@@ -407,6 +485,56 @@ mod tests {
             }
             assert!(near.view().pairs().all(|(i, j)| i < j));
             assert_eq!(near.pairs().count() * 2, near.entries());
+        }
+    }
+
+    #[test]
+    fn clusters_far_apart_use_the_map_of_cells_and_give_the_same_lists() {
+        // Two groups 10 km apart: their box of cells is far larger than the robots, so the cells
+        // go into the hash map; one group alone fits the dense box.
+        let mut states = scatter(300, 40.0, 11);
+        for s in &mut states[150..] {
+            s.x[0] += 1e4;
+        }
+        for (states, dense) in [(&states[..], false), (&states[..150], true)] {
+            let near = Near::build(states, 6.0);
+            assert_eq!(near.cells.dense.is_empty(), !dense);
+            let expect = brute(states, 6.0);
+            for (i, e) in expect.iter().enumerate() {
+                assert_eq!(near.view().of(i), &e[..], "robot {i}");
+            }
+        }
+    }
+
+    #[test]
+    fn a_pair_at_the_reach_to_the_ulp_is_decided_as_its_distance_is() {
+        // 100 robots (gridded), pairs spread around r = reach by a few ulps and by 1e-9 relative.
+        let reach = 5.5f64;
+        let mut states = scatter(100, 400.0, 5);
+        let offsets = [
+            reach,
+            reach.next_up(),
+            reach.next_down(),
+            reach.next_up().next_up(),
+            reach * (1.0 + 1e-9),
+            reach * (1.0 - 1e-9),
+            reach * (1.0 + 3e-9),
+            (reach * reach / 2.0).sqrt(),
+        ];
+        for (k, d) in offsets.iter().enumerate() {
+            // x = 0 keeps every difference exact; the pairs lie 20 m apart along y.
+            let base = [0.0, 1000.0 + 20.0 * k as f64, -3.5];
+            states[2 * k].x = base;
+            states[2 * k + 1].x = if k == 7 {
+                [base[0] + d, base[1], base[2] + d]
+            } else {
+                [base[0] + d, base[1], base[2]]
+            };
+        }
+        let near = Near::build(&states, reach);
+        let expect = brute(&states, reach);
+        for (i, e) in expect.iter().enumerate() {
+            assert_eq!(near.view().of(i), &e[..], "robot {i}");
         }
     }
 
