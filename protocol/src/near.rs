@@ -243,12 +243,12 @@ impl Cells {
     /// The slot of a key inside the dense box, if it lies there.
     fn slot(&self, k: [i64; 3]) -> Option<usize> {
         let mut at = 0i64;
-        for a in 0..3 {
-            let d = k[a] - self.low[a];
-            if d < 0 || d >= self.extent[a] {
+        for ((&k, &low), &extent) in k.iter().zip(&self.low).zip(&self.extent) {
+            let d = k - low;
+            if d < 0 || d >= extent {
                 return None;
             }
-            at = at * self.extent[a] + d;
+            at = at * extent + d;
         }
         Some(at as usize)
     }
