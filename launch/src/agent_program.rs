@@ -62,6 +62,7 @@ impl AgentProgram {
         if self.subcommand {
             c.arg("agent");
         }
+        lean(&mut c);
         c
     }
 
@@ -83,6 +84,22 @@ impl AgentProgram {
             .stdout(std::process::Stdio::null());
         c
     }
+}
+
+/// The tunable that keeps glibc from registering restartable sequences (rseq).
+const NO_RSEQ: &str = "glibc.pthread.rseq=0";
+
+/// Starts `c` without restartable sequences. With rseq, the kernel writes the thread's rseq
+/// area on every return to user space after a switch: for a process that sleeps and wakes each
+/// tick among a thousand, one more cold page per tick (3 % of the machine at N = 1,024). Nothing
+/// here uses rseq; glibc's `sched_getcpu` falls back to the vDSO. Tunables already set are kept.
+pub fn lean(c: &mut Command) {
+    let tunables = match std::env::var("GLIBC_TUNABLES") {
+        Ok(t) if t.contains("glibc.pthread.rseq") => t,
+        Ok(t) if !t.is_empty() => format!("{t}:{NO_RSEQ}"),
+        _ => NO_RSEQ.to_string(),
+    };
+    c.env("GLIBC_TUNABLES", tunables);
 }
 
 /// What `exe --build-id` prints, if it runs and prints a build id.
@@ -117,6 +134,18 @@ fn build_id_of(exe: &Path) -> Option<u64> {
 mod tests {
     use super::*;
     use std::os::unix::fs::PermissionsExt;
+
+    #[test]
+    fn a_robot_starts_without_restartable_sequences() {
+        let c = AgentProgram::launch(Path::new("/bin/true")).command();
+        let tunables = c
+            .get_envs()
+            .find(|(k, _)| *k == "GLIBC_TUNABLES")
+            .and_then(|(_, v)| v)
+            .map(|v| v.to_string_lossy().into_owned());
+        let tunables = tunables.expect("GLIBC_TUNABLES is set");
+        assert!(tunables.split(':').any(|t| t == NO_RSEQ), "{tunables}");
+    }
 
     /// A stand-in `agent` beside a stand-in `launch` in a fresh directory.
     fn sibling(script: &str) -> (tempfile::TempDir, PathBuf) {

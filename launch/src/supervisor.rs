@@ -93,6 +93,9 @@ impl Agents {
         mut seen: impl FnMut(Seen) -> Result<(), E>,
     ) -> Result<bool, E> {
         let mut restarted = false;
+        if !a_child_has_exited() {
+            return Ok(false);
+        }
         for a in &mut self.agents {
             if a.exited.is_some() {
                 continue;
@@ -176,6 +179,16 @@ mod tests {
     /// Time for the processes started to exit.
     fn settle() {
         std::thread::sleep(std::time::Duration::from_millis(200));
+    }
+
+    #[test]
+    fn an_exited_child_is_seen_and_left_to_be_waited_for() {
+        let mut child = exits(3).unwrap();
+        settle();
+        assert!(a_child_has_exited());
+        // The look did not reap it: its status is still there for its own wait.
+        let status = child.try_wait().unwrap().expect("exited");
+        assert_eq!(status.code(), Some(3));
     }
 
     #[test]
@@ -273,4 +286,13 @@ mod tests {
             );
         }
     }
+}
+
+/// Whether some child of this process has exited and not been waited for yet (left waitable):
+/// one system call, where asking each of 1,024 agents every 20 ms took 2 % of the machine.
+/// On any doubt (an error), yes.
+fn a_child_has_exited() -> bool {
+    use nix::sys::wait::{Id, WaitPidFlag, WaitStatus, waitid};
+    let flags = WaitPidFlag::WEXITED | WaitPidFlag::WNOHANG | WaitPidFlag::WNOWAIT;
+    !matches!(waitid(Id::All, flags), Ok(WaitStatus::StillAlive))
 }

@@ -32,7 +32,7 @@ pub(super) fn per_call_us<E>(
 
 /// Round trips over a pipe to a child process echoing each byte; µs per round trip.
 pub fn pipe_round_trip(exe: &Path, n: u64) -> anyhow::Result<f64> {
-    let mut child = Command::new(exe)
+    let mut child = peer(exe)
         .args(["bench-peer", "pipe"])
         .stdin(Stdio::piped())
         .stdout(Stdio::piped())
@@ -106,7 +106,7 @@ pub fn event_round_trip(exe: &Path, n: u64) -> anyhow::Result<f64> {
             .notifier_builder()
             .create()
             .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-        let mut child = Command::new(exe)
+        let mut child = peer(exe)
             .args(["bench-peer", "event", "--run", run.as_str()])
             .args(["--round-trips", &(n + warm).to_string()])
             .spawn()?;
@@ -150,7 +150,7 @@ pub fn fanout(exe: &Path, children: usize, ticks: u64) -> anyhow::Result<f64> {
     let mut kids = Vec::with_capacity(children);
     let mut wakes = Vec::with_capacity(children);
     for _ in 0..children {
-        let mut child = Command::new(exe)
+        let mut child = peer(exe)
             .args(["bench-peer", "pipe"])
             .stdin(Stdio::piped())
             .stdout(Stdio::from(answer_end.try_clone()?))
@@ -214,7 +214,7 @@ pub fn fanout_futex(exe: &Path, children: usize, ticks: u64) -> anyhow::Result<f
         let mut kids = Vec::with_capacity(children);
         for _ in 0..children {
             kids.push(
-                Command::new(exe)
+                peer(exe)
                     .args(["bench-peer", "futex", "--run", run.as_str()])
                     .args(["--round-trips", &(ticks + warm).to_string()])
                     .spawn()?,
@@ -251,4 +251,12 @@ pub fn fanout_futex(exe: &Path, children: usize, ticks: u64) -> anyhow::Result<f
     })();
     run.remove_leftovers();
     result
+}
+
+/// A benchmark peer (`exe bench-peer ...`), started as the runtime starts robots
+/// ([`crate::agent_program::lean`]), so that the floors and the runs pay the same per process.
+fn peer(exe: &Path) -> Command {
+    let mut c = Command::new(exe);
+    crate::agent_program::lean(&mut c);
+    c
 }
