@@ -164,6 +164,15 @@ impl Agents {
     }
 }
 
+/// Whether some child of this process has exited and not been waited for yet (left waitable):
+/// one system call, where asking each of 1,024 agents every 20 ms took 2 % of the machine.
+/// On any doubt (an error), yes.
+fn a_child_has_exited() -> bool {
+    use nix::sys::wait::{Id, WaitPidFlag, WaitStatus, waitid};
+    let flags = WaitPidFlag::WEXITED | WaitPidFlag::WNOHANG | WaitPidFlag::WNOWAIT;
+    !matches!(waitid(Id::All, flags), Ok(WaitStatus::StillAlive))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -286,13 +295,4 @@ mod tests {
             );
         }
     }
-}
-
-/// Whether some child of this process has exited and not been waited for yet (left waitable):
-/// one system call, where asking each of 1,024 agents every 20 ms took 2 % of the machine.
-/// On any doubt (an error), yes.
-fn a_child_has_exited() -> bool {
-    use nix::sys::wait::{Id, WaitPidFlag, WaitStatus, waitid};
-    let flags = WaitPidFlag::WEXITED | WaitPidFlag::WNOHANG | WaitPidFlag::WNOWAIT;
-    !matches!(waitid(Id::All, flags), Ok(WaitStatus::StillAlive))
 }
