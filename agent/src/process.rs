@@ -141,7 +141,12 @@ fn attach(
     let hash = scenario.hash();
     let node = run.node(&format!("agent-{i}"), false)?;
     let ports = Ports::open(&node, run, n, i)?;
-    let (state, near, alpha, input) = (&ports.state, &ports.near, &ports.alpha, &ports.input);
+    let (state, near, alpha, input) = (
+        &ports.state,
+        ports.near.as_ref(),
+        &ports.alpha,
+        &ports.input,
+    );
     let bell = Bell::open_or_create(run)?;
     // The world may not be listening yet: the hello is repeated until its first snapshot comes.
     let hello = || -> Result<(), AgentError> {
@@ -263,7 +268,7 @@ fn world_alive(
 /// An agent's ports: the world's snapshots, neighbour lists and α relay, and its own input.
 struct Ports {
     state: handler::Sub<[shm::SnapshotEntry], shm::SnapshotHeader>,
-    near: handler::Sub<[u32], shm::NearHeader>,
+    near: Option<handler::Sub<[u32], shm::NearHeader>>,
     alpha: handler::Sub<[protocol::ScaleBroadcast], shm::AlphaHeader>,
     input: shm::InputPublisher,
 }
@@ -279,7 +284,14 @@ impl Ports {
         Ok(Self {
             state: (services.state.subscriber_builder().create())
                 .map_err(port("state subscriber"))?,
-            near: (services.near.subscriber_builder().create()).map_err(port("near subscriber"))?,
+            near: if handler::reads_lists(n) {
+                Some(
+                    (services.near.subscriber_builder().create())
+                        .map_err(port("near subscriber"))?,
+                )
+            } else {
+                None
+            },
             alpha: (services.alpha.subscriber_builder().create())
                 .map_err(port("alpha subscriber"))?,
             input: (services.input_of(i)?.publisher_builder().create())

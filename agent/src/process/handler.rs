@@ -68,7 +68,9 @@ pub(super) struct Handler<'a> {
     pub(super) lists: std::collections::VecDeque<OwnLists>,
     pub(super) refused: std::collections::HashSet<&'static str>,
     pub(super) state: &'a Sub<[shm::SnapshotEntry], SnapshotHeader>,
-    pub(super) near: &'a Sub<[u32], shm::NearHeader>,
+    /// The world's neighbour lists; None in a group small enough that the agent finds its own
+    /// list in the snapshot ([`reads_lists`]).
+    pub(super) near: Option<&'a Sub<[u32], shm::NearHeader>>,
     pub(super) alpha: &'a Sub<[ScaleBroadcast], shm::AlphaHeader>,
     pub(super) input: &'a iceoryx2::port::publisher::Publisher<ipc::Service, Uplink, ()>,
     pub(super) bell: &'a Bell,
@@ -116,11 +118,10 @@ impl Handler<'_> {
     /// (tick, attempt): a tick's lists come before its snapshot, so once they are in, the
     /// receive that would find the queue empty is saved.
     fn receive_lists(&mut self, upto: (u64, u32)) -> Result<(), AgentError> {
-        while let Some(sample) = self
-            .near
-            .receive()
-            .map_err(port("receiving neighbour lists"))?
-        {
+        let Some(near) = self.near else {
+            return Ok(());
+        };
+        while let Some(sample) = near.receive().map_err(port("receiving neighbour lists"))? {
             let origin = sample.origin();
             if *self.world_near.get_or_insert(origin) != origin {
                 self.refuse("neighbour lists from another publisher than the world");
@@ -167,6 +168,22 @@ impl Handler<'_> {
             }
         }
         Ok(())
+    }
+
+    /// This robot's list and the robots down, found in the snapshot itself: every j != i
+    /// within the lists' reach (as the world's lists hold them, ascending), and every robot
+    /// down.
+    fn own_lists(&mut self, h: &SnapshotHeader, entries: &[shm::SnapshotEntry]) {
+        let mut kept = if self.lists.len() >= KEPT_LISTS {
+            self.lists.pop_front().unwrap_or_default()
+        } else {
+            OwnLists::default()
+        };
+        kept.tick = h.tick;
+        kept.attempt = h.attempt;
+        let reach = protocol::near::reach(self.scenario.range);
+        lists_in_snapshot(entries, self.id, reach, &mut kept);
+        self.lists.push_back(kept);
     }
 
     /// Drops an invalid message from the world's services: logged once per reason.
@@ -216,6 +233,9 @@ impl Handler<'_> {
             && (*t > h.tick || (*t == h.tick && h.attempt <= *a))
         {
             return Ok(Handled::Waiting);
+        }
+        if self.near.is_none() {
+            self.own_lists(&h, entries);
         }
         self.receive_lists((h.tick, h.attempt))?;
         let Some(at) = self
@@ -361,4 +381,77 @@ enum Newest {
     Sample(iceoryx2::sample::Sample<ipc::Service, [shm::SnapshotEntry], SnapshotHeader>),
     Done(u64),
     Nothing,
+}
+
+/// Robot `id`'s list (every j != id with r_ij <= reach, ascending, as [`protocol::Near`] holds
+/// it) and the robots down, from the snapshot's entries.
+fn lists_in_snapshot(entries: &[shm::SnapshotEntry], id: usize, reach: f64, kept: &mut OwnLists) {
+    kept.list.clear();
+    kept.down.clear();
+    for (j, e) in entries.iter().enumerate() {
+        if j != id && protocol::near::distance(entries, id, j) <= reach {
+            kept.list.push(j as u32);
+        }
+        if e.status == shm::SnapshotEntry::DOWN {
+            kept.down.push(j as u32);
+        }
+    }
+}
+
+/// Below this many robots, an agent finds its own neighbour list in the snapshot (N distance
+/// checks on entries it has in hand) rather than reading the world's lists: one subscription
+/// fewer to look at on every tick, and one delivery fewer per agent for the world.
+const OWN_LISTS_UP_TO: usize = 128;
+
+/// Whether an agent of a run of `robots` reads the world's neighbour lists.
+pub(super) fn reads_lists(robots: usize) -> bool {
+    robots > OWN_LISTS_UP_TO
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_list_found_in_a_snapshot_is_the_worlds() {
+        // 300 robots on a jittered lattice (the world's grid), a few down.
+        let mut seed = 7u64;
+        let mut next = || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let entries: Vec<shm::SnapshotEntry> = (0..300)
+            .map(|k| {
+                let mut e = shm::SnapshotEntry::default();
+                e.state.x = [
+                    (k % 10) as f64 * 4.0 + next(),
+                    (k / 10 % 10) as f64 * 4.0 + next(),
+                    (k / 100) as f64 * 4.0 + next(),
+                ];
+                if k % 37 == 5 {
+                    e.status = shm::SnapshotEntry::DOWN;
+                }
+                e
+            })
+            .collect();
+        let up: Vec<bool> = entries
+            .iter()
+            .map(|e| e.status == shm::SnapshotEntry::UP)
+            .collect();
+        let states: Vec<protocol::RobotState> = entries.iter().map(|e| e.state).collect();
+        let reach = protocol::near::reach(5.0);
+        let mut world = protocol::Near::default();
+        world.rebuild_up(&states, &up, reach);
+        let mut kept = OwnLists::default();
+        let mut listed = 0;
+        for id in 0..entries.len() {
+            lists_in_snapshot(&entries, id, reach, &mut kept);
+            assert_eq!(kept.list, world.view().of(id), "robot {id}");
+            assert_eq!(kept.down, world.view().down());
+            listed += kept.list.len();
+        }
+        assert!(listed > 1000, "the lattice has neighbours: {listed}");
+    }
 }

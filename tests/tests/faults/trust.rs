@@ -7,7 +7,8 @@ use super::*;
 /// robot it does not run, another scenario, a hello for a live robot and another protocol
 /// version: every one is refused and counted. A fake world's snapshot, a relay with NaN and
 /// neighbour lists naming robots that do not exist are refused by the agents. The trajectory is
-/// the in-process one.
+/// the in-process one. The run has more robots than agents that find their own list in the
+/// snapshot, so that its agents read (and refuse) the fake lists.
 #[test]
 fn rogue_messages_are_refused_and_counted() {
     use protocol::shm::Services;
@@ -15,7 +16,15 @@ fn rogue_messages_are_refused_and_counted() {
     let dir = tempfile::tempdir().unwrap();
     let id = tests::run_id("rogue");
     let run_name = format!("{id}-tunable");
-    let scenario = ["-n", "8", "--duration", "10", "--set", "obstacle_offset=16"];
+    let robots = ROBOTS.to_string();
+    let scenario = [
+        "-n",
+        &robots,
+        "--duration",
+        "10",
+        "--set",
+        "obstacle_offset=16",
+    ];
     let child = launch(
         &dir.path().join("multi"),
         &id,
@@ -32,7 +41,7 @@ fn rogue_messages_are_refused_and_counted() {
         .unwrap();
     let run = entry.run().unwrap();
     let node = run.node("rogue", false).unwrap();
-    let services = Services::open_existing(&node, &run, 8).unwrap();
+    let services = Services::open_existing(&node, &run, ROBOTS).unwrap();
     let publisher = services
         .input_of(0)
         .unwrap()
@@ -103,6 +112,11 @@ fn rogue_messages_are_refused_and_counted() {
     tests::assert_clean(&id, &["tunable"]);
 }
 
+/// The rogue run's robots: more than the 128 up to which agents find their own neighbour list
+/// in the snapshot (`OWN_LISTS_UP_TO`, agent/src/process/handler.rs) instead of reading the
+/// world's lists.
+const ROBOTS: usize = 130;
+
 /// Five rounds of uplinks no agent of the run sends: NaN forces, ids out of range, inputs for a
 /// robot the sender does not run, another scenario, a hello for a live robot, another protocol.
 fn send_rogue_uplinks(
@@ -120,7 +134,7 @@ fn send_rogue_uplinks(
     };
     let rogues = [
         Uplink::input(input(0, [f64::NAN, 0.0, 0.0]), None, hash),
-        Uplink::input(input(99, [1.0, 0.0, 0.0]), None, hash),
+        Uplink::input(input(ROBOTS as u32 + 91, [1.0, 0.0, 0.0]), None, hash),
         Uplink::input(input(1, [1e6, 0.0, 0.0]), None, hash),
         Uplink::input(input(1, [1.0, 0.0, 0.0]), None, hash ^ 1),
         Uplink::hello(2, hash),
@@ -144,7 +158,7 @@ fn play_a_fake_world(services: &protocol::shm::Services, bell: &protocol::wake::
     let fake = services
         .state
         .publisher_builder()
-        .initial_max_slice_len(8)
+        .initial_max_slice_len(ROBOTS)
         .create()
         .unwrap();
     let fake_alpha = services
@@ -163,19 +177,19 @@ fn play_a_fake_world(services: &protocol::shm::Services, bell: &protocol::wake::
         // Neighbour lists naming robots that do not exist.
         let mut l = fake_near.loan_slice_uninit(16).unwrap();
         *l.user_header_mut() = protocol::shm::NearHeader {
-            robots: 8,
+            robots: ROBOTS as u32,
             entries: 7,
             ..Default::default()
         };
         l.write_from_fn(|k| if k < 9 { 0 } else { 99 })
             .send()
             .unwrap();
-        let mut s = fake.loan_slice_uninit(8).unwrap();
+        let mut s = fake.loan_slice_uninit(ROBOTS).unwrap();
         *s.user_header_mut() = protocol::shm::SnapshotHeader {
             protocol_version: protocol::shm::PROTOCOL_VERSION,
             tick: 1_000_000,
             scenario_hash: hash,
-            robots: 8,
+            robots: ROBOTS as u32,
             ..Default::default()
         };
         s.write_from_fn(|_| protocol::shm::SnapshotEntry::default())
