@@ -398,7 +398,7 @@ fn lists_in_snapshot(entries: &[shm::SnapshotEntry], id: usize, reach: f64, kept
     }
 }
 
-/// Below this many robots, an agent finds its own neighbour list in the snapshot (N distance
+/// Up to this many robots, an agent finds its own neighbour list in the snapshot (N distance
 /// checks on entries it has in hand) rather than reading the world's lists: one subscription
 /// fewer to look at on every tick, and one delivery fewer per agent for the world.
 const OWN_LISTS_UP_TO: usize = 128;
