@@ -145,13 +145,7 @@ impl Handler<'_> {
                     continue;
                 }
             };
-            let mut kept = if self.lists.len() >= KEPT_LISTS {
-                self.lists.pop_front().unwrap_or_default()
-            } else {
-                OwnLists::default()
-            };
-            kept.tick = h.tick;
-            kept.attempt = h.attempt;
+            let mut kept = self.recycled_lists(h.tick, h.attempt);
             kept.list.clear();
             if h.reach.is_infinite() {
                 // The lists did not fit: every other robot may be near.
@@ -170,17 +164,24 @@ impl Handler<'_> {
         Ok(())
     }
 
-    /// This robot's list and the robots down, found in the snapshot itself: every j != i
-    /// within the lists' reach (as the world's lists hold them, ascending), and every robot
-    /// down.
-    fn own_lists(&mut self, h: &SnapshotHeader, entries: &[shm::SnapshotEntry]) {
+    /// Room for the lists of (tick, attempt): the oldest kept, once KEPT_LISTS are, for its
+    /// memory.
+    fn recycled_lists(&mut self, tick: u64, attempt: u32) -> OwnLists {
         let mut kept = if self.lists.len() >= KEPT_LISTS {
             self.lists.pop_front().unwrap_or_default()
         } else {
             OwnLists::default()
         };
-        kept.tick = h.tick;
-        kept.attempt = h.attempt;
+        kept.tick = tick;
+        kept.attempt = attempt;
+        kept
+    }
+
+    /// This robot's list and the robots down, found in the snapshot itself: every j != i
+    /// within the lists' reach (as the world's lists hold them, ascending), and every robot
+    /// down.
+    fn own_lists(&mut self, h: &SnapshotHeader, entries: &[shm::SnapshotEntry]) {
+        let mut kept = self.recycled_lists(h.tick, h.attempt);
         let reach = protocol::near::reach(self.scenario.range);
         lists_in_snapshot(entries, self.id, reach, &mut kept);
         self.lists.push_back(kept);
