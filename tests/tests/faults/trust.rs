@@ -153,7 +153,10 @@ fn send_rogue_uplinks(
 }
 
 /// A fake world: a well-formed snapshot from another publisher, an α relay with NaN, and
-/// neighbour lists naming robots that do not exist, three times.
+/// neighbour lists naming robots that do not exist, every 20 ms for 1 s. An agent reads the α
+/// relay only on ticks with broadcasts and every 64th tick, and a new publisher's samples sent
+/// before a subscriber's next look may not reach it (three rounds in 60 ms were missed by all
+/// 130 agents once in CI): the fake world goes on for many such looks.
 fn play_a_fake_world(services: &protocol::shm::Services, bell: &protocol::wake::Bell, hash: u64) {
     let fake = services
         .state
@@ -173,7 +176,7 @@ fn play_a_fake_world(services: &protocol::shm::Services, bell: &protocol::wake::
         .initial_max_slice_len(16)
         .create()
         .unwrap();
-    for _ in 0..3 {
+    for _ in 0..50 {
         // Neighbour lists naming robots that do not exist.
         let mut l = fake_near.loan_slice_uninit(16).unwrap();
         *l.user_header_mut() = protocol::shm::NearHeader {
