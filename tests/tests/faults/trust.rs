@@ -244,24 +244,23 @@ fn runs_are_private_and_strangers_are_refused() {
     tests::wait_live(&run);
     let ns = RunId::new(&run).unwrap();
     let mode = |p: &Path| std::fs::metadata(p).unwrap().permissions().mode() & 0o777;
+    // A file listed may be gone (renamed or removed by iceoryx2 as ports come up) when it is
+    // looked at: a file that is gone shows nothing to anyone.
+    let file_mode = |p: &Path| {
+        std::fs::metadata(p)
+            .ok()
+            .filter(|m| m.is_file())
+            .map(|m| m.permissions().mode() & 0o777)
+    };
     let files = ns.leftovers();
     assert!(files.len() > 4, "{files:?}");
-    for f in files.iter().filter(|f| f.is_file()) {
-        assert_eq!(mode(f) & 0o077, 0, "{} is {:o}", f.display(), mode(f));
+    for f in files.iter().chain(&walk(&ns.root())) {
+        if let Some(m) = file_mode(f) {
+            assert_eq!(m & 0o077, 0, "{} is {m:o}", f.display());
+        }
     }
     assert_eq!(mode(&ns.root()), 0o700);
     assert_eq!(mode(&protocol::shm::base_dir()), 0o700);
-    for entry in walk(&ns.root()) {
-        if !entry.is_dir() {
-            assert_eq!(
-                mode(&entry) & 0o077,
-                0,
-                "{} is {:o}",
-                entry.display(),
-                mode(&entry)
-            );
-        }
-    }
 
     let stranger = Command::new(tests::bin("launch"))
         .args([
