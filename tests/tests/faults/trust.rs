@@ -244,8 +244,8 @@ fn runs_are_private_and_strangers_are_refused() {
     tests::wait_live(&run);
     let ns = RunId::new(&run).unwrap();
     let mode = |p: &Path| std::fs::metadata(p).unwrap().permissions().mode() & 0o777;
-    // A file listed may be gone (renamed or removed by iceoryx2 as ports come up) when it is
-    // looked at: a file that is gone shows nothing to anyone.
+    // A file listed may be gone when it is looked at (once in CI: which one was not found
+    // out; the run's processes create and remove files as they come up): it shows nothing.
     let file_mode = |p: &Path| {
         std::fs::metadata(p)
             .ok()
