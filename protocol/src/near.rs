@@ -199,8 +199,8 @@ impl Near {
 }
 
 /// The grid's occupied cells by key, each a range of the cell-sorted robots: a dense box of
-/// cells when the robots' cells span few (an index, where a hash look-up cost a fifth of the
-/// world's tick at N = 1,024), a hash map when they are spread far apart.
+/// cells when the robots' cells span few (an index: the hash look-ups took about a third of a
+/// rebuild of 1,024 robots), a hash map when they are spread far apart.
 #[derive(Debug, Clone, Default, PartialEq)]
 struct Cells {
     /// The box's lowest key and its extent per axis; empty when the map is used.
