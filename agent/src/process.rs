@@ -64,8 +64,6 @@ pub enum AgentError {
         expected: u32,
         got: usize,
     },
-    #[error("the neighbour lists of the newest snapshots never arrived")]
-    MissingLists,
     #[error("no world of run id {run} appeared within {waited:.1} s (live runs: {live})")]
     WorldSilent {
         run: String,
@@ -141,12 +139,7 @@ fn attach(
     let hash = scenario.hash();
     let node = run.node(&format!("agent-{i}"), false)?;
     let ports = Ports::open(&node, run, n, i)?;
-    let (state, near, alpha, input) = (
-        &ports.state,
-        ports.near.as_ref(),
-        &ports.alpha,
-        &ports.input,
-    );
+    let (state, alpha, input) = (&ports.state, &ports.alpha, &ports.input);
     let bell = Bell::open_or_create(run)?;
     // The world may not be listening yet: the hello is repeated until its first snapshot comes.
     let hello = || -> Result<(), AgentError> {
@@ -172,11 +165,9 @@ fn attach(
         relay: BTreeMap::new(),
         delay: Duration::from_secs_f64(args.delay_ms.max(0.0) / 1e3),
         world: None,
-        world_near: None,
         lists: Default::default(),
         refused: Default::default(),
         state,
-        near,
         alpha,
         input,
         bell: &bell,
@@ -265,10 +256,10 @@ fn world_alive(
     }
 }
 
-/// An agent's ports: the world's snapshots, neighbour lists and α relay, and its own input.
+/// An agent's ports: the world's snapshots and α relay, and its own input. The world's
+/// neighbour lists are for inspectors: an agent finds its own list in the snapshot.
 struct Ports {
     state: handler::Sub<[shm::SnapshotEntry], shm::SnapshotHeader>,
-    near: Option<handler::Sub<[u32], shm::NearHeader>>,
     alpha: handler::Sub<[protocol::ScaleBroadcast], shm::AlphaHeader>,
     input: shm::InputPublisher,
 }
@@ -284,14 +275,6 @@ impl Ports {
         Ok(Self {
             state: (services.state.subscriber_builder().create())
                 .map_err(port("state subscriber"))?,
-            near: if handler::reads_lists(n) {
-                Some(
-                    (services.near.subscriber_builder().create())
-                        .map_err(port("near subscriber"))?,
-                )
-            } else {
-                None
-            },
             alpha: (services.alpha.subscriber_builder().create())
                 .map_err(port("alpha subscriber"))?,
             input: (services.input_of(i)?.publisher_builder().create())

@@ -77,6 +77,8 @@ class SnapshotHeader(ctypes.Structure):
         ("down", ctypes.c_uint32),
         # The live-tunable parameters in effect at this tick.
         ("tuning", Tuning),
+        # The tick whose positions the world built its candidate neighbour lists from.
+        ("lists_since", ctypes.c_uint64),
     ]
 
     @staticmethod

@@ -168,6 +168,7 @@ impl Tick<'_> {
             attempt: 0,
             down: w.up().iter().filter(|&&u| !u).count() as u32,
             tuning: w.tuning(),
+            lists_since: w.lists_since(),
         };
         let mut entries = w.entries();
         snap.write_from_fn(|_| entries.next().expect("one entry per robot"))

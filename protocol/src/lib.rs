@@ -12,7 +12,7 @@
 //! | `swarm::RobotState` | 48 | x [f64; 3] (0), v [f64; 3] (24) | |
 //! | `swarm::Sensed` | 40 | fe [f64; 3] (0), obstacle_distance f64 (24), in_contact u32 (32), reserved u32 (36) | |
 //! | `swarm::SnapshotEntry` | 96 | state RobotState (0), sensed Sensed (48), status u32 (88), owner u32 (92) | status 0 up, 1 down; owner: the pid of the robot's accepted process |
-//! | `swarm::SnapshotHeader` | 112 | protocol_version u32 (0), flags u32 (4), tick u64 (8), t f64 (16), scenario_hash u64 (24), robots u32 (32), broadcasts u32 (36), attempt u32 (40), down u32 (44), tuning Tuning (48) | flags 1: the last snapshot; attempt > 0: the tick issued again; tuning: the parameters in effect |
+//! | `swarm::SnapshotHeader` | 120 | protocol_version u32 (0), flags u32 (4), tick u64 (8), t f64 (16), scenario_hash u64 (24), robots u32 (32), broadcasts u32 (36), attempt u32 (40), down u32 (44), tuning Tuning (48), lists_since u64 (112) | flags 1: the last snapshot; attempt > 0: the tick issued again; tuning: the parameters in effect; lists_since: the tick the candidate lists were built at |
 //! | `swarm::Tuning` | 64 | kappa_d f64 (0), delta f64 (8), alpha_0 f64 (16), alpha_min f64 (24), alpha_max f64 (32), f_c f64 (40), tank_max f64 (48), tank_fill f64 (56) | the live-tunable parameters |
 //! | `swarm::ControlInput` | 88 | tick u64 (0), robot u32 (8), limited u32 (12), u [f64; 3] (16), s_norm f64 (40), d_norm f64 (48), tank f64 (56), paid f64 (64), refused f64 (72), filled f64 (80) | |
 //! | `swarm::Scale` | 16 | alpha f64 (0), gamma f64 (8) | |
@@ -43,7 +43,7 @@ pub mod wake;
 
 pub use message::{ControlInput, Member, RobotState, Scale, ScaleBroadcast, Sensed};
 pub use model::{Coupling, ObstacleField, Scales, edge_scale};
-pub use near::{Group, Near, NearView};
+pub use near::{Group, Near, NearView, Verlet};
 pub use scenario::{
     AlphaSchedule, DEFAULT_PRESET, Environment, Mode, PRESETS, Potential, Scenario, ScenarioArgs,
     ScenarioBuilder, ScenarioError,

@@ -1,12 +1,17 @@
 //! Who is near whom at one tick: for every robot, the robots within a reach of it, in ascending
 //! order (compressed sparse rows), and the robots down. A uniform grid of cell size `reach` keeps
 //! the search linear in N for a group of bounded density; the lists are exactly those that
-//! comparing every pair gives. The world builds them every tick and publishes them beside the
-//! snapshot, so that a controller visits only the robots that can matter to it.
+//! comparing every pair gives. The world finds them every tick among Verlet candidates
+//! ([`Verlet`]), rebuilt on the grid only when a robot has moved far enough, and publishes them
+//! beside the snapshot; a controller visits only the robots that can matter to it.
 
 use crate::Member;
 use nalgebra::Vector3;
 use rustc_hash::FxHashMap;
+
+mod verlet;
+
+pub use verlet::{Verlet, skin};
 
 /// How far beyond R a robot counts as about to enter a robot's range (the tank's entry reserve), m.
 pub const ENTRY_MARGIN: f64 = 0.5;
@@ -56,6 +61,11 @@ impl Near {
         );
     }
 
+    /// [`Near::rebuild`] from plain states, every robot up.
+    pub fn rebuild_all(&mut self, states: &[crate::RobotState], reach: f64) {
+        self.fill(states.len(), |i| states[i].x, |_| true, reach);
+    }
+
     /// [`Near::rebuild`] from plain states, with robot i down where `up[i]` is false.
     pub fn rebuild_up(&mut self, states: &[crate::RobotState], up: &[bool], reach: f64) {
         self.fill(states.len(), |i| states[i].x, |i| up[i], reach);
@@ -69,13 +79,8 @@ impl Near {
         reach: f64,
     ) {
         let r = |i: usize, j: usize| (Vector3::from(x(i)) - Vector3::from(x(j))).norm();
-        // r_ij <= reach, decided on the squared distance away from the boundary (no square
-        // root), and as r_ij itself within a few ulps of it: the same answer as `r <= reach`.
-        let (inside, outside) = (reach * reach * (1.0 - 1e-9), reach * reach * (1.0 + 1e-9));
-        let within = |i: usize, j: usize| {
-            let d2 = (Vector3::from(x(i)) - Vector3::from(x(j))).norm_squared();
-            d2 <= inside || (d2 <= outside && d2.sqrt() <= reach)
-        };
+        let within = Within::new(reach);
+        let within = |i: usize, j: usize| within.holds(x(i), x(j));
         self.reach = reach;
         self.offsets.clear();
         self.indices.clear();
@@ -195,6 +200,30 @@ impl Near {
     /// The number of robots down.
     pub fn down_count(&self) -> usize {
         self.down.len()
+    }
+}
+
+/// r_ij <= reach, decided on the squared distance away from the boundary (no square root), and
+/// as r_ij itself within a few ulps of it: the same answer as `r <= reach`.
+#[derive(Debug, Clone, Copy)]
+struct Within {
+    reach: f64,
+    inside: f64,
+    outside: f64,
+}
+
+impl Within {
+    fn new(reach: f64) -> Self {
+        Self {
+            reach,
+            inside: reach * reach * (1.0 - 1e-9),
+            outside: reach * reach * (1.0 + 1e-9),
+        }
+    }
+
+    fn holds(&self, a: [f64; 3], b: [f64; 3]) -> bool {
+        let d2 = (Vector3::from(a) - Vector3::from(b)).norm_squared();
+        d2 <= self.inside || (d2 <= self.outside && d2.sqrt() <= self.reach)
     }
 }
 

@@ -27,7 +27,7 @@ fn compiled() -> Vec<Layout> {
         layout!("swarm::SnapshotEntry", SnapshotEntry, { state, sensed, status, owner }),
         layout!("swarm::SnapshotHeader", SnapshotHeader, {
             protocol_version, flags, tick, t, scenario_hash, robots, broadcasts, attempt, down,
-            tuning,
+            tuning, lists_since,
         }),
         layout!("swarm::Tuning", Tuning, {
             kappa_d, delta, alpha_0, alpha_min, alpha_max, f_c, tank_max, tank_fill,

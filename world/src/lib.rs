@@ -25,7 +25,7 @@ pub use record::Recorder;
 use nalgebra::Vector3;
 use protocol::{
     ControlInput, Coupling, Environment, Mode, Near, ObstacleField, RobotState, ScaleBroadcast,
-    Scales, Scenario, ScenarioError, Sensed, Tuning, shm::SnapshotEntry,
+    Scales, Scenario, ScenarioError, Sensed, Tuning, Verlet, shm::SnapshotEntry,
 };
 use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};

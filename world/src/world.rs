@@ -25,6 +25,8 @@ pub struct World {
     scales: Scales,
     /// Who is near whom at this tick, at the controllers' reach (R + the tank's entry margin).
     near: Near,
+    /// The candidates `near` is found among, rebuilt only once a robot has moved far enough.
+    verlet: Verlet,
     edges: Vec<Edge>,
     ledger: Ledger,
     hasher: blake3::Hasher,
@@ -62,8 +64,8 @@ impl World {
         let coupling = Coupling::new(scenario);
         let field = ObstacleField::new(scenario);
         let up = vec![true; states.len()];
-        let mut near = Near::default();
-        near.rebuild_up(&states, &up, protocol::near::reach(coupling.range));
+        let (mut near, mut verlet) = (Near::default(), Verlet::default());
+        relist(&mut near, &mut verlet, (&states, &up), coupling.range, 0);
         let (edges, min) = edges_near(&states, &near, &coupling, &up);
         let scales = Scales::none(states.len());
         let mut ledger = Ledger::new(scenario, &states, &edges, &scales);
@@ -98,6 +100,7 @@ impl World {
             states,
             scales,
             near,
+            verlet,
             edges,
             ledger,
             hasher: blake3::Hasher::new(),
@@ -180,6 +183,11 @@ impl World {
     /// Who is near whom at this tick, as the controllers read it.
     pub fn near(&self) -> &Near {
         &self.near
+    }
+    /// The tick whose positions the candidate lists were built from: until it changes, every
+    /// robot is within half the skin of where it was then ([`protocol::near::Verlet`]).
+    pub fn lists_since(&self) -> u64 {
+        self.verlet.since()
     }
     /// Whether robot i's controller takes part (false while it is down).
     /// The first 8 bytes of the trajectory hash over the states of ticks 0 to the current one.
@@ -290,10 +298,13 @@ impl World {
             self.tank_retired[2] += filled;
             self.tank_last[robot] = [0.0; 4];
         }
-        self.near.rebuild_up(
-            &self.states,
-            &self.up,
-            protocol::near::reach(self.coupling.range),
+        let at = (&self.states[..], &self.up[..]);
+        relist(
+            &mut self.near,
+            &mut self.verlet,
+            at,
+            self.coupling.range,
+            self.tick,
         );
         let (new, _) = edges_near(&self.states, &self.near, &self.coupling, &self.up);
         self.ledger
@@ -460,10 +471,13 @@ impl World {
             return Err(WorldError::Diverged { tick: k + 1, robot });
         }
         let next_scales = Scales::from_broadcasts(self.states.len(), k + 1, broadcasts);
-        self.near.rebuild_up(
-            &self.states,
-            &self.up,
-            protocol::near::reach(self.coupling.range),
+        let at = (&self.states[..], &self.up[..]);
+        relist(
+            &mut self.near,
+            &mut self.verlet,
+            at,
+            self.coupling.range,
+            k + 1,
         );
         let (next_edges, min) = edges_near(&self.states, &self.near, &self.coupling, &self.up);
         if min.0 <= self.scenario.delta_s {
@@ -566,4 +580,18 @@ impl World {
 fn running_hash(hasher: &blake3::Hasher) -> u64 {
     let h = hasher.finalize();
     u64::from_le_bytes(h.as_bytes()[..8].try_into().expect("8 bytes"))
+}
+
+/// The lists at the controllers' reach for `states` (of tick `tick`), found among the
+/// candidates, which are rebuilt first if a robot has moved too far from them.
+fn relist(
+    near: &mut Near,
+    verlet: &mut Verlet,
+    (states, up): (&[RobotState], &[bool]),
+    range: f64,
+    tick: u64,
+) {
+    let reach = protocol::near::reach(range);
+    verlet.refresh(states, reach, tick);
+    near.rebuild_from(verlet, states, up, reach);
 }

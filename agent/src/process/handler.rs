@@ -12,32 +12,54 @@ use std::time::Duration;
 
 pub(super) type Sub<P, H> = iceoryx2::port::subscriber::Subscriber<ipc::Service, P, H>;
 
-/// What an agent keeps of one tick's neighbour lists: its own list and the robots down.
+/// This robot's neighbour list, found in the snapshot: its candidates (its Verlet list,
+/// [`protocol::near::Verlet`]), kept while the world's are, and the exact list and the robots
+/// down at the tick answered.
 #[derive(Debug, Default)]
 pub(super) struct OwnLists {
-    tick: u64,
-    attempt: u32,
+    /// The world's `lists_since` the candidates serve; None before the first snapshot.
+    since: Option<u64>,
+    candidates: Vec<u32>,
     list: Vec<u32>,
     down: Vec<u32>,
 }
 
-/// What handling the newest snapshot came to.
-enum Handled {
-    /// Answered, or nothing to answer yet.
-    Waiting,
-    /// The world ended the run after this many ticks.
-    Done(u64),
-    /// The snapshot's lists were already gone: look again for a newer one.
-    Overtaken,
-}
-
-/// How many ticks' lists an agent keeps: the lists of a tick arrive before its snapshot, and
-/// the world may issue further ticks (or attempts) before the agent reads them.
-const KEPT_LISTS: usize = 4;
-
 /// On ticks without broadcasts, the α relay queue is read only every this many ticks (it
 /// holds 4 samples; the world publishes there only on ticks that announce broadcasts).
 const RELAY_SWEEP: u64 = 64;
+
+impl OwnLists {
+    /// Robot `id`'s list and the robots down at the snapshot's tick. The candidates are found
+    /// anew when the world's are: from the positions the world built its own from, the skin
+    /// covers every move until it builds them again; from a later snapshot (this robot missed
+    /// that one), twice the skin does.
+    fn update(
+        &mut self,
+        h: &SnapshotHeader,
+        entries: &[shm::SnapshotEntry],
+        id: usize,
+        reach: f64,
+    ) {
+        let r = |j: u32| protocol::near::distance(entries, id, j as usize);
+        if self.since != Some(h.lists_since) {
+            let skins = if h.tick == h.lists_since { 1.0 } else { 2.0 };
+            let wide = reach + skins * protocol::near::skin(reach);
+            self.candidates.clear();
+            (self.candidates)
+                .extend((0..entries.len() as u32).filter(|&j| j as usize != id && r(j) <= wide));
+            self.since = Some(h.lists_since);
+        }
+        self.list.clear();
+        (self.list).extend(self.candidates.iter().copied().filter(|&j| r(j) <= reach));
+        self.down.clear();
+        if h.down != 0 {
+            self.down.extend(
+                (0..entries.len() as u32)
+                    .filter(|&j| entries[j as usize].status == shm::SnapshotEntry::DOWN),
+            );
+        }
+    }
+}
 
 /// One agent's state across ticks, with the ports it reads and writes.
 pub(super) struct Handler<'a> {
@@ -62,15 +84,10 @@ pub(super) struct Handler<'a> {
     pub(super) delay: Duration,
     /// The world's snapshot publisher, once known.
     pub(super) world: Option<iceoryx2::identifiers::UniquePublisherId>,
-    /// The world's neighbour-list publisher, once known.
-    pub(super) world_near: Option<iceoryx2::identifiers::UniquePublisherId>,
-    /// This robot's own neighbour list and the robots down, for the last few (tick, attempt).
-    pub(super) lists: std::collections::VecDeque<OwnLists>,
+    /// This robot's own neighbour list and the robots down.
+    pub(super) lists: OwnLists,
     pub(super) refused: std::collections::HashSet<&'static str>,
     pub(super) state: &'a Sub<[shm::SnapshotEntry], SnapshotHeader>,
-    /// The world's neighbour lists; None in a group small enough that the agent finds its own
-    /// list in the snapshot ([`reads_lists`]).
-    pub(super) near: Option<&'a Sub<[u32], shm::NearHeader>>,
     pub(super) alpha: &'a Sub<[ScaleBroadcast], shm::AlphaHeader>,
     pub(super) input: &'a iceoryx2::port::publisher::Publisher<ipc::Service, Uplink, ()>,
     pub(super) bell: &'a Bell,
@@ -114,79 +131,6 @@ impl Handler<'_> {
         Ok(())
     }
 
-    /// Keeps this robot's part of the neighbour lists visible now, up to those of `upto`
-    /// (tick, attempt): a tick's lists come before its snapshot, so once they are in, the
-    /// receive that would find the queue empty is saved.
-    fn receive_lists(&mut self, upto: (u64, u32)) -> Result<(), AgentError> {
-        let Some(near) = self.near else {
-            return Ok(());
-        };
-        while let Some(sample) = near.receive().map_err(port("receiving neighbour lists"))? {
-            let origin = sample.origin();
-            if *self.world_near.get_or_insert(origin) != origin {
-                self.refuse("neighbour lists from another publisher than the world");
-                continue;
-            }
-            let h = *sample.user_header();
-            if h.robots as usize != self.robots {
-                self.refuse("neighbour lists for another number of robots");
-                continue;
-            }
-            let view = match protocol::NearView::from_words(
-                sample.payload(),
-                self.robots,
-                h.entries as usize,
-                h.down as usize,
-                self.id,
-            ) {
-                Ok(v) => v,
-                Err(_) => {
-                    self.refuse("malformed neighbour lists");
-                    continue;
-                }
-            };
-            let mut kept = self.recycled_lists(h.tick, h.attempt);
-            kept.list.clear();
-            if h.reach.is_infinite() {
-                // The lists did not fit: every other robot may be near.
-                kept.list
-                    .extend((0..self.robots as u32).filter(|&j| j as usize != self.id));
-            } else {
-                kept.list.extend_from_slice(view.of(self.id));
-            }
-            kept.down.clear();
-            kept.down.extend_from_slice(view.down());
-            self.lists.push_back(kept);
-            if (h.tick, h.attempt) == upto {
-                break;
-            }
-        }
-        Ok(())
-    }
-
-    /// Room for the lists of (tick, attempt): the oldest kept, once KEPT_LISTS are, for its
-    /// memory.
-    fn recycled_lists(&mut self, tick: u64, attempt: u32) -> OwnLists {
-        let mut kept = if self.lists.len() >= KEPT_LISTS {
-            self.lists.pop_front().unwrap_or_default()
-        } else {
-            OwnLists::default()
-        };
-        kept.tick = tick;
-        kept.attempt = attempt;
-        kept
-    }
-
-    /// This robot's list and the robots down, found in the snapshot itself: every j != i
-    /// within the lists' reach (as the world's lists hold them, ascending), and every robot
-    /// down.
-    fn own_lists(&mut self, h: &SnapshotHeader, entries: &[shm::SnapshotEntry]) {
-        let mut kept = self.recycled_lists(h.tick, h.attempt);
-        let reach = protocol::near::reach(self.scenario.range);
-        lists_in_snapshot(entries, self.id, reach, &mut kept);
-        self.lists.push_back(kept);
-    }
-
     /// Drops an invalid message from the world's services: logged once per reason.
     pub(super) fn refuse(&mut self, reason: &'static str) {
         if self.refused.insert(reason) {
@@ -196,26 +140,13 @@ impl Handler<'_> {
 
     /// Answers the newest snapshot visible now; Some(ticks) once the world ends the run.
     pub(super) fn handle(&mut self) -> Result<Option<u64>, AgentError> {
-        // A tick's lists come before its snapshot. They are missing only when the world has
-        // published more than the subscriber holds since: then a newer snapshot is waiting.
-        for _ in 0..KEPT_LISTS {
-            match self.handle_newest()? {
-                Handled::Overtaken => continue,
-                Handled::Done(ticks) => return Ok(Some(ticks)),
-                Handled::Waiting => return Ok(None),
-            }
-        }
-        Err(AgentError::MissingLists)
-    }
-
-    fn handle_newest(&mut self) -> Result<Handled, AgentError> {
-        // The relay and the lists are read only once a snapshot is to be answered: the world
-        // publishes a tick's relay (announced by the snapshot) and lists before the snapshot, so
-        // they are visible once it is.
+        // The relay is read only once a snapshot is to be answered: the world publishes a
+        // tick's relay (announced by the snapshot) before the snapshot, so it is visible once
+        // the snapshot is.
         let sample = match self.newest_snapshot()? {
             Newest::Sample(s) => s,
-            Newest::Done(ticks) => return Ok(Handled::Done(ticks)),
-            Newest::Nothing => return Ok(Handled::Waiting),
+            Newest::Done(ticks) => return Ok(Some(ticks)),
+            Newest::Nothing => return Ok(None),
         };
         let h: SnapshotHeader = *sample.user_header();
         let entries = sample.payload();
@@ -228,34 +159,29 @@ impl Handler<'_> {
                 });
             }
             // Not taken (back) yet: a restarted process waits until the world names it.
-            return Ok(Handled::Waiting);
+            return Ok(None);
         }
         if let Some((t, a, _)) = &self.answered
             && (*t > h.tick || (*t == h.tick && h.attempt <= *a))
         {
-            return Ok(Handled::Waiting);
+            return Ok(None);
         }
-        if self.near.is_none() {
-            self.own_lists(&h, entries);
-        }
-        self.receive_lists((h.tick, h.attempt))?;
-        let Some(at) = self
-            .lists
-            .iter()
-            .rposition(|l| l.tick == h.tick && l.attempt == h.attempt)
-        else {
-            return Ok(Handled::Overtaken);
-        };
         // Only the entries this robot reads are checked: checking all would cost every agent
         // O(N) per tick.
-        let near = &self.lists[at].list;
+        if h.lists_since > h.tick {
+            self.refuse("snapshot whose neighbour lists are from a later tick");
+            return Ok(None);
+        }
+        let reach = protocol::near::reach(self.scenario.range);
+        self.lists.update(&h, entries, self.id, reach);
+        let near = &self.lists.list;
         if !(entry_ok(me) && near.iter().all(|&j| entry_ok(&entries[j as usize]))) {
             self.refuse("snapshot with non-finite numbers or an unknown status");
-            return Ok(Handled::Waiting);
+            return Ok(None);
         }
         let agent = self.agent_before(h.tick);
         let scales = self.scales_at(&h)?;
-        let lists = &self.lists[at];
+        let lists = &self.lists;
         let group = protocol::Group::new(
             entries,
             protocol::NearView::one(self.id, &lists.list, &lists.down),
@@ -281,7 +207,7 @@ impl Handler<'_> {
         self.agent = Some(next);
         self.answered = Some((h.tick, h.attempt, agent));
         self.relay.retain(|&t, _| t >= h.tick);
-        Ok(Handled::Waiting)
+        Ok(None)
     }
 
     /// The newest snapshot visible now, each one checked as the world's (protocol version,
@@ -384,38 +310,12 @@ enum Newest {
     Nothing,
 }
 
-/// Robot `id`'s list (every j != id with r_ij <= reach, ascending, as [`protocol::Near`] holds
-/// it) and the robots down, from the snapshot's entries.
-fn lists_in_snapshot(entries: &[shm::SnapshotEntry], id: usize, reach: f64, kept: &mut OwnLists) {
-    kept.list.clear();
-    kept.down.clear();
-    for (j, e) in entries.iter().enumerate() {
-        if j != id && protocol::near::distance(entries, id, j) <= reach {
-            kept.list.push(j as u32);
-        }
-        if e.status == shm::SnapshotEntry::DOWN {
-            kept.down.push(j as u32);
-        }
-    }
-}
-
-/// Up to this many robots, an agent finds its own neighbour list in the snapshot (N distance
-/// checks on entries it has in hand) rather than reading the world's lists: one subscription
-/// fewer to look at on every tick, and one delivery fewer per agent for the world.
-const OWN_LISTS_UP_TO: usize = 128;
-
-/// Whether an agent of a run of `robots` reads the world's neighbour lists.
-pub(super) fn reads_lists(robots: usize) -> bool {
-    robots > OWN_LISTS_UP_TO
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    #[test]
-    fn the_list_found_in_a_snapshot_is_the_worlds() {
-        // 300 robots on a jittered lattice (the world's grid), a few down.
+    /// 300 robots on a jittered lattice (the world's grid), a few down.
+    fn lattice() -> Vec<shm::SnapshotEntry> {
         let mut seed = 7u64;
         let mut next = || {
             seed = seed
@@ -423,7 +323,7 @@ mod tests {
                 .wrapping_add(1442695040888963407);
             (seed >> 11) as f64 / (1u64 << 53) as f64
         };
-        let entries: Vec<shm::SnapshotEntry> = (0..300)
+        (0..300)
             .map(|k| {
                 let mut e = shm::SnapshotEntry::default();
                 e.state.x = [
@@ -436,23 +336,96 @@ mod tests {
                 }
                 e
             })
-            .collect();
-        let up: Vec<bool> = entries
-            .iter()
-            .map(|e| e.status == shm::SnapshotEntry::UP)
-            .collect();
-        let states: Vec<protocol::RobotState> = entries.iter().map(|e| e.state).collect();
+            .collect()
+    }
+
+    #[test]
+    fn the_lists_found_in_snapshots_are_the_worlds_as_the_group_moves() {
+        // The world's candidates are rebuilt as the group spreads; each robot finds its list
+        // in every snapshot (robot 3 only from tick 5 on, as a robot that joins late), and it
+        // is the world's, bit for bit.
+        let mut entries = lattice();
+        let down = entries.iter().filter(|e| e.status != 0).count() as u32;
+        let states = |e: &[shm::SnapshotEntry]| -> Vec<protocol::RobotState> {
+            e.iter().map(|e| e.state).collect()
+        };
+        let up: Vec<bool> = entries.iter().map(|e| e.status == 0).collect();
         let reach = protocol::near::reach(5.0);
-        let mut world = protocol::Near::default();
-        world.rebuild_up(&states, &up, reach);
-        let mut kept = OwnLists::default();
+        let (mut verlet, mut world) = (protocol::Verlet::default(), protocol::Near::default());
+        let mut kept: Vec<OwnLists> = (0..entries.len()).map(|_| OwnLists::default()).collect();
         let mut listed = 0;
-        for id in 0..entries.len() {
-            lists_in_snapshot(&entries, id, reach, &mut kept);
-            assert_eq!(kept.list, world.view().of(id), "robot {id}");
-            assert_eq!(kept.down, world.view().down());
-            listed += kept.list.len();
+        for tick in 0..60u64 {
+            let s = states(&entries);
+            verlet.refresh(&s, reach, tick);
+            world.rebuild_from(&verlet, &s, &up, reach);
+            let h = SnapshotHeader {
+                tick,
+                lists_since: verlet.since(),
+                down,
+                ..Default::default()
+            };
+            for (id, own) in kept.iter_mut().enumerate() {
+                if id == 3 && tick < 5 {
+                    continue;
+                }
+                own.update(&h, &entries, id, reach);
+                assert_eq!(own.list, world.view().of(id), "tick {tick}, robot {id}");
+                assert_eq!(own.down, world.view().down());
+                listed += own.list.len();
+            }
+            for (k, e) in entries.iter_mut().enumerate() {
+                e.state.x[0] += 0.02 * (k % 3) as f64;
+                e.state.x[2] -= 0.015 * (k % 4) as f64;
+            }
         }
-        assert!(listed > 1000, "the lattice has neighbours: {listed}");
+        assert!(
+            verlet.builds() > 3,
+            "the world rebuilt: {}",
+            verlet.builds()
+        );
+        assert!(listed > 60_000, "the lattice has neighbours: {listed}");
+    }
+
+    #[test]
+    fn a_robot_that_missed_the_worlds_rebuild_still_finds_every_neighbour() {
+        // At tick 0 (the world's candidates), robot 1 is just within the reach plus the skin of
+        // robot 0; at tick 1 both move half the skin (less a little) apart, and robot 0's
+        // agent, starting then, builds its candidates; at tick 2 both are back past where they
+        // started, within the reach. The world kept its candidates throughout.
+        let reach = protocol::near::reach(5.0);
+        let skin = protocol::near::skin(reach);
+        let move_by = 0.4999 * skin;
+        let at = |a: f64, b: f64| -> Vec<shm::SnapshotEntry> {
+            [a, b]
+                .map(|x| {
+                    let mut e = shm::SnapshotEntry::default();
+                    e.state.x = [x, 0.0, 0.0];
+                    e
+                })
+                .to_vec()
+        };
+        let start = reach + 0.999 * skin;
+        let ticks = [
+            at(0.0, start),
+            at(-move_by, start + move_by),
+            at(move_by, start - move_by),
+        ];
+        let mut verlet = protocol::Verlet::default();
+        let mut own = OwnLists::default();
+        for (tick, entries) in ticks.iter().enumerate() {
+            let states: Vec<protocol::RobotState> = entries.iter().map(|e| e.state).collect();
+            verlet.refresh(&states, reach, tick as u64);
+            assert_eq!(verlet.since(), 0, "the world keeps its candidates");
+            if tick == 0 {
+                continue;
+            }
+            let h = SnapshotHeader {
+                tick: tick as u64,
+                lists_since: verlet.since(),
+                ..Default::default()
+            };
+            own.update(&h, entries, 0, reach);
+        }
+        assert_eq!(own.list, [1], "robot 1 is within the reach at tick 2");
     }
 }

@@ -25,6 +25,10 @@ pub struct SnapshotHeader {
     pub down: u32,
     /// The live-tunable parameters in effect at this tick: the scenario's until a change.
     pub tuning: crate::Tuning,
+    /// The tick whose positions the world built its candidate lists from
+    /// ([`crate::near::Verlet`]): until it changes, no robot is more than half the skin from
+    /// where it was then, so a controller keeps its own candidates.
+    pub lists_since: u64,
 }
 
 impl SnapshotHeader {

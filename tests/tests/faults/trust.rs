@@ -5,10 +5,8 @@ use super::*;
 
 /// A rogue process on a run's input service sends NaN forces, ids out of range, inputs for a
 /// robot it does not run, another scenario, a hello for a live robot and another protocol
-/// version: every one is refused and counted. A fake world's snapshot, a relay with NaN and
-/// neighbour lists naming robots that do not exist are refused by the agents. The trajectory is
-/// the in-process one. The run has more robots than agents that find their own list in the
-/// snapshot, so that its agents read (and refuse) the fake lists.
+/// version: every one is refused and counted. A fake world's snapshot and a relay with NaN are
+/// refused by the agents. The trajectory is the in-process one.
 #[test]
 fn rogue_messages_are_refused_and_counted() {
     use protocol::shm::Services;
@@ -97,7 +95,6 @@ fn rogue_messages_are_refused_and_counted() {
     for reason in [
         "snapshot from another publisher than the world",
         "α relay with an invalid broadcast",
-        "neighbour lists from another publisher than the world",
     ] {
         assert!(
             agents.contains(reason),
@@ -112,10 +109,8 @@ fn rogue_messages_are_refused_and_counted() {
     tests::assert_clean(&id, &["tunable"]);
 }
 
-/// The rogue run's robots: more than the 128 up to which agents find their own neighbour list
-/// in the snapshot (`OWN_LISTS_UP_TO`, agent/src/process/handler.rs) instead of reading the
-/// world's lists.
-const ROBOTS: usize = 130;
+/// The rogue run's robots.
+const ROBOTS: usize = 8;
 
 /// Five rounds of uplinks no agent of the run sends: NaN forces, ids out of range, inputs for a
 /// robot the sender does not run, another scenario, a hello for a live robot, another protocol.
@@ -152,11 +147,11 @@ fn send_rogue_uplinks(
     }
 }
 
-/// A fake world: a well-formed snapshot from another publisher, an α relay with NaN, and
-/// neighbour lists naming robots that do not exist, every 20 ms for 1 s. An agent reads the α
-/// relay only on ticks with broadcasts and every 64th tick, and a new publisher's samples sent
-/// before a subscriber's next look may not reach it (three rounds in 60 ms were missed by all
-/// 130 agents once in CI): the fake world goes on for many such looks.
+/// A fake world: a well-formed snapshot from another publisher and an α relay with NaN, every
+/// 20 ms for 1 s. An agent reads the α relay only on ticks with broadcasts and every 64th tick,
+/// and a new publisher's samples sent before a subscriber's next look may not reach it (three
+/// rounds in 60 ms were missed by all 130 agents of an earlier version of this test once in
+/// CI): the fake world goes on for many such looks.
 fn play_a_fake_world(services: &protocol::shm::Services, bell: &protocol::wake::Bell, hash: u64) {
     let fake = services
         .state
@@ -170,23 +165,7 @@ fn play_a_fake_world(services: &protocol::shm::Services, bell: &protocol::wake::
         .initial_max_slice_len(8)
         .create()
         .unwrap();
-    let fake_near = services
-        .near
-        .publisher_builder()
-        .initial_max_slice_len(16)
-        .create()
-        .unwrap();
     for _ in 0..50 {
-        // Neighbour lists naming robots that do not exist.
-        let mut l = fake_near.loan_slice_uninit(16).unwrap();
-        *l.user_header_mut() = protocol::shm::NearHeader {
-            robots: ROBOTS as u32,
-            entries: 7,
-            ..Default::default()
-        };
-        l.write_from_fn(|k| if k < 9 { 0 } else { 99 })
-            .send()
-            .unwrap();
         let mut s = fake.loan_slice_uninit(ROBOTS).unwrap();
         *s.user_header_mut() = protocol::shm::SnapshotHeader {
             protocol_version: protocol::shm::PROTOCOL_VERSION,

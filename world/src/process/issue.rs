@@ -128,6 +128,7 @@ impl Ctx<'_> {
             attempt,
             down: self.world.up().iter().filter(|&&u| !u).count() as u32,
             tuning: self.world.tuning(),
+            lists_since: self.world.lists_since(),
         };
         {
             let mut entries = self.world.entries();
