@@ -273,7 +273,8 @@ impl Ports {
     ) -> Result<Self, AgentError> {
         let services = Services::open_for_agent(node, run, n, i)?;
         Ok(Self {
-            state: (services.state.subscriber_builder().create())
+            // One sample queued from the world: the newest, which is the one an agent answers.
+            state: (services.state.subscriber_builder().buffer_size(1).create())
                 .map_err(port("state subscriber"))?,
             alpha: (services.alpha.subscriber_builder().create())
                 .map_err(port("alpha subscriber"))?,

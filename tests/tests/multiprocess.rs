@@ -320,3 +320,78 @@ fn a_run_id_in_use_is_refused_without_touching_the_live_run() {
     );
     tests::assert_clean(&id, &["nominal", "tunable", "guarded"]);
 }
+
+/// A reader of the world's neighbour lists (agents find their own in the snapshot; the world
+/// publishes the lists while anyone subscribes) gets them for the ticks it reads, and each
+/// robot's list is every other robot within the reach, compared pair by pair on the snapshot
+/// of the same tick.
+#[test]
+fn a_reader_of_the_worlds_lists_gets_exact_lists() {
+    use protocol::shm::{RunEntry, Services};
+    let dir = tempfile::tempdir().unwrap();
+    let id = tests::run_id("lists");
+    let robots = 16;
+    let child = launch(
+        dir.path(),
+        Some(&id),
+        &[
+            &[
+                "-n", "16", "--mode", "tunable", "--sync", "paced", "--rate", "500",
+            ][..],
+            SHORT,
+        ]
+        .concat(),
+    )
+    .spawn()
+    .unwrap();
+    let run_name = format!("{id}-tunable");
+    tests::wait_live(&run_name);
+    let entry = (RunEntry::live().into_iter())
+        .find(|e| e.run_id == run_name)
+        .unwrap();
+    let run = entry.run().unwrap();
+    let node = run.node("lists-reader", false).unwrap();
+    let services = Services::open_existing(&node, &run, robots).unwrap();
+    let near = services.near.subscriber_builder().create().unwrap();
+    let state = services.state.subscriber_builder().create().unwrap();
+    let reach = protocol::near::reach(22.0);
+    let mut lists = std::collections::BTreeMap::new();
+    let (mut checked, mut pairs) = (0, 0);
+    let began = Instant::now();
+    while checked < 50 {
+        assert!(
+            began.elapsed() < Duration::from_secs(30),
+            "lists of {checked} ticks in 30 s"
+        );
+        while let Some(s) = near.receive().unwrap() {
+            lists.insert(
+                s.user_header().tick,
+                (*s.user_header(), s.payload().to_vec()),
+            );
+        }
+        while let Some(s) = state.receive().unwrap() {
+            let tick = s.user_header().tick;
+            let Some((h, words)) = lists.get(&tick) else {
+                continue;
+            };
+            let entries = s.payload();
+            for i in 0..robots {
+                let (total, down) = (h.entries as usize, h.down as usize);
+                let view = protocol::NearView::from_words(words, robots, total, down, i).unwrap();
+                let every: Vec<u32> = (0..robots)
+                    .filter(|&j| j != i && protocol::near::distance(entries, i, j) <= reach)
+                    .map(|j| j as u32)
+                    .collect();
+                assert_eq!(view.of(i), &every[..], "tick {tick}, robot {i}");
+                pairs += every.len();
+            }
+            checked += 1;
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    drop((near, state, services, node));
+    let o = child.wait_with_output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(pairs > 50 * robots, "the group has neighbours: {pairs}");
+    tests::assert_clean(&id, &["tunable"]);
+}

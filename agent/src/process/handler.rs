@@ -210,10 +210,11 @@ impl Handler<'_> {
         Ok(None)
     }
 
-    /// The newest snapshot visible now, each one checked as the world's (protocol version,
-    /// scenario, robots, publisher).
+    /// The newest snapshot visible now, checked as the world's (protocol version, scenario,
+    /// robots, publisher). The subscriber queues one sample from each publisher, so the
+    /// world's first is its newest; a sample from another publisher is refused, and the look
+    /// goes on.
     fn newest_snapshot(&mut self) -> Result<Newest, AgentError> {
-        let mut newest = None;
         while let Some(sample) = self.state.receive().map_err(port("receiving snapshot"))? {
             let h: SnapshotHeader = *sample.user_header();
             if h.protocol_version != shm::PROTOCOL_VERSION {
@@ -243,9 +244,9 @@ impl Handler<'_> {
             if h.done() {
                 return Ok(Newest::Done(h.tick));
             }
-            newest = Some(sample);
+            return Ok(Newest::Sample(sample));
         }
-        Ok(newest.map_or(Newest::Nothing, Newest::Sample))
+        Ok(Newest::Nothing)
     }
 
     /// The agent as it was before `tick`: the state before an attempt being redone, or the

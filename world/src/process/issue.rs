@@ -2,6 +2,7 @@
 //! neighbour lists and the snapshot, and ring the run's bell once for every waiting process.
 
 use super::{Ctx, ProcessError, State, Sync, WorldArgs, port};
+use iceoryx2::service::port_factory::PortFactory as _;
 use protocol::shm::{self, AlphaHeader, SnapshotHeader};
 use std::time::{Duration, Instant};
 
@@ -109,9 +110,13 @@ impl Ctx<'_> {
                 .send()
                 .map_err(port("sending α relay"))?;
         }
-        self.ports
-            .send_near(self.world.near(), k, attempt)
-            .map_err(ProcessError::Ipc)?;
+        // The lists are for the hosts' bridges and other readers (agents find their own in
+        // the snapshot): published while one subscribes.
+        if self.services.near.dynamic_config().number_of_subscribers() > 0 {
+            self.ports
+                .send_near(self.world.near(), k, attempt)
+                .map_err(ProcessError::Ipc)?;
+        }
         let mut sample = self
             .ports
             .state
