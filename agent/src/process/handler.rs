@@ -199,7 +199,7 @@ impl Handler<'_> {
         if !self.delay.is_zero() {
             std::thread::sleep(self.delay);
         }
-        let mut up = Uplink::input(step.input, step.broadcast, self.hash);
+        let mut up = Uplink::input_from(self.pid, step.input, step.broadcast, self.hash);
         up.attempt = h.attempt;
         up.wakeups = self.wakeups;
         self.input.send_copy(up).map_err(port("sending input"))?;

@@ -131,13 +131,13 @@ impl Uplink {
     /// the host itself went silent (sent by the world host's bridge, never by an agent).
     pub const GONE: u32 = 3;
 
-    fn base(kind: u32, robot: u32, scenario_hash: u64) -> Self {
+    fn base(kind: u32, robot: u32, scenario_hash: u64, pid: u32) -> Self {
         Self {
             kind,
             protocol_version: PROTOCOL_VERSION,
             scenario_hash,
             robot,
-            pid: own_pid(),
+            pid,
             has_broadcast: 0,
             attempt: 0,
             host: 0,
@@ -155,7 +155,7 @@ impl Uplink {
     }
 
     pub fn hello(robot: u32, scenario_hash: u64) -> Self {
-        Self::base(Self::HELLO, robot, scenario_hash)
+        Self::base(Self::HELLO, robot, scenario_hash, own_pid())
     }
 
     pub fn input(
@@ -163,7 +163,18 @@ impl Uplink {
         broadcast: Option<ScaleBroadcast>,
         scenario_hash: u64,
     ) -> Self {
-        let mut u = Self::base(Self::INPUT, input.robot, scenario_hash);
+        Self::input_from(own_pid(), input, broadcast, scenario_hash)
+    }
+
+    /// [`Uplink::input`] from process `pid`, which an agent keeps at hand: reading it from a
+    /// static on every tick costs a page walk of a page touched once per tick.
+    pub fn input_from(
+        pid: u32,
+        input: ControlInput,
+        broadcast: Option<ScaleBroadcast>,
+        scenario_hash: u64,
+    ) -> Self {
+        let mut u = Self::base(Self::INPUT, input.robot, scenario_hash, pid);
         u.input = input;
         if let Some(b) = broadcast {
             u.has_broadcast = 1;
