@@ -298,14 +298,7 @@ impl World {
             self.tank_retired[2] += filled;
             self.tank_last[robot] = [0.0; 4];
         }
-        let at = (&self.states[..], &self.up[..]);
-        relist(
-            &mut self.near,
-            &mut self.verlet,
-            at,
-            self.coupling.range,
-            self.tick,
-        );
+        self.relist(self.tick);
         let (new, _) = edges_near(&self.states, &self.near, &self.coupling, &self.up);
         self.ledger
             .rebook(&self.states, (&self.edges, &new), &self.scales);
@@ -319,6 +312,18 @@ impl World {
             unix_ms: unix_ms(),
             detail: detail.into(),
         });
+    }
+
+    /// The lists of the current states, of tick `tick` ([`relist`]).
+    fn relist(&mut self, tick: u64) {
+        let at = (&self.states[..], &self.up[..]);
+        relist(
+            &mut self.near,
+            &mut self.verlet,
+            at,
+            self.coupling.range,
+            tick,
+        );
     }
 
     /// Senses, hashes and measures the current state (tick `self.tick`).
@@ -471,14 +476,7 @@ impl World {
             return Err(WorldError::Diverged { tick: k + 1, robot });
         }
         let next_scales = Scales::from_broadcasts(self.states.len(), k + 1, broadcasts);
-        let at = (&self.states[..], &self.up[..]);
-        relist(
-            &mut self.near,
-            &mut self.verlet,
-            at,
-            self.coupling.range,
-            k + 1,
-        );
+        self.relist(k + 1);
         let (next_edges, min) = edges_near(&self.states, &self.near, &self.coupling, &self.up);
         if min.0 <= self.scenario.delta_s {
             return Err(WorldError::BarrierCrossed {
