@@ -168,10 +168,6 @@ impl Handler<'_> {
         }
         // Only the entries this robot reads are checked: checking all would cost every agent
         // O(N) per tick.
-        if h.lists_since > h.tick {
-            self.refuse("snapshot whose neighbour lists are from a later tick");
-            return Ok(None);
-        }
         let reach = protocol::near::reach(self.scenario.range);
         self.lists.update(&h, entries, self.id, reach);
         let near = &self.lists.list;
