@@ -14,7 +14,7 @@
 //! ```
 
 use crate::message::ScaleBroadcast;
-use crate::shm::{AlphaHeader, NearHeader, SnapshotEntry, SnapshotHeader, Uplink};
+use crate::shm::{AlphaHeader, SnapshotEntry, SnapshotHeader, Uplink};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -343,18 +343,18 @@ pub struct HostEvent {
 }
 
 /// What the world published since the bridge last looked, in the order agents need it: the α
-/// relays and the neighbour lists come before the snapshots they belong to.
+/// relays come before the snapshots they belong to. The neighbour lists are not sent: agents
+/// find their own in the snapshot.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 pub struct Downlink {
     pub alpha: Vec<(AlphaHeader, Vec<ScaleBroadcast>)>,
-    pub near: Vec<(NearHeader, Vec<u32>)>,
     pub state: Vec<(SnapshotHeader, Vec<SnapshotEntry>)>,
 }
 
 impl Downlink {
     /// Nothing in it: the world's host only says that it lives.
     pub fn is_empty(&self) -> bool {
-        self.alpha.is_empty() && self.near.is_empty() && self.state.is_empty()
+        self.alpha.is_empty() && self.state.is_empty()
     }
 }
 

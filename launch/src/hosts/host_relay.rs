@@ -48,20 +48,6 @@ pub(super) fn host_down(
                 .send()
                 .map_err(ipc("sending α relay"))?;
         }
-        for (h, words) in &frame.near {
-            if words.len() > ports.near_capacity {
-                tracing::warn!(run = %run, words = words.len(), "neighbour lists larger than the world's");
-                continue;
-            }
-            let mut s = ports
-                .near
-                .loan_slice_uninit(words.len())
-                .map_err(ipc("loaning neighbour lists"))?;
-            *s.user_header_mut() = *h;
-            s.write_from_slice(words)
-                .send()
-                .map_err(ipc("sending neighbour lists"))?;
-        }
         let mut last = false;
         for (h, entries) in &frame.state {
             let mut s = ports

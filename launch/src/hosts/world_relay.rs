@@ -18,11 +18,6 @@ pub(super) fn world_down(
         .subscriber_builder()
         .create()
         .map_err(ipc("bridge state subscriber"))?;
-    let near = services
-        .near
-        .subscriber_builder()
-        .create()
-        .map_err(ipc("bridge near subscriber"))?;
     let alpha = services
         .alpha
         .subscriber_builder()
@@ -61,8 +56,9 @@ pub(super) fn world_down(
         bell.wait_tick(seen, NAP);
         // Read before the look: a tick published after it moves the word again.
         seen = bell.tick();
-        // Snapshots first: what the world published before a snapshot (its lists, its relay)
-        // is then visible too, and goes out in the same frame.
+        // Snapshots first: what the world published before a snapshot (its relay) is then
+        // visible too, and goes out in the same frame. The neighbour lists stay here: agents
+        // find their own in the snapshot.
         let mut frame = Downlink::default();
         while let Some(s) = state.receive().map_err(ipc("bridge receiving snapshots"))? {
             done |= s.user_header().done();
@@ -70,9 +66,6 @@ pub(super) fn world_down(
         }
         while let Some(s) = alpha.receive().map_err(ipc("bridge receiving α relays"))? {
             frame.alpha.push((*s.user_header(), s.payload().to_vec()));
-        }
-        while let Some(s) = near.receive().map_err(ipc("bridge receiving lists"))? {
-            frame.near.push((*s.user_header(), s.payload().to_vec()));
         }
         let news = !frame.is_empty();
         // While the world sends nothing (before tick 0, held or paused), an empty frame now

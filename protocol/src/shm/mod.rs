@@ -7,8 +7,9 @@
 //!   `[SnapshotEntry; N]`) and notifies the event service of the same name; every agent listens.
 //! - `<run>/world/near`: just before each snapshot, the world publishes who is near whom at that
 //!   tick ([`NearHeader`] + `[u32]`: N + 1 offsets, the neighbour lists, the robots down; see
-//!   [`crate::near`]), for inspectors and the hosts' bridges. An agent finds its own list in the
-//!   snapshot, among candidates it keeps while [`SnapshotHeader::lists_since`] does not change.
+//!   [`crate::near`]), while anything subscribes (no agent, no bridge). An agent finds its own
+//!   list in the snapshot, among candidates it keeps while [`SnapshotHeader::lists_since`] does
+//!   not change.
 //! - `<run>/swarm/alpha`: the world relays the α broadcasts made at tick k, in effect from k+1
 //!   ([`AlphaHeader`] + `[ScaleBroadcast]`), published just before the snapshot of tick k+1.
 //! - `<run>/agent/input`: every agent publishes its [`Uplink`] (hello, then one input per tick,

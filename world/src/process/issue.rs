@@ -110,8 +110,8 @@ impl Ctx<'_> {
                 .send()
                 .map_err(port("sending α relay"))?;
         }
-        // The lists are for the hosts' bridges and other readers (agents find their own in
-        // the snapshot): published while one subscribes.
+        // The lists are for other readers (agents find their own in the snapshot, and the
+        // hosts' bridges do not send them): published while one subscribes.
         if self.services.near.dynamic_config().number_of_subscribers() > 0 {
             self.ports
                 .send_near(self.world.near(), k, attempt)
