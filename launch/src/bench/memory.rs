@@ -72,11 +72,13 @@ pub(super) fn sample_memory(run: String, stop: &std::sync::atomic::AtomicBool) -
             let e = agent_peak.entry(a).or_default();
             *e = (*e).max(p);
         }
-        // Often while nothing is sampled yet (short runs), then every 250 ms.
+        // Every millisecond until an agent is sampled (a short run's agents live for a few
+        // tens of milliseconds; before the first agent starts, a look at the processes is
+        // cheap), then every 250 ms.
         let nap = if agent_peak.values().any(|&p| p > 0) {
             250
         } else {
-            20
+            1
         };
         std::thread::sleep(Duration::from_millis(nap));
     }
