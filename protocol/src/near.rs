@@ -342,9 +342,10 @@ enum Lists<'a> {
 }
 
 impl<'a> NearView<'a> {
-    /// Splits published words (as [`Near::words`] lays them out) and checks the parts that robot
-    /// `robot` reads: its offsets, its own list and the robots down. Other robots' lists are
-    /// read only by their own controllers, and [`NearView::of`] never reads out of bounds.
+    /// Splits published words (as [`Near::words`] lays them out) and checks the parts a reader
+    /// of robot `robot`'s list needs: its offsets, its list and the robots down. Other robots'
+    /// lists are not checked (that would cost O(N) for every list read), and [`NearView::of`]
+    /// never reads out of bounds.
     pub fn from_words(
         words: &'a [u32],
         robots: usize,
