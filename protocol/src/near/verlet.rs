@@ -2,7 +2,8 @@
 //! tick's positions, kept while no robot has moved half the skin from them. Any robot within
 //! the reach at a later tick is then among the candidates (r_ij(k) ≥ r_ij(built) − skin), so
 //! the exact lists are found by checking the candidates alone, and the grid is rebuilt only
-//! every few dozen ticks of a moving group.
+//! once a robot has moved that far (14–16 times in 2,000 ticks of the bench's scenario, 145 in
+//! the paper's 30,000).
 
 use super::{Near, Within};
 use crate::RobotState;
