@@ -3,8 +3,11 @@
 
 use super::*;
 
+mod booking;
 mod inputs;
 mod tanks;
+
+use booking::Booking;
 
 /// The simulated world of one mode's run.
 pub struct World {
@@ -54,6 +57,11 @@ pub struct World {
     startup_s: Option<f64>,
     /// The live changes of the tuning, in the order they took effect.
     retunes: Vec<TuningChange>,
+    /// The bookkeeping of the last step, while [`World::book`] has yet to do it.
+    booking: Option<Booking>,
+    /// A booking that failed when something else made it (a robot's change of status), for
+    /// [`World::book`] to return.
+    failed: Option<WorldError>,
 }
 
 impl World {
@@ -125,6 +133,8 @@ impl World {
             tank_retired: [0.0; 3],
             startup_s: None,
             retunes: Vec::new(),
+            booking: None,
+            failed: None,
         };
         w.returning = vec![None; w.states.len()];
         w.observe_state();
@@ -163,12 +173,14 @@ impl World {
     pub fn sensed(&self) -> &[Sensed] {
         &self.sensed
     }
+    /// The scales in effect at the last booked tick ([`World::book`]).
     pub fn scales(&self) -> &Scales {
         &self.scales
     }
     pub fn obstacle(&self) -> [f64; 3] {
         self.obstacle
     }
+    /// The energy booked up to the last booked tick ([`World::book`]).
     pub fn ledger(&self) -> &Ledger {
         &self.ledger
     }
@@ -176,7 +188,7 @@ impl World {
     pub fn time(&self) -> f64 {
         self.tick as f64 * self.scenario.dt
     }
-    /// The coupled pairs at the current tick.
+    /// The coupled pairs at the last booked tick ([`World::book`]).
     pub fn edges(&self) -> &[Edge] {
         &self.edges
     }
@@ -189,12 +201,13 @@ impl World {
     pub fn lists_since(&self) -> u64 {
         self.verlet.since()
     }
-    /// Whether robot i's controller takes part (false while it is down).
-    /// The first 8 bytes of the trajectory hash over the states of ticks 0 to the current one.
+    /// The first 8 bytes of the trajectory hash over the states of ticks 0 to the last booked
+    /// one ([`World::book`]).
     pub fn running_hash(&self) -> u64 {
         running_hash(&self.hasher)
     }
 
+    /// Whether robot i's controller takes part (false while it is down).
     pub fn up(&self) -> &[bool] {
         &self.up
     }
@@ -243,6 +256,7 @@ impl World {
     /// own values are checked: false when it is the tuning in effect already. The run.log
     /// records it before this tick's frame, and the summary lists it.
     pub fn retune(&mut self, tuning: Tuning) -> Result<bool, WorldError> {
+        self.book()?;
         let before = self.tuning();
         if tuning == before {
             return Ok(false);
@@ -287,6 +301,7 @@ impl World {
         if self.up[robot] == up {
             return;
         }
+        self.settle();
         self.up[robot] = up;
         if !up {
             let [level, paid, refused, filled] = self.tank_last[robot];
@@ -329,6 +344,11 @@ impl World {
     /// Senses, hashes and measures the current state (tick `self.tick`).
     fn observe_state(&mut self) {
         self.resense();
+        self.measure_state();
+    }
+
+    /// Hashes and measures the current state (tick `self.tick`), once sensed.
+    fn measure_state(&mut self) {
         for s in &self.states {
             for c in s.x.iter().chain(&s.v) {
                 self.hasher.update(&c.to_bits().to_le_bytes());
@@ -423,12 +443,26 @@ impl World {
     }
 
     /// Advances one tick with every robot's input for the current tick (in robot order) and the
-    /// broadcasts made at it.
+    /// broadcasts made at it: [`World::advance_state`], then [`World::book`].
     pub fn advance(
         &mut self,
         inputs: &[ControlInput],
         broadcasts: &[ScaleBroadcast],
     ) -> Result<(), WorldError> {
+        self.advance_state(inputs, broadcasts)?;
+        self.book()
+    }
+
+    /// Moves the state one tick and senses it (what the next snapshot shows), and leaves to
+    /// [`World::book`] what only the run's figures need: the edges at k + 1 and the barrier
+    /// check, the energy ledger, the hash. A process publishes between the two, so that the
+    /// agents work while the world books.
+    pub fn advance_state(
+        &mut self,
+        inputs: &[ControlInput],
+        broadcasts: &[ScaleBroadcast],
+    ) -> Result<(), WorldError> {
+        self.book()?;
         self.check(inputs, broadcasts)?;
         let (inputs, broadcasts) = self.applied(inputs, broadcasts);
         let (inputs, broadcasts) = (&inputs[..], &broadcasts[..]);
@@ -452,8 +486,8 @@ impl World {
         self.step(inputs, broadcasts)
     }
 
-    /// Integrates one step, finds the new edges, books the energy of the step, and observes
-    /// the new state (tick k + 1).
+    /// Integrates one step, finds the lists at tick k + 1 and senses the new state; the step's
+    /// booking waits.
     fn step(
         &mut self,
         inputs: &[ControlInput],
@@ -475,32 +509,16 @@ impl World {
         {
             return Err(WorldError::Diverged { tick: k + 1, robot });
         }
-        let next_scales = Scales::from_broadcasts(self.states.len(), k + 1, broadcasts);
         self.relist(k + 1);
-        let (next_edges, min) = edges_near(&self.states, &self.near, &self.coupling, &self.up);
-        if min.0 <= self.scenario.delta_s {
-            return Err(WorldError::BarrierCrossed {
-                tick: k + 1,
-                i: min.1,
-                j: min.2,
-                distance: min.0,
-                delta_s: self.scenario.delta_s,
-                dt: self.scenario.dt,
-            });
-        }
-        self.min_pair = self.min_pair.min(min.0);
-        self.ledger.step(
-            &before,
-            &self.states,
-            &self.sensed,
-            (inputs, &self.up),
-            (&self.edges, &self.scales),
-            (&next_edges, &next_scales),
-        );
-        self.edges = next_edges;
-        self.scales = next_scales;
         self.tick += 1;
-        self.observe_state();
+        let sensed = std::mem::take(&mut self.sensed);
+        self.resense();
+        self.booking = Some(Booking {
+            before,
+            sensed,
+            inputs: inputs.to_vec(),
+            next_scales: Scales::from_broadcasts(self.states.len(), k + 1, broadcasts),
+        });
         Ok(())
     }
 
@@ -532,6 +550,7 @@ impl World {
 
     /// Ends the run: records the last tick and returns the summary.
     pub fn finish(mut self) -> Result<ModeOutcome, WorldError> {
+        self.book()?;
         let wall_s = self.started.elapsed().as_secs_f64();
         self.record_tick()?;
         if let Some(rec) = self.recorder.take() {

@@ -153,7 +153,8 @@ impl Ctx<'_> {
         t.next_relay.sort_by_key(|b| b.sender);
         self.offer_view()?;
         let t = &mut self.ticks;
-        self.world.advance(&t.received, &t.next_relay)?;
+        // Booked once the next tick is issued ([`World::book`]), while the agents work.
+        self.world.advance_state(&t.received, &t.next_relay)?;
         std::mem::swap(&mut t.relay, &mut t.next_relay);
         for i in 0..self.n {
             t.late[i] = false;

@@ -85,6 +85,8 @@ impl Ctx<'_> {
         }
         let done = self.world.is_done();
         self.publish(k, attempt, done)?;
+        // The last step's figures, while the agents compute this tick's inputs.
+        self.world.book()?;
         Ok(if done {
             State::Finish { stopped: false }
         } else {

@@ -1,0 +1,154 @@
+//! Book a step: the edges at k + 1 and the barrier check, the energy ledger, the hash and the
+//! measures of the new state. The next snapshot does not wait for any of it, so a process
+//! books while the agents compute their inputs ([`World::advance_state`], then [`World::book`]).
+
+use super::*;
+
+/// What a step leaves to its booking: the values of tick k it read, and the scales it put in
+/// effect at k + 1.
+pub(super) struct Booking {
+    /// The states at tick k.
+    pub(super) before: Vec<RobotState>,
+    /// What the robots sensed at tick k.
+    pub(super) sensed: Vec<Sensed>,
+    /// The inputs applied at tick k (a down robot's braked).
+    pub(super) inputs: Vec<ControlInput>,
+    /// The scales in effect from tick k + 1 on.
+    pub(super) next_scales: Scales,
+}
+
+impl World {
+    /// Books the last step, if it is not yet: nothing to do after [`World::advance`]. A step
+    /// whose pairs crossed the coupling barrier (r ≤ δ_s) is refused here.
+    pub fn book(&mut self) -> Result<(), WorldError> {
+        if let Some(e) = self.failed.take() {
+            return Err(e);
+        }
+        let Some(b) = self.booking.take() else {
+            return Ok(());
+        };
+        let (next_edges, min) = edges_near(&self.states, &self.near, &self.coupling, &self.up);
+        if min.0 <= self.scenario.delta_s {
+            return Err(WorldError::BarrierCrossed {
+                tick: self.tick,
+                i: min.1,
+                j: min.2,
+                distance: min.0,
+                delta_s: self.scenario.delta_s,
+                dt: self.scenario.dt,
+            });
+        }
+        self.min_pair = self.min_pair.min(min.0);
+        self.ledger.step(
+            &b.before,
+            &self.states,
+            &b.sensed,
+            (&b.inputs, &self.up),
+            (&self.edges, &self.scales),
+            (&next_edges, &b.next_scales),
+        );
+        self.edges = next_edges;
+        self.scales = b.next_scales;
+        self.measure_state();
+        Ok(())
+    }
+
+    /// Books the last step before something changes what it reads (a robot's status); a
+    /// failure waits for the next [`World::book`].
+    pub(super) fn settle(&mut self) {
+        if let Err(e) = self.book() {
+            self.failed.get_or_insert(e);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Robot 0 held by a damper: in contact at every tick, its sensed force changing with it.
+    fn world() -> World {
+        let s = Scenario {
+            robots: 12,
+            environment: Environment::Damper,
+            ..Default::default()
+        };
+        World::new(&s, Mode::Tunable).unwrap()
+    }
+
+    /// Inputs of the current tick that push each robot its own way, changing with the tick.
+    fn inputs(w: &World) -> Vec<ControlInput> {
+        let k = w.tick() as usize;
+        let push = |i: usize, axis: usize| ((i * 7 + k / 10 + axis * 3) % 5) as f64 - 2.0;
+        (0..w.states().len())
+            .map(|i| ControlInput {
+                tick: w.tick(),
+                robot: i as u32,
+                u: [push(i, 0), push(i, 1), push(i, 2)],
+                ..ControlInput::default()
+            })
+            .collect()
+    }
+
+    #[test]
+    fn booking_later_gives_the_run_of_booking_at_once() {
+        // One world books every step at once; the other leaves each booking until a robot's
+        // change of status or the next step makes it. Same hash, ledger and summary.
+        let (mut now, mut later) = (world(), world());
+        for tick in 0..400 {
+            let u = inputs(&now);
+            now.advance(&u, &[]).unwrap();
+            later.advance_state(&u, &[]).unwrap();
+            assert_eq!(later.tick(), now.tick());
+            assert_eq!(later.states(), now.states());
+            if tick == 20 {
+                now.set_up(3, false, "test");
+                later.set_up(3, false, "test");
+            }
+        }
+        later.book().unwrap();
+        assert_eq!(later.running_hash(), now.running_hash());
+        assert_eq!(later.edges(), now.edges());
+        let (a, b) = (now.finish().unwrap(), later.finish().unwrap());
+        assert_eq!(a.summary.energy, b.summary.energy);
+        assert!(a.summary.energy.supplied != 0.0, "the inputs did work");
+        assert_eq!(a.summary.trajectory_hash, b.summary.trajectory_hash);
+        assert_eq!(a.summary.min_pair_distance, b.summary.min_pair_distance);
+    }
+
+    #[test]
+    fn a_step_across_the_barrier_is_refused_by_its_booking() {
+        // Two robots driven at each other: the state moves (the snapshot shows it), and the
+        // booking refuses the step, as does a booking made by a change of status.
+        let s = Scenario {
+            robots: 2,
+            ..Default::default()
+        };
+        let drive = |w: &World| -> Vec<ControlInput> {
+            let mut u = inputs(w);
+            u[0].u = [400.0, 0.0, 0.0];
+            u[1].u = [-400.0, 0.0, 0.0];
+            u
+        };
+        let mut w = World::new(&s, Mode::Nominal).unwrap();
+        let crossed = (0..50).find_map(|_| {
+            w.advance_state(&drive(&w), &[]).unwrap();
+            w.book().err()
+        });
+        assert!(
+            matches!(crossed, Some(WorldError::BarrierCrossed { .. })),
+            "{crossed:?}"
+        );
+        let mut w = World::new(&s, Mode::Nominal).unwrap();
+        let crossed = (0..50).find_map(|_| {
+            w.advance_state(&drive(&w), &[]).unwrap();
+            w.set_up(1, false, "test");
+            w.set_up(1, true, "test");
+            w.book().err()
+        });
+        assert!(
+            matches!(crossed, Some(WorldError::BarrierCrossed { .. })),
+            "{crossed:?}"
+        );
+    }
+}
