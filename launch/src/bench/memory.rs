@@ -29,27 +29,57 @@ pub(super) fn peak_rss(pid: u32) -> u64 {
     proc_kb(format!("/proc/{pid}/status"), "VmHWM:")
 }
 
-/// The pids of the world and the agents of a run, from /proc.
-pub(super) fn processes(run: &str) -> (Option<u32>, Vec<u32>) {
+/// What a process is to the run being measured.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Role {
+    World,
+    Agent,
+    Other,
+}
+
+/// The role of process `pid` in `run`, from its command line (None when it is gone).
+fn role(pid: u32, run: &str) -> Option<Role> {
+    let raw = std::fs::read(format!("/proc/{pid}/cmdline")).ok()?;
+    let args: Vec<&[u8]> = raw.split(|&b| b == 0).collect();
+    let has = |s: &str| args.contains(&s.as_bytes());
+    Some(if !has(run) {
+        Role::Other
+    } else if has("--robot") {
+        // An agent runs as `launch agent` or as the `agent` executable; both name a robot.
+        Role::Agent
+    } else if args.get(1) == Some(&&b"world"[..]) {
+        Role::World
+    } else {
+        Role::Other
+    })
+}
+
+/// The pids of the world and the agents of a run, from /proc. The command line of a run's
+/// process is read once (`known`): reading a thousand of them at every look would cost the run
+/// measured. Other processes are looked at again (a child between its fork and its exec still
+/// shows its parent's).
+fn processes(
+    run: &str,
+    known: &mut std::collections::HashMap<u32, Role>,
+) -> (Option<u32>, Vec<u32>) {
     let mut world = None;
     let mut agents = Vec::new();
     for e in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
         let Some(pid) = e.file_name().to_str().and_then(|s| s.parse::<u32>().ok()) else {
             continue;
         };
-        let Ok(raw) = std::fs::read(format!("/proc/{pid}/cmdline")) else {
-            continue;
+        let r = match known.get(&pid) {
+            Some(&r) => r,
+            None => match role(pid, run) {
+                Some(Role::Other) => Role::Other,
+                Some(r) => *known.entry(pid).or_insert(r),
+                None => continue,
+            },
         };
-        let args: Vec<&[u8]> = raw.split(|&b| b == 0).collect();
-        let has = |s: &str| args.contains(&s.as_bytes());
-        if !has(run) {
-            continue;
-        }
-        // An agent runs as `launch agent` or as the `agent` executable; both name a robot.
-        if has("--robot") {
-            agents.push(pid);
-        } else if args.get(1) == Some(&&b"world"[..]) {
-            world = Some(pid);
+        match r {
+            Role::World => world = Some(pid),
+            Role::Agent => agents.push(pid),
+            Role::Other => {}
         }
     }
     (world, agents)
@@ -60,8 +90,9 @@ pub(super) fn sample_memory(run: String, stop: &std::sync::atomic::AtomicBool) -
     use std::collections::HashMap;
     let mut agent_peak: HashMap<u32, u64> = HashMap::new();
     let mut world_peak = 0u64;
+    let mut known = HashMap::new();
     while !stop.load(std::sync::atomic::Ordering::Relaxed) {
-        let (world, agents) = processes(&run);
+        let (world, agents) = processes(&run, &mut known);
         if let Some(w) = world {
             world_peak = world_peak.max(peak_rss(w));
         }
