@@ -117,6 +117,35 @@ mod tests {
     }
 
     #[test]
+    fn a_booked_step_supplies_the_work_of_the_forces_sensed_before_it() {
+        // Recomputed here from the states and the sensed forces around each step: the drive
+        // and the environment's force of tick k (the damper holding robot 0), on the mean
+        // velocity of the step, dt Σ (F^c + F^e_i(k)) · (v_i(k) + v_i(k+1)) / 2.
+        let mut w = world();
+        let f_c = Vector3::new(w.scenario().f_c, 0.0, 0.0);
+        let dt = w.scenario().dt;
+        for _ in 0..50 {
+            let (states, sensed) = (w.states().to_vec(), w.sensed().to_vec());
+            let supplied = w.ledger().summary().supplied;
+            w.advance_state(&inputs(&w), &[]).unwrap();
+            w.book().unwrap();
+            let expected: f64 = (states.iter().zip(&sensed).zip(w.states()))
+                .map(|((a, se), b)| {
+                    let vbar = 0.5 * (Vector3::from(a.v) + Vector3::from(b.v));
+                    dt * (f_c + Vector3::from(se.fe)).dot(&vbar)
+                })
+                .sum();
+            let got = w.ledger().summary().supplied - supplied;
+            assert!(
+                (got - expected).abs() <= 1e-12 * (1.0 + expected.abs()),
+                "tick {}: booked {got}, recomputed {expected}",
+                w.tick()
+            );
+            assert!(sensed[0].fe != [0.0; 3] || w.tick() == 1, "robot 0 is held");
+        }
+    }
+
+    #[test]
     fn a_step_across_the_barrier_is_refused_by_its_booking() {
         // Two robots driven at each other: the state moves (the snapshot shows it), and the
         // booking refuses the step, as does a booking made by a change of status.
