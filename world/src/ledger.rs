@@ -309,6 +309,9 @@ fn distance(a: &RobotState, b: &RobotState) -> f64 {
 }
 
 #[cfg(test)]
+mod balance_tests;
+
+#[cfg(test)]
 mod tests {
     use super::*;
     use protocol::ScaleBroadcast;
