@@ -148,6 +148,16 @@ impl ScenarioBuilder {
                 reason: e.message().trim().to_string(),
             }
         })?;
+        // All fields at once, checked by one deserialization; only a document with an unknown
+        // field or a bad value is applied field by field, to name the first that is wrong.
+        let known = |key: &String| Scenario::field_names().contains(key);
+        if doc.keys().all(known) {
+            let mut table = self.table.clone();
+            table.extend(doc.clone());
+            if Scenario::deserialize(toml::Value::Table(table.clone())).is_ok() {
+                return Ok(Self { table });
+            }
+        }
         for (key, value) in doc {
             self = self.set_value(&key, value, &format!(" (in {origin})"))?;
         }

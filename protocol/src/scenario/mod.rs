@@ -301,23 +301,26 @@ impl Scenario {
     }
 
     /// The names of every scenario field.
-    pub fn field_names() -> Vec<String> {
-        let base: toml::Table = toml::from_str(PRESETS[0].1).expect("embedded preset parses");
-        let mut names: Vec<String> = base.keys().cloned().collect();
-        for optional in [
-            "spacing",
-            "obstacle",
-            "environment",
-            "c_e",
-            "k_e",
-            "alpha_schedule",
-            "tank_initial",
-            "tank_max",
-            "tank_fill",
-        ] {
-            names.push(optional.to_string());
-        }
-        names
+    pub fn field_names() -> &'static [String] {
+        static NAMES: std::sync::OnceLock<Vec<String>> = std::sync::OnceLock::new();
+        NAMES.get_or_init(|| {
+            let base: toml::Table = toml::from_str(PRESETS[0].1).expect("embedded preset parses");
+            let mut names: Vec<String> = base.keys().cloned().collect();
+            for optional in [
+                "spacing",
+                "obstacle",
+                "environment",
+                "c_e",
+                "k_e",
+                "alpha_schedule",
+                "tank_initial",
+                "tank_max",
+                "tank_fill",
+            ] {
+                names.push(optional.to_string());
+            }
+            names
+        })
     }
 
     /// A hash of every resolved parameter: processes of one run must agree on it.
@@ -448,5 +451,25 @@ mod tests {
         assert!(e.to_string().contains("'robot'") && e.to_string().contains("x.toml"));
         let e = b.merge_toml("robots = \n", "x.toml").unwrap_err();
         assert!(e.to_string().contains("x.toml line 1"), "{e}");
+    }
+
+    #[test]
+    fn a_file_merged_at_once_is_the_file_applied_field_by_field() {
+        let b = ScenarioBuilder::from_preset("paper-64").unwrap();
+        let text = "robots = 27\nduration = 10\npotential = \"smooth\"\nseed = 4";
+        let at_once = b.clone().merge_toml(text, "x.toml").unwrap().build();
+        let doc: toml::Table = text.parse().unwrap();
+        let by_field = (doc.into_iter())
+            .try_fold(b.clone(), |b, (k, v)| b.set_value(&k, v, ""))
+            .unwrap()
+            .build();
+        assert_eq!(at_once.unwrap(), by_field.unwrap());
+        // A bad value among good ones is still named, with its file.
+        let e = (b.merge_toml("robots = 27\nduration = \"long\"\nseed = 4", "x.toml")).unwrap_err();
+        assert!(
+            matches!(&e, ScenarioError::BadValue { field, .. } if field == "duration"),
+            "{e}"
+        );
+        assert!(e.to_string().contains("x.toml"), "{e}");
     }
 }
