@@ -137,7 +137,7 @@ fn attach(
 ) -> Result<AgentExit, AgentError> {
     let (n, i) = (scenario.robots, args.robot);
     let hash = scenario.hash();
-    let node = run.node(&format!("agent-{i}"), false)?;
+    let node = run.robot_node(&format!("agent-{i}"))?;
     let ports = Ports::open(&node, run, n, i)?;
     let (state, alpha, input) = (&ports.state, &ports.alpha, &ports.input);
     let bell = Bell::open_or_create(run)?;

@@ -186,6 +186,18 @@ impl RunId {
         self.node_with(name, cleanup_dead_nodes, SignalHandlingMode::Disabled)
     }
 
+    /// Creates a robot's node (`agent`), which subscribes only to the world's services. Each
+    /// of its subscribers keeps room for as many expired connections as those services have
+    /// publishers (the world and [`super::SPARE_PORTS`] others), where iceoryx2's default
+    /// room, for 128, took a tenth of an agent's start-up to lay out.
+    pub fn robot_node(&self, name: &str) -> Result<Node<ipc::Service>, IpcError> {
+        let mut cfg = self.config(false)?;
+        cfg.defaults
+            .publish_subscribe
+            .subscriber_expired_connection_buffer = 1 + super::SPARE_PORTS;
+        self.node_from(name, &cfg, SignalHandlingMode::HandleTerminationRequests)
+    }
+
     fn node_with(
         &self,
         name: &str,
@@ -193,11 +205,21 @@ impl RunId {
         signals: SignalHandlingMode,
     ) -> Result<Node<ipc::Service>, IpcError> {
         let cfg = self.config(cleanup_dead_nodes)?;
+        self.node_from(name, &cfg, signals)
+    }
+
+    fn node_from(
+        &self,
+        name: &str,
+        cfg: &Config,
+        signals: SignalHandlingMode,
+    ) -> Result<Node<ipc::Service>, IpcError> {
+        let cleanup_dead_nodes = cfg.global.node.cleanup_dead_nodes_on_creation;
         private_dir(&self.root()).map_err(iox(format!("creating {}", self.root().display())))?;
         let node_name = NodeName::new(name).map_err(iox(format!("node name {name}")))?;
         NodeBuilder::new()
             .name(&node_name)
-            .config(&cfg)
+            .config(cfg)
             .signal_handling_mode(signals)
             .create::<ipc::Service>()
             .map_err(iox(format!("creating node {name}")))
