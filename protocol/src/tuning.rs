@@ -205,7 +205,7 @@ mod tests {
         let s = Scenario::default();
         let mut t = Tuning::of(&s);
         for (k, p) in Tunable::ALL.into_iter().enumerate() {
-            assert!(Scenario::field_names().iter().any(|f| f == p.name()), "{p}");
+            assert!(Scenario::is_field(p.name()), "{p}");
             assert_eq!(p.name().parse::<Tunable>().unwrap(), p);
             p.set(&mut t, 100.0 + k as f64);
             assert_eq!(p.get(&t), 100.0 + k as f64);

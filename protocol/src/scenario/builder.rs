@@ -150,8 +150,7 @@ impl ScenarioBuilder {
         })?;
         // All fields at once, checked by one deserialization; only a document with an unknown
         // field or a bad value is applied field by field, to name the first that is wrong.
-        let known = |key: &String| Scenario::field_names().contains(key);
-        if doc.keys().all(known) {
+        if doc.keys().all(|k| Scenario::is_field(k)) {
             let mut table = self.table.clone();
             table.extend(doc.clone());
             if Scenario::deserialize(toml::Value::Table(table.clone())).is_ok() {
@@ -189,7 +188,7 @@ impl ScenarioBuilder {
         value: toml::Value,
         origin: &str,
     ) -> Result<Self, ScenarioError> {
-        if !Scenario::field_names().iter().any(|f| f == key) {
+        if !Scenario::is_field(key) {
             return Err(ScenarioError::UnknownField {
                 field: key.to_string(),
                 origin: origin.to_string(),

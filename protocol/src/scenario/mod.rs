@@ -323,6 +323,11 @@ impl Scenario {
         })
     }
 
+    /// Whether `key` names a scenario field.
+    pub fn is_field(key: &str) -> bool {
+        Self::field_names().iter().any(|f| f == key)
+    }
+
     /// A hash of every resolved parameter: processes of one run must agree on it.
     pub fn hash(&self) -> u64 {
         let bytes = serde_json::to_vec(self).expect("a scenario serializes");

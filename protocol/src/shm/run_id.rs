@@ -188,8 +188,8 @@ impl RunId {
 
     /// Creates a robot's node (`agent`), which subscribes only to the world's services. Each
     /// of its subscribers keeps room for as many expired connections as those services have
-    /// publishers (the world and [`super::SPARE_PORTS`] others), where iceoryx2's default
-    /// room, for 128, took a tenth of an agent's start-up to lay out.
+    /// publishers (the world and [`super::SPARE_PORTS`] others): iceoryx2's default room, for
+    /// 128, was laid out (and its pages faulted in) by each subscriber at every agent's start.
     pub fn robot_node(&self, name: &str) -> Result<Node<ipc::Service>, IpcError> {
         let mut cfg = self.config(false)?;
         cfg.defaults
