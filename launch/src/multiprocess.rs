@@ -10,8 +10,6 @@ use protocol::{Mode, Scenario};
 use std::fs::File;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
-use std::sync::Mutex;
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 use world::{FaultEvent, FaultKind, ModeOutcome};
 
@@ -86,37 +84,26 @@ pub struct ProcessOptions {
 
 pub use protocol::hosts::RestartPolicy;
 
-static CHILDREN: Mutex<Vec<u32>> = Mutex::new(Vec::new());
-static INTERRUPTED: AtomicBool = AtomicBool::new(false);
-static SIGNALS: AtomicUsize = AtomicUsize::new(0);
+mod forwarding;
 
-/// Forwards SIGINT/SIGTERM to every process this launcher started (a second one kills them).
+static FORWARDING: forwarding::Forwarding = forwarding::Forwarding::new();
+
+/// Forwards SIGINT/SIGTERM to every process this launcher started, and to any it starts after
+/// (a second signal kills them).
 pub fn install_signal_forwarding() {
-    let _ = ctrlc::set_handler(|| {
-        INTERRUPTED.store(true, Ordering::SeqCst);
-        let sig = if SIGNALS.fetch_add(1, Ordering::SeqCst) == 0 {
-            nix::sys::signal::Signal::SIGTERM
-        } else {
-            nix::sys::signal::Signal::SIGKILL
-        };
-        if let Ok(children) = CHILDREN.lock() {
-            for &pid in children.iter() {
-                let _ = nix::sys::signal::kill(nix::unistd::Pid::from_raw(pid as i32), sig);
-            }
-        }
-    });
+    let _ = ctrlc::set_handler(|| FORWARDING.receive());
+}
+
+fn interrupted() -> bool {
+    FORWARDING.interrupted()
 }
 
 fn register(pid: u32) {
-    if let Ok(mut c) = CHILDREN.lock() {
-        c.push(pid);
-    }
+    FORWARDING.register(pid);
 }
 
 fn unregister(pids: &[u32]) {
-    if let Ok(mut c) = CHILDREN.lock() {
-        c.retain(|p| !pids.contains(p));
-    }
+    FORWARDING.unregister(pids);
 }
 
 /// The processes of one mode; dropping it kills what still runs and removes the run's shared
@@ -284,7 +271,7 @@ pub fn run_mode(
     };
     tracing::info!(run = %run, robots, local = local.len(), "started world and agents");
     let (status, mut events) = supervise(&mut procs, &mut bridge, spawn_agent)?;
-    if INTERRUPTED.load(Ordering::SeqCst) {
+    if interrupted() {
         // The world wrote what it had, marked incomplete, when it was stopped in a tick.
         drop(procs);
         return match ModeOutcome::read(&ctx.dir.join("outcome.bin")) {
@@ -334,7 +321,7 @@ fn supervise(
             return Ok((s, events));
         }
         procs.agents.poll(
-            |_, s| s.success() || INTERRUPTED.load(Ordering::SeqCst),
+            |_, s| s.success() || interrupted(),
             &spawn_agent,
             |seen| {
                 events.push(match seen {
