@@ -314,7 +314,6 @@ mod balance_tests;
 #[cfg(test)]
 mod tests {
     use super::*;
-    use protocol::ScaleBroadcast;
     use protocol::energy::Own;
 
     /// Two robots of the default scenario at rest, `r` apart along x; the scenario, their
@@ -340,14 +339,7 @@ mod tests {
 
     /// Robot 0 publishing `alpha` from tick 1.
     fn robot_0_publishes(alpha: f64) -> Scales {
-        let b = ScaleBroadcast {
-            effective_tick: 1,
-            sender: 0,
-            reserved: 0,
-            alpha,
-            gamma: 1.0,
-        };
-        Scales::from_broadcasts(2, 1, &[b])
+        super::balance_tests::robot_0_at(2, alpha, 1.0)
     }
 
     fn at_rest(robot: u32) -> ControlInput {

@@ -38,7 +38,7 @@ fn triangle() -> (Vec<RobotState>, Vec<Sensed>) {
 }
 
 /// Robot 0's published scale (α, γ) in effect at tick 1.
-fn robot_0_at(robots: usize, alpha: f64, gamma: f64) -> Scales {
+pub(super) fn robot_0_at(robots: usize, alpha: f64, gamma: f64) -> Scales {
     let b = ScaleBroadcast {
         effective_tick: 1,
         sender: 0,
