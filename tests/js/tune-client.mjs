@@ -7,7 +7,9 @@
 //   [--refused name=value] [--timeout S]
 // Prints JSON lines: {"initial": [parameters]}, {"refusedResponse": [...]}, {"status": ...},
 // {"asked": {tick}}, {"response": [...]}, {"update": [...]}, and {"tuning": message} for each
-// /<mode>/tuning message until one shows every change; exits 0 then.
+// /<mode>/tuning message until one shows every change; exits 0 once that message and an update
+// showing every change have both come (the server sends them from different threads, in either
+// order).
 import wsProtocol from "@foxglove/ws-protocol";
 import WebSocket from "ws";
 import { decoderFor } from "./published.mjs";
@@ -49,6 +51,15 @@ const print = (o) => console.log(JSON.stringify(o));
 let channel;
 let decoder;
 let phase = "initial";
+// What the run has shown of the change: on its tuning channel, and to its parameter clients.
+const shown = { tuning: false, update: false };
+const showsAll = (values) => wanted.every((p) => values(p.name) === p.value);
+const done = () => {
+  if (shown.tuning && shown.update) {
+    client.close();
+    finish(0);
+  }
+};
 
 client.on("error", (e) => {
   console.error(`client error: ${e}`);
@@ -80,6 +91,11 @@ client.on("parameterValues", ({ parameters, id }) => {
     print({ response: parameters });
   } else if (id === undefined) {
     print({ update: parameters });
+    const value = (name) => parameters.find((p) => p.name === name)?.value;
+    if (phase === "asked" && showsAll(value)) {
+      shown.update = true;
+      done();
+    }
   }
 });
 client.on("advertise", (channels) => {
@@ -99,11 +115,11 @@ client.on("message", ({ data }) => {
     client.setParameters(wanted, "set");
     return;
   }
-  if (phase === "asked") {
+  if (phase === "asked" && !shown.tuning) {
     print({ tuning: m });
-    if (wanted.every((p) => m[p.name] === p.value)) {
-      client.close();
-      finish(0);
+    if (showsAll((name) => m[name])) {
+      shown.tuning = true;
+      done();
     }
   }
 });

@@ -103,7 +103,21 @@ fn a_change_from_foxglove_takes_effect_at_a_tick_the_world_announces_and_replays
         let (at, kappa_d) = (m["tick"].as_u64().unwrap(), m["kappa_d"].as_f64().unwrap());
         assert_eq!(kappa_d, if at >= tick { 2.0 } else { 1.0 }, "tick {at}");
     }
-    assert!(!lines(&got, "update").is_empty(), "the clients were told");
+    // Every client was told the values in effect (the client waits for this update).
+    let told = lines(&got, "update");
+    let value = |name: &str| {
+        (told.last().expect("the clients were told")["update"]
+            .as_array()
+            .unwrap()
+            .iter())
+        .find(|p| p["name"] == name)
+        .map(|p| p["value"].as_f64().unwrap())
+    };
+    assert_eq!(
+        (value("kappa_d"), value("f_c")),
+        (Some(2.0), Some(0.7)),
+        "{told:?}"
+    );
 
     // The recording has it: replay gives the tuned trajectory, and the control law in process
     // re-derives every agent process's input after the change (sealing keeps none of them).
