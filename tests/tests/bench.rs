@@ -31,6 +31,7 @@ fn bench_prints_its_table_and_writes_bench_json() {
         "iceoryx2 event",
         "ticks/s mp",
         "futex floor",
+        "drift",
         "PSS/agent",
         "real time: N = 64, 200 ticks at 200 ticks/s",
     ] {
@@ -64,6 +65,17 @@ fn bench_prints_its_table_and_writes_bench_json() {
             "pss_per_agent_mib",
         ] {
             assert!(row[f].as_f64().unwrap() > 0.0, "N = {n}, {f}: {row:#}");
+        }
+        // Each floor is the mean of its measurements before and after the run.
+        let around = &row["floors_before_after"];
+        for (floor, key) in [
+            ("fanout_floor_ticks_per_s", "fanout"),
+            ("futex_floor_ticks_per_s", "futex"),
+        ] {
+            let [before, after] = [0, 1].map(|i| around[key][i].as_f64().unwrap());
+            assert!(before > 0.0 && after > 0.0, "{row:#}");
+            let mean = row[floor].as_f64().unwrap();
+            assert!((mean - (before + after) / 2.0).abs() < 1e-9, "{row:#}");
         }
         // The ratio is against the better floor.
         let better = row["fanout_floor_ticks_per_s"]

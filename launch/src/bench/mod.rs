@@ -89,11 +89,17 @@ pub struct Row {
     pub us_per_agent_tick: f64,
     /// Multi-process ticks/s over the better of the two fan-out floors at this N.
     pub floor_ratio: f64,
-    /// Ticks per second of the fan-out floor over pipes at this N ([`fanout`]).
+    /// Ticks per second of the fan-out floor over pipes at this N ([`fanout`]): the mean of
+    /// the two measurements bracketing the run.
     pub fanout_floor_ticks_per_s: f64,
-    /// Ticks per second of the fan-out floor over the run's bell at this N ([`fanout_futex`]).
+    /// Ticks per second of the fan-out floor over the run's bell at this N ([`fanout_futex`]):
+    /// the mean of the two measurements bracketing the run.
     #[serde(default)]
     pub futex_floor_ticks_per_s: f64,
+    /// The two floors measured just before and just after the run, ticks/s: how far the
+    /// machine's speed moved while the row was measured.
+    #[serde(default)]
+    pub floors_before_after: Option<FloorsBeforeAfter>,
     /// From spawning the world to tick 0 with every agent connected, s.
     pub startup_s: f64,
     /// From the last tick to every process gone, s.
@@ -102,6 +108,42 @@ pub struct Row {
     pub pss_per_agent_mib: f64,
     /// Peak resident set of the world process, MiB.
     pub world_peak_rss_mib: f64,
+}
+
+/// A row's fan-out floors, measured before and after its multi-process run, ticks/s.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct FloorsBeforeAfter {
+    pub fanout: [f64; 2],
+    pub futex: [f64; 2],
+}
+
+impl FloorsBeforeAfter {
+    /// Both floors now, ticks/s (`ticks` fan-outs each).
+    fn measure(exe: &Path, robots: usize, ticks: u64) -> anyhow::Result<[f64; 2]> {
+        Ok([
+            1e6 / fanout(exe, robots, ticks)?,
+            1e6 / fanout_futex(exe, robots, ticks)?,
+        ])
+    }
+
+    fn new(before: [f64; 2], after: [f64; 2]) -> Self {
+        Self {
+            fanout: [before[0], after[0]],
+            futex: [before[1], after[1]],
+        }
+    }
+
+    /// The pipe and futex floors over the row's run: each the mean of its two measurements.
+    pub fn means(&self) -> (f64, f64) {
+        let mean = |[a, b]: [f64; 2]| (a + b) / 2.0;
+        (mean(self.fanout), mean(self.futex))
+    }
+
+    /// The better floor after the run against before it, less 1 (+0.1: 10 % faster after).
+    pub fn drift(&self) -> f64 {
+        let better = |i: usize| self.fanout[i].max(self.futex[i]);
+        better(1) / better(0) - 1.0
+    }
 }
 
 /// The whole benchmark, as written to bench.json.
@@ -213,8 +255,10 @@ pub fn row(setup: &Setup, robots: usize) -> anyhow::Result<Row> {
         ticks,
         dir,
     } = *setup;
-    let fanout_floor_ticks_per_s = 1e6 / fanout(exe, robots, ticks.min(1000))?;
-    let futex_floor_ticks_per_s = 1e6 / fanout_futex(exe, robots, ticks.min(1000))?;
+    // The floors are measured on both sides of the run: this machine's speed drifts within
+    // a minute, and a floor measured on one side only can be far from the run's.
+    let floor_ticks = ticks.min(1000);
+    let floors_before = FloorsBeforeAfter::measure(exe, robots, floor_ticks)?;
     let mut s = base.clone();
     s.robots = robots;
     s.duration = ticks as f64 * s.dt;
@@ -251,6 +295,11 @@ pub fn row(setup: &Setup, robots: usize) -> anyhow::Result<Row> {
         m.trajectory_hash == inproc.summary.trajectory_hash,
         "N = {robots}: the multi-process trajectory differs from the in-process one"
     );
+    let floors = FloorsBeforeAfter::new(
+        floors_before,
+        FloorsBeforeAfter::measure(exe, robots, floor_ticks)?,
+    );
+    let (fanout_floor_ticks_per_s, futex_floor_ticks_per_s) = floors.means();
     let startup_s = m.startup_s.unwrap_or(0.0);
     let us_per_tick = 1e6 / m.ticks_per_s;
     let us_per_agent_tick = us_per_tick / robots as f64;
@@ -264,6 +313,7 @@ pub fn row(setup: &Setup, robots: usize) -> anyhow::Result<Row> {
         floor_ratio: m.ticks_per_s / fanout_floor_ticks_per_s.max(futex_floor_ticks_per_s),
         fanout_floor_ticks_per_s,
         futex_floor_ticks_per_s,
+        floors_before_after: Some(floors),
         startup_s,
         shutdown_s: (total - startup_s - m.wall_s).max(0.0),
         pss_per_agent_mib: pss_mib,
@@ -294,17 +344,18 @@ pub fn table(b: &Bench) -> String {
     );
     let _ = writeln!(
         out,
-        "fan-out floors: ticks/s of N idle processes woken over pipes / over one shared futex word (the run's bell), answering, no work; /floor against the better"
+        "fan-out floors: ticks/s of N idle processes woken over pipes / over one shared futex word (the run's bell), answering, no work, each the mean of a measurement before and one after the run (drift: the better floor after against before); /floor against the better"
     );
     let _ = writeln!(
         out,
-        "{:>6} {:>7} {:>12} {:>12} {:>10} {:>11} {:>10} {:>12} {:>7} {:>9} {:>10} {:>11} {:>10}",
+        "{:>6} {:>7} {:>12} {:>12} {:>10} {:>11} {:>7} {:>10} {:>12} {:>7} {:>9} {:>10} {:>11} {:>10}",
         "N",
         "ticks",
         "ticks/s mp",
         "ticks/s ip",
         "pipe floor",
         "futex floor",
+        "drift",
         "µs/tick",
         "µs/agent-tick",
         "/floor",
@@ -316,13 +367,15 @@ pub fn table(b: &Bench) -> String {
     for r in &b.rows {
         let _ = writeln!(
             out,
-            "{:>6} {:>7} {:>12.0} {:>12.0} {:>10.0} {:>11.0} {:>10.1} {:>12.2} {:>7.2} {:>9.2} {:>10.2} {:>7.2} MiB {:>6.1} MiB",
+            "{:>6} {:>7} {:>12.0} {:>12.0} {:>10.0} {:>11.0} {:>7} {:>10.1} {:>12.2} {:>7.2} {:>9.2} {:>10.2} {:>7.2} MiB {:>6.1} MiB",
             r.robots,
             r.ticks,
             r.ticks_per_s_multi_process,
             r.ticks_per_s_in_process,
             r.fanout_floor_ticks_per_s,
             r.futex_floor_ticks_per_s,
+            r.floors_before_after
+                .map_or_else(|| "-".into(), |f| format!("{:+.0}%", 100.0 * f.drift())),
             r.us_per_tick,
             r.us_per_agent_tick,
             r.floor_ratio,
