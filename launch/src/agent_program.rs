@@ -3,7 +3,8 @@
 //! size, so an agent's tick touches fewer code pages (with a thousand processes taking turns on
 //! two cores, nothing of one agent is still cached when its next tick comes). Any doubt (no
 //! such file, it does not answer, another build id) falls back to `launch agent`, which is
-//! always the code this `launch` was built with.
+//! always the code this `launch` was built with; an `agent` of another build is named in a
+//! warning, since its fallback is correct but slower.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -31,12 +32,7 @@ impl AgentProgram {
             }
             other => {
                 if let Some(id) = other {
-                    tracing::debug!(
-                        exe = %sibling.display(),
-                        theirs = format_args!("{id:016x}"),
-                        ours = format_args!("{:016x}", agent::BUILD_ID),
-                        "the agent executable is of another build: robots run `launch agent`"
-                    );
+                    another_build(&sibling, id);
                 }
                 Self::launch(launch_exe)
             }
@@ -84,6 +80,23 @@ impl AgentProgram {
             .stdout(std::process::Stdio::null());
         c
     }
+}
+
+/// An `agent` of another build sits beside `launch` (one of the two was rebuilt alone, as
+/// `cargo build -p launch` does): robots run as `launch agent`, which is correct but slower,
+/// so the user is told, once per process.
+fn another_build(sibling: &Path, id: u64) {
+    static TOLD: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+    if TOLD.swap(true, std::sync::atomic::Ordering::Relaxed) {
+        return;
+    }
+    tracing::warn!(
+        exe = %sibling.display(),
+        theirs = format_args!("{id:016x}"),
+        ours = format_args!("{:016x}", agent::BUILD_ID),
+        "the agent executable is of another build: robots run as `launch agent`, a larger \
+         program whose ticks cost more; `cargo build --release --workspace` rebuilds both"
+    );
 }
 
 /// The tunable that keeps glibc from registering restartable sequences (rseq).

@@ -395,3 +395,39 @@ fn a_reader_of_the_worlds_lists_gets_exact_lists() {
     assert!(pairs > 50 * robots, "the group has neighbours: {pairs}");
     tests::assert_clean(&id, &["tunable"]);
 }
+
+/// An `agent` executable of another build beside `launch` (one of them rebuilt alone): the
+/// robots run as `launch agent`, the run is as ever, and the user is told once, not per mode.
+#[test]
+fn an_agent_executable_of_another_build_is_named_and_not_run() {
+    use std::os::unix::fs::PermissionsExt;
+    let dir = tempfile::tempdir().unwrap();
+    let bin = dir.path().join("bin");
+    std::fs::create_dir(&bin).unwrap();
+    std::fs::copy(tests::bin("launch"), bin.join("launch")).unwrap();
+    let agent = bin.join("agent");
+    std::fs::write(&agent, "#!/bin/sh\necho 0123456789abcdef\n").unwrap();
+    std::fs::set_permissions(&agent, std::fs::Permissions::from_mode(0o755)).unwrap();
+    let id = tests::run_id("otherbuild");
+    let out = dir.path().join("run");
+    let o = Command::new(bin.join("launch"))
+        .args(["run", "-n", "2", "--duration", "0.05", "--run-id", &id])
+        .arg("--out")
+        .arg(&out)
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .output()
+        .expect("launch runs");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert_eq!(
+        err.matches("the agent executable is of another build")
+            .count(),
+        1,
+        "{err}"
+    );
+    let s = tests::summary(&out);
+    for mode in ["nominal", "tunable", "guarded"] {
+        assert_eq!(s["modes"][mode]["complete"], true, "{mode}: {s:#}");
+    }
+}
