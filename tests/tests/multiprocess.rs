@@ -430,4 +430,5 @@ fn an_agent_executable_of_another_build_is_named_and_not_run() {
     for mode in ["nominal", "tunable", "guarded"] {
         assert_eq!(s["modes"][mode]["complete"], true, "{mode}: {s:#}");
     }
+    tests::assert_clean(&id, &["nominal", "tunable", "guarded"]);
 }
