@@ -271,3 +271,35 @@ fn the_python_example_attaches_to_a_live_run() {
         );
     }
 }
+
+/// An inspector whose reader has left (`| head`, `| grep -q`): it stops at its next line and
+/// exits 0 without a word, where it panicked on the closed pipe and exited 101.
+#[test]
+fn an_inspector_whose_reader_left_exits_quietly() {
+    let dir = tempfile::tempdir().unwrap();
+    let id = tests::run_id("readerleft");
+    let run = format!("{id}-tunable");
+    let child = live_run(dir.path(), &id, "400", &[]);
+    tests::wait_live(&run);
+    for args in [
+        &["nodes", "list", "--run", &run][..],
+        &["topics", "list", "--run", &run],
+        &["topics", "echo", "world/state", "--run", &run],
+        &["topics", "hz", "world/state", "--run", &run],
+    ] {
+        let (reader, writer) = std::io::pipe().unwrap();
+        drop(reader);
+        let o = Command::new(tests::bin("launch"))
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(Stdio::from(writer))
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(o.status.success(), "{args:?}: {:?}: {err}", o.status);
+        assert!(err.is_empty(), "{args:?}: {err}");
+    }
+    let o = child.wait_with_output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    tests::assert_clean(&id, &["tunable"]);
+}

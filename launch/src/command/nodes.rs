@@ -3,6 +3,7 @@
 use super::Executable;
 use crate::inspect;
 use clap::Subcommand;
+use std::io::Write as _;
 
 #[derive(Debug, Clone, clap::Args)]
 pub struct Nodes {
@@ -22,11 +23,12 @@ pub enum NodesVerb {
 impl Executable for Nodes {
     fn execute(self) -> anyhow::Result<()> {
         let NodesVerb::List { run } = self.verb;
-        println!("{:<40} {:<14} {:>8}  STATE", "RUN", "NODE", "PID");
+        let mut out = std::io::stdout().lock();
+        writeln!(out, "{:<40} {:<14} {:>8}  STATE", "RUN", "NODE", "PID")?;
         for e in inspect::select_many(run.as_deref())? {
             for n in inspect::list_nodes(&e)? {
                 let pid = n.pid.map_or("-".into(), |p| p.to_string());
-                println!("{:<40} {:<14} {:>8}  {}", n.run, n.name, pid, n.state);
+                writeln!(out, "{:<40} {:<14} {:>8}  {}", n.run, n.name, pid, n.state)?;
             }
         }
         Ok(())

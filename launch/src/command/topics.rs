@@ -4,6 +4,7 @@ use super::Executable;
 use crate::inspect::{self, Inspector, Next, Tap, Topic};
 use anyhow::Context;
 use clap::{Subcommand, ValueEnum};
+use std::io::Write as _;
 use std::time::{Duration, Instant};
 
 #[derive(Debug, Clone, clap::Args)]
@@ -113,19 +114,22 @@ fn list(run: Option<String>, window: f64, format: Format) -> anyhow::Result<()> 
             Duration::from_secs_f64(window.max(0.0)),
         )?);
     }
+    let mut out = std::io::stdout().lock();
     match format {
-        Format::Json => println!("{}", serde_json::to_string_pretty(&rows)?),
+        Format::Json => writeln!(out, "{}", serde_json::to_string_pretty(&rows)?)?,
         Format::Text => {
-            println!(
+            writeln!(
+                out,
                 "{:<44} {:<18} {:<48} {:>4} {:>4} {:>10}",
                 "SERVICE", "PATTERN", "TYPE", "PUB", "SUB", "RATE Hz"
-            );
+            )?;
             for r in rows {
                 let rate = r.rate_hz.map_or("-".to_string(), |h| format!("{h:.1}"));
-                println!(
+                writeln!(
+                    out,
                     "{:<44} {:<18} {:<48} {:>4} {:>4} {:>10}",
                     r.service, r.pattern, r.message_type, r.publishers, r.subscribers, rate
-                );
+                )?;
             }
         }
     }
@@ -143,6 +147,7 @@ fn echo(
     let (insp, topic) = pick(service, run)?;
     let tap = Tap::new(&insp, topic, robot)?;
     let mut printed = 0;
+    let mut out = std::io::stdout().lock();
     loop {
         match tap.next(Duration::from_millis(500))? {
             Next::Stopped => return Ok(()),
@@ -155,8 +160,8 @@ fn echo(
             Next::Messages(msgs) => {
                 for m in msgs {
                     match format {
-                        Format::Json => println!("{m}"),
-                        Format::Text => println!("{}---", inspect::text(&m)),
+                        Format::Json => writeln!(out, "{m}")?,
+                        Format::Text => writeln!(out, "{}---", inspect::text(&m))?,
                     }
                     printed += 1;
                     if limit.is_some_and(|l| printed >= l) {
@@ -181,6 +186,7 @@ fn hz(
     let mut last: Option<Instant> = None;
     let mut periods: std::collections::VecDeque<f64> = Default::default();
     let mut report = Instant::now();
+    let mut out = std::io::stdout().lock();
     loop {
         if duration.is_some_and(|d| started.elapsed().as_secs_f64() >= d) {
             return Ok(());
@@ -213,12 +219,13 @@ fn hz(
             let (min, max) = periods
                 .iter()
                 .fold((f64::INFINITY, 0.0f64), |(a, b), &p| (a.min(p), b.max(p)));
-            println!(
+            writeln!(
+                out,
                 "average rate: {:.3} Hz\n\tmin: {min:.6}s max: {max:.6}s std dev: {:.6}s window: {}",
                 1.0 / mean.max(1e-12),
                 var.sqrt(),
                 periods.len()
-            );
+            )?;
         }
     }
 }
