@@ -14,6 +14,7 @@ pub mod inprocess;
 pub mod inspect;
 pub mod limits;
 pub mod multiprocess;
+pub mod output;
 pub mod progress;
 pub mod report;
 pub mod republish;

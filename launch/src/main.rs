@@ -14,18 +14,10 @@ fn main() -> ExitCode {
     match Cli::parse().command().execute() {
         Ok(()) => ExitCode::SUCCESS,
         // The reader of the output left (`| head`, `| grep -q`): nothing more is wanted.
-        Err(e) if reader_left(&e) => ExitCode::SUCCESS,
+        Err(e) if launch::output::reader_left(&e) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e:#}");
             ExitCode::FAILURE
         }
     }
-}
-
-/// Whether `e` is a write to standard output whose reader has closed the pipe.
-fn reader_left(e: &anyhow::Error) -> bool {
-    e.chain().any(|c| {
-        c.downcast_ref::<std::io::Error>()
-            .is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe)
-    })
 }

@@ -23,7 +23,7 @@ pub enum NodesVerb {
 impl Executable for Nodes {
     fn execute(self) -> anyhow::Result<()> {
         let NodesVerb::List { run } = self.verb;
-        let mut out = std::io::stdout().lock();
+        let mut out = crate::output::stdout();
         writeln!(out, "{:<40} {:<14} {:>8}  STATE", "RUN", "NODE", "PID")?;
         for e in inspect::select_many(run.as_deref())? {
             for n in inspect::list_nodes(&e)? {

@@ -114,7 +114,7 @@ fn list(run: Option<String>, window: f64, format: Format) -> anyhow::Result<()> 
             Duration::from_secs_f64(window.max(0.0)),
         )?);
     }
-    let mut out = std::io::stdout().lock();
+    let mut out = crate::output::stdout();
     match format {
         Format::Json => writeln!(out, "{}", serde_json::to_string_pretty(&rows)?)?,
         Format::Text => {
@@ -147,7 +147,7 @@ fn echo(
     let (insp, topic) = pick(service, run)?;
     let tap = Tap::new(&insp, topic, robot)?;
     let mut printed = 0;
-    let mut out = std::io::stdout().lock();
+    let mut out = crate::output::stdout();
     loop {
         match tap.next(Duration::from_millis(500))? {
             Next::Stopped => return Ok(()),
@@ -186,7 +186,7 @@ fn hz(
     let mut last: Option<Instant> = None;
     let mut periods: std::collections::VecDeque<f64> = Default::default();
     let mut report = Instant::now();
-    let mut out = std::io::stdout().lock();
+    let mut out = crate::output::stdout();
     loop {
         if duration.is_some_and(|d| started.elapsed().as_secs_f64() >= d) {
             return Ok(());
