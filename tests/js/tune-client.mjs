@@ -8,8 +8,8 @@
 // Prints JSON lines: {"initial": [parameters]}, {"refusedResponse": [...]}, {"status": ...},
 // {"asked": {tick}}, {"response": [...]}, {"update": [...]}, and {"tuning": message} for each
 // /<mode>/tuning message until one shows every change; exits 0 once that message and an update
-// showing every change have both come (the server sends them from different threads, in either
-// order).
+// showing every change have both come (the server sends them on two queues, which deliver them
+// in either order).
 import wsProtocol from "@foxglove/ws-protocol";
 import WebSocket from "ws";
 import { decoderFor } from "./published.mjs";
