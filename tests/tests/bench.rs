@@ -13,7 +13,7 @@ fn bench_prints_its_table_and_writes_bench_json() {
             "--robots",
             "4,8",
             "--ticks",
-            "100",
+            "1000",
             "--round-trips",
             "200",
             "--realtime-ticks",
@@ -32,6 +32,7 @@ fn bench_prints_its_table_and_writes_bench_json() {
         "ticks/s mp",
         "futex floor",
         "drift",
+        "range",
         "PSS/agent",
         "real time: N = 64, 200 ticks at 200 ticks/s",
     ] {
@@ -66,27 +67,50 @@ fn bench_prints_its_table_and_writes_bench_json() {
         ] {
             assert!(row[f].as_f64().unwrap() > 0.0, "N = {n}, {f}: {row:#}");
         }
-        // Each floor is the mean of its measurements before and after the run.
-        let around = &row["floors_before_after"];
-        for (floor, key) in [
-            ("fanout_floor_ticks_per_s", "fanout"),
-            ("futex_floor_ticks_per_s", "futex"),
-        ] {
-            let [before, after] = [0, 1].map(|i| around[key][i].as_f64().unwrap());
-            assert!(before > 0.0 && after > 0.0, "{row:#}");
-            let mean = row[floor].as_f64().unwrap();
-            assert!((mean - (before + after) / 2.0).abs() < 1e-9, "{row:#}");
-        }
-        // The ratio is against the better floor.
-        let better = row["fanout_floor_ticks_per_s"]
-            .as_f64()
-            .unwrap()
-            .max(row["futex_floor_ticks_per_s"].as_f64().unwrap());
-        let ratio = row["ticks_per_s_multi_process"].as_f64().unwrap() / better;
+        // The run in segments, each against the better of the floors measured on both sides
+        // of it; the row's ratio is their median, its rate theirs.
+        let segments = row["segments"].as_array().unwrap();
+        assert!(!segments.is_empty(), "{row:#}");
+        // Seen in segments (a run too short to be seen is one segment, the whole run).
         assert!(
-            (row["floor_ratio"].as_f64().unwrap() - ratio).abs() < 1e-9,
+            segments
+                .iter()
+                .all(|s| s["ticks"].as_u64() < row["ticks"].as_u64()),
             "{row:#}"
         );
+        let mut ratios: Vec<f64> = Vec::new();
+        let (mut ticks, mut seconds) = (0.0, 0.0);
+        for s in segments {
+            let rate = s["ticks_per_s"].as_f64().unwrap();
+            let better = s["fanout_floor_ticks_per_s"]
+                .as_f64()
+                .unwrap()
+                .max(s["futex_floor_ticks_per_s"].as_f64().unwrap());
+            let ratio = s["floor_ratio"].as_f64().unwrap();
+            assert!(
+                rate > 0.0 && (ratio - rate / better).abs() < 1e-9,
+                "{row:#}"
+            );
+            ratios.push(ratio);
+            ticks += s["ticks"].as_f64().unwrap();
+            seconds += s["ticks"].as_f64().unwrap() / rate;
+        }
+        ratios.sort_by(f64::total_cmp);
+        let k = ratios.len();
+        let median = (ratios[(k - 1) / 2] + ratios[k / 2]) / 2.0;
+        assert!(
+            (row["floor_ratio"].as_f64().unwrap() - median).abs() < 1e-9,
+            "{row:#}"
+        );
+        let rate = row["ticks_per_s_multi_process"].as_f64().unwrap();
+        assert!((rate - ticks / seconds).abs() < 1e-6 * rate, "{row:#}");
+        // Holding the world between segments loses no wake-up.
+        assert_eq!(row["found_by_timeout"], 0, "{row:#}");
+        let around = &row["floors_before_after"];
+        for key in ["fanout", "futex"] {
+            let [before, after] = [0, 1].map(|i| around[key][i].as_f64().unwrap());
+            assert!(before > 0.0 && after > 0.0, "{row:#}");
+        }
     }
     let rt = &b["realtime"];
     assert_eq!(rt["robots"], 64, "{rt:#}");

@@ -181,6 +181,11 @@ pub fn fanout(exe: &Path, children: usize, ticks: u64) -> anyhow::Result<f64> {
     Ok(us)
 }
 
+/// How long the futex floor's peers may take to start, all of them (the first waits that long
+/// for its first ring): a thousand processes starting on a slow hour of a 2-core VM take
+/// seconds (10 s was once too few, at N = 1,024 beside a held run's processes).
+const PEERS_START: Duration = Duration::from_secs(120);
+
 /// `launch bench-peer futex --run RUN --round-trips T`: answer T rings of the run's bell, each
 /// by one arrival, doing nothing else.
 pub fn futex_peer(run: &str, ticks: u64) -> anyhow::Result<()> {
@@ -191,8 +196,8 @@ pub fn futex_peer(run: &str, ticks: u64) -> anyhow::Result<()> {
     let mut seen = bell.tick();
     bell.arrived(1);
     for _ in 0..ticks {
-        if bell.wait_tick(seen, Duration::from_secs(10)) == Woke::TimedOut {
-            anyhow::bail!("no ring for 10 s");
+        if bell.wait_tick(seen, PEERS_START) == Woke::TimedOut {
+            anyhow::bail!("no ring for {} s", PEERS_START.as_secs());
         }
         seen = bell.tick();
         bell.arrived(1);
@@ -222,7 +227,7 @@ pub fn fanout_futex(exe: &Path, children: usize, ticks: u64) -> anyhow::Result<f
         }
         let all = children as u32;
         let wait_all = |base: protocol::wake::Stamp| -> anyhow::Result<()> {
-            let until = Instant::now() + Duration::from_secs(10);
+            let until = Instant::now() + PEERS_START;
             loop {
                 let seen = bell.arrivals();
                 let have = seen.since(base);

@@ -31,7 +31,7 @@ pub(super) fn peak_rss(pid: u32) -> u64 {
 
 /// What a process is to the run being measured.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Role {
+pub(super) enum Role {
     World,
     Agent,
     Other,
@@ -58,7 +58,7 @@ fn role(pid: u32, run: &str) -> Option<Role> {
 /// process is read once (`known`): reading a thousand of them at every look would cost the run
 /// measured. Other processes are looked at again (a child between its fork and its exec still
 /// shows its parent's).
-fn processes(
+pub(super) fn processes(
     run: &str,
     known: &mut std::collections::HashMap<u32, Role>,
 ) -> (Option<u32>, Vec<u32>) {
@@ -85,13 +85,22 @@ fn processes(
     (world, agents)
 }
 
-/// Samples the memory of a run's processes until `stop` is set.
-pub(super) fn sample_memory(run: String, stop: &std::sync::atomic::AtomicBool) -> (f64, f64) {
+/// Samples the memory of a run's processes until `stop` is set; not while `resting` is (the
+/// floors are measured then, and a look at /proc costs them).
+pub(super) fn sample_memory(
+    run: String,
+    stop: &std::sync::atomic::AtomicBool,
+    resting: &std::sync::atomic::AtomicBool,
+) -> (f64, f64) {
     use std::collections::HashMap;
     let mut agent_peak: HashMap<u32, u64> = HashMap::new();
     let mut world_peak = 0u64;
     let mut known = HashMap::new();
     while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+        if resting.load(std::sync::atomic::Ordering::Relaxed) {
+            std::thread::sleep(Duration::from_millis(10));
+            continue;
+        }
         let (world, agents) = processes(&run, &mut known);
         if let Some(w) = world {
             world_peak = world_peak.max(peak_rss(w));

@@ -15,10 +15,14 @@ use std::time::{Duration, Instant};
 
 mod floors;
 mod memory;
+mod segments;
 mod sweep;
 
 pub use floors::*;
 use memory::*;
+use segments::Watch;
+pub use segments::{SEGMENTS, Segment, median_ratio};
+use std::sync::atomic::{AtomicBool, Ordering::Relaxed};
 pub use sweep::{SweepBench, sweep_bench, sweep_table};
 
 /// What the figures were measured on.
@@ -83,23 +87,33 @@ pub struct Floor {
 pub struct Row {
     pub robots: usize,
     pub ticks: u64,
+    /// The multi-process run's ticks/s over its segments (the world's own summary counts the
+    /// time it was held too).
     pub ticks_per_s_multi_process: f64,
     pub ticks_per_s_in_process: f64,
     pub us_per_tick: f64,
     pub us_per_agent_tick: f64,
-    /// Multi-process ticks/s over the better of the two fan-out floors at this N.
+    /// The median over the segments of their ticks/s over the better of the two fan-out
+    /// floors measured on both sides of each.
     pub floor_ratio: f64,
     /// Ticks per second of the fan-out floor over pipes at this N ([`fanout`]): the mean of
-    /// the two measurements bracketing the run.
+    /// its measurements (before, between the segments, after).
     pub fanout_floor_ticks_per_s: f64,
     /// Ticks per second of the fan-out floor over the run's bell at this N ([`fanout_futex`]):
-    /// the mean of the two measurements bracketing the run.
+    /// the mean of its measurements.
     #[serde(default)]
     pub futex_floor_ticks_per_s: f64,
     /// The two floors measured just before and just after the run, ticks/s: how far the
     /// machine's speed moved while the row was measured.
     #[serde(default)]
     pub floors_before_after: Option<FloorsBeforeAfter>,
+    /// The run in segments, each against the floors measured on both sides of it.
+    #[serde(default)]
+    pub segments: Vec<Segment>,
+    /// The run's waits whose timeout ran out although their word had moved (the summary's
+    /// `faults.wakeups.found_by_timeout`): 0, holding the world between segments included.
+    #[serde(default)]
+    pub found_by_timeout: u64,
     /// From spawning the world to tick 0 with every agent connected, s.
     pub startup_s: f64,
     /// From the last tick to every process gone, s.
@@ -255,9 +269,10 @@ pub fn row(setup: &Setup, robots: usize) -> anyhow::Result<Row> {
         ticks,
         dir,
     } = *setup;
-    // The floors are measured on both sides of the run: this machine's speed drifts within
-    // a minute, and a floor measured on one side only can be far from the run's.
-    let floor_ticks = ticks.min(1000);
+    // This machine's speed drifts within a minute: the floors are measured before the run,
+    // between its segments (the world held) and after it, and each segment meets the floors
+    // on both sides of it.
+    let floor_ticks = (ticks / SEGMENTS).clamp(1, 500);
     let floors_before = FloorsBeforeAfter::measure(exe, robots, floor_ticks)?;
     let mut s = base.clone();
     s.robots = robots;
@@ -279,41 +294,71 @@ pub fn row(setup: &Setup, robots: usize) -> anyhow::Result<Row> {
         ticks.max(1),
         vec!["--no-run-log".into()],
     );
-    let stop = std::sync::atomic::AtomicBool::new(false);
-    let run_name = run_id.child(mode.as_str())?.to_string();
+    let (stop, resting) = (AtomicBool::new(false), AtomicBool::new(false));
+    let world_run = run_id.child(mode.as_str())?;
+    let run_name = world_run.to_string();
+    let watch = Watch {
+        exe,
+        robots,
+        floor_ticks,
+        run: &world_run,
+        // A tail after the last segment: the segments end before the run does.
+        ticks: (ticks / (SEGMENTS + 1)).max(1),
+        done: &stop,
+        resting: &resting,
+    };
     let began = Instant::now();
-    let (outcome, (pss_mib, world_mib)) = std::thread::scope(|scope| {
-        let sampler = scope.spawn(|| sample_memory(run_name, &stop));
-        let o = multiprocess::run_mode(&file, robots, mode, &out, &opts);
-        stop.store(true, std::sync::atomic::Ordering::Relaxed);
-        (o, sampler.join().expect("sampler"))
+    let (outcome, watched, (pss_mib, world_mib)) = std::thread::scope(|scope| {
+        let sampler = scope.spawn(|| sample_memory(run_name, &stop, &resting));
+        let run = scope.spawn(|| {
+            let o = multiprocess::run_mode(&file, robots, mode, &out, &opts);
+            stop.store(true, Relaxed);
+            o
+        });
+        let watched = watch.run();
+        let o = run.join().expect("run");
+        (o, watched, sampler.join().expect("sampler"))
     });
     let total = began.elapsed().as_secs_f64();
     let outcome = outcome?;
+    let watched = watched?;
     let m = &outcome.summary;
     anyhow::ensure!(
         m.trajectory_hash == inproc.summary.trajectory_hash,
         "N = {robots}: the multi-process trajectory differs from the in-process one"
     );
-    let floors = FloorsBeforeAfter::new(
-        floors_before,
-        FloorsBeforeAfter::measure(exe, robots, floor_ticks)?,
-    );
-    let (fanout_floor_ticks_per_s, futex_floor_ticks_per_s) = floors.means();
+    let floors_after = FloorsBeforeAfter::measure(exe, robots, floor_ticks)?;
+    let floors: Vec<[f64; 2]> = std::iter::once(floors_before)
+        .chain(watched.floors_between.iter().copied())
+        .chain(std::iter::once(floors_after))
+        .collect();
+    let mut segments: Vec<Segment> = (watched.segments.iter().enumerate())
+        .map(|(k, &(t, secs))| Segment::new(t, secs, floors[k], floors[k + 1]))
+        .collect();
+    if segments.is_empty() {
+        // A run too short to be seen in segments: the whole of it, between the floors
+        // measured before and after it.
+        let seconds = m.ticks as f64 / m.ticks_per_s;
+        segments.push(Segment::new(m.ticks, seconds, floors_before, floors_after));
+    }
+    let ticks_per_s = segments.iter().map(|s| s.ticks).sum::<u64>() as f64
+        / (segments.iter().map(|s| s.ticks as f64 / s.ticks_per_s)).sum::<f64>();
+    let mean = |i: usize| floors.iter().map(|f| f[i]).sum::<f64>() / floors.len() as f64;
     let startup_s = m.startup_s.unwrap_or(0.0);
-    let us_per_tick = 1e6 / m.ticks_per_s;
-    let us_per_agent_tick = us_per_tick / robots as f64;
+    let us_per_tick = 1e6 / ticks_per_s;
     Ok(Row {
         robots,
         ticks,
-        ticks_per_s_multi_process: m.ticks_per_s,
+        ticks_per_s_multi_process: ticks_per_s,
         ticks_per_s_in_process,
         us_per_tick,
-        us_per_agent_tick,
-        floor_ratio: m.ticks_per_s / fanout_floor_ticks_per_s.max(futex_floor_ticks_per_s),
-        fanout_floor_ticks_per_s,
-        futex_floor_ticks_per_s,
-        floors_before_after: Some(floors),
+        us_per_agent_tick: us_per_tick / robots as f64,
+        floor_ratio: median_ratio(&segments),
+        fanout_floor_ticks_per_s: mean(0),
+        futex_floor_ticks_per_s: mean(1),
+        floors_before_after: Some(FloorsBeforeAfter::new(floors_before, floors_after)),
+        segments,
+        found_by_timeout: m.faults.wakeups.found_by_timeout,
         startup_s,
         shutdown_s: (total - startup_s - m.wall_s).max(0.0),
         pss_per_agent_mib: pss_mib,
@@ -344,11 +389,11 @@ pub fn table(b: &Bench) -> String {
     );
     let _ = writeln!(
         out,
-        "fan-out floors: ticks/s of N idle processes woken over pipes / over one shared futex word (the run's bell), answering, no work, each the mean of a measurement before and one after the run (drift: the better floor after against before); /floor against the better"
+        "fan-out floors: ticks/s of N idle processes woken over pipes / over one shared futex word (the run's bell), answering, no work, measured before the run, between its {SEGMENTS} segments (the world held) and after it (drift: the better floor after the run against before); /floor: the median over the segments of each one's ticks/s against the better floor on both sides of it (range: the lowest and highest)"
     );
     let _ = writeln!(
         out,
-        "{:>6} {:>7} {:>12} {:>12} {:>10} {:>11} {:>7} {:>10} {:>12} {:>7} {:>9} {:>10} {:>11} {:>10}",
+        "{:>6} {:>7} {:>12} {:>12} {:>10} {:>11} {:>7} {:>10} {:>12} {:>7} {:>10} {:>9} {:>10} {:>11} {:>10}",
         "N",
         "ticks",
         "ticks/s mp",
@@ -359,6 +404,7 @@ pub fn table(b: &Bench) -> String {
         "µs/tick",
         "µs/agent-tick",
         "/floor",
+        "range",
         "start s",
         "shutdown s",
         "PSS/agent",
@@ -367,7 +413,7 @@ pub fn table(b: &Bench) -> String {
     for r in &b.rows {
         let _ = writeln!(
             out,
-            "{:>6} {:>7} {:>12.0} {:>12.0} {:>10.0} {:>11.0} {:>7} {:>10.1} {:>12.2} {:>7.2} {:>9.2} {:>10.2} {:>7.2} MiB {:>6.1} MiB",
+            "{:>6} {:>7} {:>12.0} {:>12.0} {:>10.0} {:>11.0} {:>7} {:>10.1} {:>12.2} {:>7.2} {:>10} {:>9.2} {:>10.2} {:>7.2} MiB {:>6.1} MiB",
             r.robots,
             r.ticks,
             r.ticks_per_s_multi_process,
@@ -379,6 +425,7 @@ pub fn table(b: &Bench) -> String {
             r.us_per_tick,
             r.us_per_agent_tick,
             r.floor_ratio,
+            ratio_range(&r.segments),
             r.startup_s,
             r.shutdown_s,
             r.pss_per_agent_mib,
@@ -402,6 +449,15 @@ pub fn table(b: &Bench) -> String {
         );
     }
     out
+}
+
+/// The lowest and highest of the segments' floor ratios, as "0.41-0.55" ("-" with none).
+fn ratio_range(segments: &[Segment]) -> String {
+    let r = segments.iter().map(|s| s.floor_ratio);
+    match (r.clone().reduce(f64::min), r.reduce(f64::max)) {
+        (Some(lo), Some(hi)) => format!("{lo:.2}-{hi:.2}"),
+        _ => "-".into(),
+    }
 }
 
 /// Where `launch bench` writes by default: runs/bench-<UTC timestamp>.

@@ -12,7 +12,8 @@ pub struct BenchCmd {
     /// Numbers of robots to run.
     #[arg(long, value_delimiter = ',', default_value = "16,64,256,1024")]
     pub robots: Vec<usize>,
-    /// Ticks per run (paper-64 physics, dt = 5 ms).
+    /// Ticks per run (paper-64 physics, dt = 5 ms), measured in four segments of a fifth each,
+    /// with the fan-out floors measured between them (a quarter of these ticks, at most 500).
     #[arg(long, default_value_t = 2000, value_parser = clap::value_parser!(u64).range(1..))]
     pub ticks: u64,
     /// The mode every run uses.
@@ -72,8 +73,9 @@ impl Executable for BenchCmd {
         let mut rows = Vec::new();
         for &n in &self.robots {
             eprintln!(
-                "N = {n}: the fan-out floors, in process, then {} processes...",
-                n + 1
+                "N = {n}: the fan-out floors, in process, then {} processes in {} segments with the floors between...",
+                n + 1,
+                bench::SEGMENTS
             );
             rows.push(bench::row(&setup, n).with_context(|| format!("benchmark at N = {n}"))?);
         }
