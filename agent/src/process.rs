@@ -103,6 +103,7 @@ fn port<E: std::error::Error + Send + Sync + 'static>(
 
 /// Runs one agent until the world ends the run.
 pub fn run(args: &AgentArgs) -> Result<AgentExit, AgentError> {
+    shm::go_on_when_parent_dies();
     let scenario = args.scenario.build()?;
     let n = scenario.robots;
     let i = args.robot;

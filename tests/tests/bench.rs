@@ -3,6 +3,7 @@
 
 use serde_json::Value;
 use std::process::Command;
+use std::time::{Duration, Instant};
 
 #[test]
 fn bench_prints_its_table_and_writes_bench_json() {
@@ -121,5 +122,75 @@ fn bench_prints_its_table_and_writes_bench_json() {
     }
     for f in ["world_overruns", "deadline_misses"] {
         assert!(rt[f].as_u64().is_some(), "{f}: {rt:#}");
+    }
+}
+
+#[test]
+fn a_bench_killed_while_it_holds_a_run_leaves_the_run_going_to_its_end() {
+    // Between two segments the bench holds the run (SIGSTOP); killed then, its run must go on
+    // (the world and the agents ask for SIGCONT when their parent dies) and end cleanly, and
+    // the floors' peers must die with it.
+    let dir = tempfile::tempdir().unwrap();
+    let mut bench = Command::new(tests::bin("launch"))
+        .args(["bench", "--robots", "8", "--ticks", "40000"])
+        .args(["--round-trips", "100", "--realtime-ticks", "0"])
+        .arg("--out")
+        .arg(dir.path())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let run = format!("bench8-{}-tunable", bench.id());
+    // The futex floor's peers name the bench's namespace (the pipe floor's end at EOF).
+    let futex = format!("bench-futex-{}", bench.id());
+    let state = |pid: u32| -> Option<char> {
+        let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+        stat.rsplit_once(')')?
+            .1
+            .split_whitespace()
+            .next()?
+            .chars()
+            .next()
+    };
+    let until = Instant::now() + Duration::from_secs(120);
+    // Killed while it measures the futex floor between two segments.
+    let world = loop {
+        let held = tests::processes_with(&["world", &run])
+            .into_iter()
+            .find(|&w| state(w) == Some('T'));
+        if let Some(w) = held
+            && !tests::processes_with(&["bench-peer", &futex]).is_empty()
+        {
+            break w;
+        }
+        assert!(Instant::now() < until, "the bench never held its run");
+        std::thread::sleep(Duration::from_millis(2));
+    };
+    bench.kill().unwrap();
+    bench.wait().unwrap();
+    let went_on = Instant::now() + Duration::from_secs(10);
+    while state(world) == Some('T') && Instant::now() < went_on {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert_ne!(state(world), Some('T'), "the world was left stopped");
+    let peers = Instant::now() + Duration::from_secs(10);
+    while !tests::processes_with(&["bench-peer", &futex]).is_empty() && Instant::now() < peers {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(
+        tests::processes_with(&["bench-peer", &futex]).is_empty(),
+        "the floors' peers outlived the bench"
+    );
+    let ended = Instant::now() + Duration::from_secs(120);
+    while state(world).is_some() && Instant::now() < ended {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    assert!(state(world).is_none(), "the held run never ended");
+    tests::assert_clean(&run.replace("-tunable", ""), &["tunable"]);
+    // The floors' namespace, which only the bench removed.
+    for ns in ["bench-futex", "bench-event"] {
+        protocol::shm::RunId::new(&format!("{ns}-{}", bench.id()))
+            .unwrap()
+            .remove_leftovers();
     }
 }

@@ -3,8 +3,24 @@
 
 use super::*;
 
+/// The environment variable that names a peer's benchmark process.
+const PARENT: &str = "SWARM_BENCH_PARENT";
+
+/// A benchmark peer ends with the benchmark: a killed `launch bench` leaves none asleep. A
+/// peer whose benchmark died before this call (its parent is another) ends here.
+fn die_with_parent() {
+    let _ = nix::sys::prctl::set_pdeathsig(nix::sys::signal::Signal::SIGKILL);
+    let started_by = std::env::var(PARENT)
+        .ok()
+        .and_then(|p| p.parse::<u32>().ok());
+    if started_by.is_some_and(|p| p != std::os::unix::process::parent_id()) {
+        std::process::exit(1);
+    }
+}
+
 /// `launch bench-peer pipe`: echo every byte from stdin to stdout until EOF.
 pub fn pipe_peer() -> std::io::Result<()> {
+    die_with_parent();
     let (mut input, mut output) = (std::io::stdin().lock(), std::io::stdout().lock());
     let mut b = [0u8; 1];
     while input.read(&mut b)? == 1 {
@@ -68,6 +84,7 @@ pub(super) fn events(run: &RunId) -> anyhow::Result<(Node<ipc::Service>, [EventS
 
 /// `launch bench-peer event RUN`: answer every notification on `ping` with one on `pong`.
 pub fn event_peer(run: &str, n: u64) -> anyhow::Result<()> {
+    die_with_parent();
     let run = RunId::new(run)?;
     let (_node, [ping, pong]) = events(&run)?;
     let listener = ping
@@ -190,6 +207,7 @@ const PEERS_START: Duration = Duration::from_secs(120);
 /// by one arrival, doing nothing else.
 pub fn futex_peer(run: &str, ticks: u64) -> anyhow::Result<()> {
     use protocol::wake::{Bell, Woke};
+    die_with_parent();
     let bell = Bell::open(&RunId::new(run)?)?;
     // The parent rings only once every child has said it is ready: an arrival before the first
     // ring, after taking the stamp.
@@ -263,5 +281,6 @@ pub fn fanout_futex(exe: &Path, children: usize, ticks: u64) -> anyhow::Result<f
 fn peer(exe: &Path) -> Command {
     let mut c = Command::new(exe);
     crate::agent_program::lean(&mut c);
+    c.env(PARENT, std::process::id().to_string());
     c
 }

@@ -65,6 +65,13 @@ pub fn stop_requested(node: &Node<ipc::Service>) -> bool {
     !sleep_unless_stopped(node, std::time::Duration::ZERO)
 }
 
+/// Asks the kernel to continue this process (SIGCONT) when the one that started it dies: a run
+/// held between a benchmark's segments (SIGSTOP) goes on, and ends, if the benchmark is killed
+/// meanwhile. A process that is not stopped ignores SIGCONT.
+pub fn go_on_when_parent_dies() {
+    let _ = nix::sys::prctl::set_pdeathsig(nix::sys::signal::Signal::SIGCONT);
+}
+
 /// This process's id, read once: `getpid` is a system call, and an agent names itself in
 /// every uplink.
 pub fn own_pid() -> u32 {

@@ -212,6 +212,7 @@ struct Ctx<'a> {
 /// The world owns the run: once every agent has let go after the last tick, it removes the
 /// run's shared memory; so it does after a failure that no process of the run outlives.
 pub fn run(args: &WorldArgs) -> Result<WorldExit, ProcessError> {
+    protocol::shm::go_on_when_parent_dies();
     let run = RunId::new(&args.run_id)?;
     let result = run_until_done(args, &run);
     RunEntry::unregister(run.as_str());
