@@ -147,12 +147,6 @@ impl FloorsBeforeAfter {
         }
     }
 
-    /// The pipe and futex floors over the row's run: each the mean of its two measurements.
-    pub fn means(&self) -> (f64, f64) {
-        let mean = |[a, b]: [f64; 2]| (a + b) / 2.0;
-        (mean(self.fanout), mean(self.futex))
-    }
-
     /// The better floor after the run against before it, less 1 (+0.1: 10 % faster after).
     pub fn drift(&self) -> f64 {
         let better = |i: usize| self.fanout[i].max(self.futex[i]);
@@ -389,7 +383,7 @@ pub fn table(b: &Bench) -> String {
     );
     let _ = writeln!(
         out,
-        "fan-out floors: ticks/s of N idle processes woken over pipes / over one shared futex word (the run's bell), answering, no work, measured before the run, between its {SEGMENTS} segments (the world held) and after it (drift: the better floor after the run against before); /floor: the median over the segments of each one's ticks/s against the better floor on both sides of it (range: the lowest and highest)"
+        "fan-out floors: ticks/s of N idle processes woken over pipes / over one shared futex word (the run's bell), answering, no work, measured before the run, between its {SEGMENTS} segments (the run held) and after it (drift: the better floor after the run against before); /floor: the median over the segments of each one's ticks/s against the better floor on both sides of it (range: the lowest and highest)"
     );
     let _ = writeln!(
         out,

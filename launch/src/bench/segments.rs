@@ -1,8 +1,8 @@
 //! A row's lock-step run measured in segments, with both fan-out floors measured between two
 //! segments while the run is held (SIGSTOP: the world, then its agents once they have answered
-//! the tick in flight), so that each segment's rate meets floors measured just before and just after it.
-//! This machine's speed moves within a minute; a ratio against floors measured only before and
-//! after the whole run compares figures of different minutes.
+//! the tick in flight), so that each segment's rate meets floors measured just before and just
+//! after it. This machine's speed moves within a minute; a ratio against floors measured only
+//! before and after the whole run compares figures of different minutes.
 
 use super::*;
 use anyhow::Context as _;
@@ -99,22 +99,18 @@ struct Held<'a> {
 impl<'a> Held<'a> {
     fn new(watch: &Watch, world: Pid, bell: &'a Bell) -> anyhow::Result<Self> {
         kill(world, Signal::SIGSTOP).context("holding the world (SIGSTOP)")?;
-        let mut held = Self {
-            world,
-            agents: Vec::new(),
-            bell,
-            tick: bell.tick(),
-        };
         settle(bell);
         let (_, agents) = processes(&watch.run.to_string(), &mut Default::default());
-        for a in agents.into_iter().map(|a| Pid::from_raw(a as i32)) {
+        let agents = (agents.into_iter().map(|a| Pid::from_raw(a as i32)))
             // An agent gone meanwhile is the run's to notice.
-            if kill(a, Signal::SIGSTOP).is_ok() {
-                held.agents.push(a);
-            }
-        }
-        held.tick = bell.tick();
-        Ok(held)
+            .filter(|&a| kill(a, Signal::SIGSTOP).is_ok())
+            .collect();
+        Ok(Self {
+            world,
+            agents,
+            bell,
+            tick: bell.tick(),
+        })
     }
 }
 
@@ -155,7 +151,7 @@ impl Watch<'_> {
     /// after every segment but the last (the caller measures them after the run).
     pub fn run(&self) -> anyhow::Result<Watched> {
         let mut watched = Watched::default();
-        let Some((world, bell)) = self.find()? else {
+        let Some((world, bell)) = self.find() else {
             return Ok(watched);
         };
         // From tick 0's ring on: start-up is not a segment's.
@@ -184,17 +180,14 @@ impl Watch<'_> {
     }
 
     /// The world's pid and the run's bell, once both exist; None if the run ended first.
-    fn find(&self) -> anyhow::Result<Option<(Pid, Bell)>> {
+    fn find(&self) -> Option<(Pid, Bell)> {
         let mut found = None;
-        let seen = self.until(|| {
+        self.until(|| {
             let entry = shm::RunEntry::find(self.run.as_str());
             found = entry.zip(Bell::open(self.run).ok());
             found.is_some()
         });
-        Ok(match found {
-            Some((e, bell)) if seen => Some((Pid::from_raw(e.world_pid as i32), bell)),
-            _ => None,
-        })
+        found.map(|(e, bell)| (Pid::from_raw(e.world_pid as i32), bell))
     }
 
     /// Looks every `LOOK` until `cond` holds (true) or the run ends (false).
