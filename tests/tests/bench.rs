@@ -142,7 +142,9 @@ fn a_bench_killed_while_it_holds_a_run_leaves_the_run_going_to_its_end() {
         .unwrap();
     let run = format!("bench8-{}-tunable", bench.id());
     // The futex floor's peers name the bench's namespace (the pipe floor's end at EOF).
-    let futex = format!("bench-futex-{}", bench.id());
+    // The whole argument, followed by the next one's space: bench-futex-701 is also the start
+    // of bench-futex-7015, another test's bench.
+    let futex = format!("bench-futex-{} ", bench.id());
     let state = |pid: u32| -> Option<char> {
         let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
         stat.rsplit_once(')')?
