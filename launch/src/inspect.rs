@@ -430,7 +430,7 @@ pub fn list_services(insp: &Inspector, window: Duration) -> Result<Vec<ServiceRo
         dc.1.number_of_subscribers(),
         counts[1],
     ));
-    let near = s.near.dynamic_config();
+    let near = s.near()?.dynamic_config();
     rows.push(ServiceRow {
         rate_hz: None,
         ..pubsub(

@@ -128,7 +128,7 @@ fn services_advertise_the_documented_type_names() {
             name(al),
             ("swarm::ScaleBroadcast".into(), "swarm::AlphaHeader".into())
         );
-        let near = s.near.static_config().message_type_details();
+        let near = s.near().unwrap().static_config().message_type_details();
         assert_eq!(name(near), ("u32".into(), "swarm::NearHeader".into()));
         let inp = s
             .input_of(0)

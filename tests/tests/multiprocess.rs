@@ -352,7 +352,12 @@ fn a_reader_of_the_worlds_lists_gets_exact_lists() {
     let run = entry.run().unwrap();
     let node = run.node("lists-reader", false).unwrap();
     let services = Services::open_existing(&node, &run, robots).unwrap();
-    let near = services.near.subscriber_builder().create().unwrap();
+    let near = services
+        .near()
+        .unwrap()
+        .subscriber_builder()
+        .create()
+        .unwrap();
     let state = services.state.subscriber_builder().create().unwrap();
     let reach = protocol::near::reach(22.0);
     let mut lists = std::collections::BTreeMap::new();

@@ -174,6 +174,39 @@ mod tests {
         assert!(run.leftovers().is_empty(), "{:?}", run.leftovers());
     }
 
+    fn nodes<P: iceoryx2::service::port_factory::PortFactory<Service = ipc::Service>>(
+        service: &P,
+    ) -> usize {
+        let mut n = 0;
+        let _ = service.nodes(|_| {
+            n += 1;
+            iceoryx2::prelude::CallbackProgression::Continue
+        });
+        n
+    }
+
+    #[test]
+    fn an_agent_opens_the_services_it_uses_and_no_others() {
+        // Each service an agent opens costs its start-up; the world's lists and its event are
+        // for other readers, and of the input services only its own group is its.
+        let run = RunId::new(&format!("unit-agent-{}", std::process::id())).unwrap();
+        {
+            let world = run.node("world", true).unwrap();
+            let w = Services::open(&world, &run, 64).unwrap();
+            let node = run.robot_node("agent-40").unwrap();
+            let a = Services::open_for_agent(&node, &run, 64, 40).unwrap();
+            assert!(a.near.is_none() && a.near().is_err());
+            assert!(a.state_event.is_none());
+            let groups: Vec<usize> = a.inputs().map(|(g, _)| g).collect();
+            assert_eq!(groups, [input_group(40)]);
+            assert_eq!(
+                (nodes(w.near().unwrap()), nodes(&w.state), nodes(&w.alpha)),
+                (1, 2, 2)
+            );
+        }
+        run.remove_leftovers();
+    }
+
     #[test]
     fn lists_too_long_for_the_publisher_go_out_as_everyone_near_everyone() {
         let run = RunId::new(&format!("unit-near-{}", std::process::id())).unwrap();
@@ -181,7 +214,7 @@ mod tests {
             let node = run.node("probe", true).unwrap();
             let s = Services::open(&node, &run, 8).unwrap();
             let ports = s.world_ports(8, 30).unwrap();
-            let sub = s.near.subscriber_builder().create().unwrap();
+            let sub = s.near().unwrap().subscriber_builder().create().unwrap();
             let at = |spacing: f64| -> Vec<RobotState> {
                 (0..8)
                     .map(|i| RobotState {

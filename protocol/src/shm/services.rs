@@ -20,7 +20,8 @@ pub struct Services {
     /// bindings (the Python example); the run's processes wait on the run's bell instead
     /// ([`crate::wake::Bell`]). None for an agent, which never opens it.
     pub state_event: Option<EventService>,
-    pub near: NearService,
+    /// `<run>/world/near`: None for an agent, which finds its own list in the snapshot.
+    pub near: Option<NearService>,
     pub alpha: AlphaService,
     /// `<run>/agent/input/<g>`, by group g ([`input_group`]); None for groups not opened.
     pub input: Vec<Option<InputService>>,
@@ -110,6 +111,13 @@ impl Services {
             .filter_map(|(g, s)| s.as_ref().map(|s| (g, s)))
     }
 
+    /// The neighbour lists' service `world/near` (not opened by agents).
+    pub fn near(&self) -> Result<&NearService, IpcError> {
+        self.near.as_ref().ok_or_else(|| IpcError::NotOpened {
+            what: format!("service {NEAR}"),
+        })
+    }
+
     /// The event service of `world/state` (not opened by agents).
     pub fn state_event(&self) -> Result<&EventService, IpcError> {
         self.state_event
@@ -138,7 +146,14 @@ impl Services {
         let nodes = robots + 1 + SPARE_PORTS;
         let state =
             world_slices::<SnapshotEntry, SnapshotHeader>(node, run, STATE, robots, 2, 2, create)?;
-        let near = world_slices::<u32, NearHeader>(node, run, NEAR, robots, 2, 2, create)?;
+        // An agent finds its own list in the snapshot: opening the lists' service would cost
+        // each agent's start-up as much as the α relay's (about 80 µs).
+        let near = match agent {
+            Some(_) => None,
+            None => Some(world_slices::<u32, NearHeader>(
+                node, run, NEAR, robots, 2, 2, create,
+            )?),
+        };
         let alpha =
             world_slices::<ScaleBroadcast, AlphaHeader>(node, run, ALPHA, robots, 4, 2, create)?;
         let group = |g: usize| -> Result<InputService, IpcError> {
@@ -277,7 +292,7 @@ impl Services {
             // connection room for all its possible segments (measured: 274 kB instead of 7 kB
             // per agent at N = 256, most of the start-up time at N = 1024, in zeroed pages).
             near: self
-                .near
+                .near()?
                 .publisher_builder()
                 .initial_max_slice_len(near_capacity(robots, near_words))
                 .create()

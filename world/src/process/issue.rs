@@ -114,7 +114,11 @@ impl Ctx<'_> {
         }
         // The lists are for other readers (agents find their own in the snapshot, and the
         // hosts' bridges do not send them): published while one subscribes.
-        if self.services.near.dynamic_config().number_of_subscribers() > 0 {
+        if (self.services.near()?)
+            .dynamic_config()
+            .number_of_subscribers()
+            > 0
+        {
             self.ports
                 .send_near(self.world.near(), k, attempt)
                 .map_err(ProcessError::Ipc)?;

@@ -62,8 +62,9 @@ impl Ctx<'_> {
 
 /// Nodes other than this one on the run's services (and on its view, a viewer's).
 fn others(s: &Services, view: Option<&shm::ViewService>) -> usize {
-    [nodes(&s.state), nodes(&s.near), nodes(&s.alpha)]
+    [nodes(&s.state), nodes(&s.alpha)]
         .into_iter()
+        .chain(s.near.iter().map(nodes))
         .chain(s.state_event.iter().map(nodes))
         .chain(view.map(nodes))
         .chain(s.inputs().map(|(_, g)| nodes(g)))
