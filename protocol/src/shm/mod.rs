@@ -174,17 +174,6 @@ mod tests {
         assert!(run.leftovers().is_empty(), "{:?}", run.leftovers());
     }
 
-    fn nodes<P: iceoryx2::service::port_factory::PortFactory<Service = ipc::Service>>(
-        service: &P,
-    ) -> usize {
-        let mut n = 0;
-        let _ = service.nodes(|_| {
-            n += 1;
-            iceoryx2::prelude::CallbackProgression::Continue
-        });
-        n
-    }
-
     #[test]
     fn an_agent_opens_the_services_it_uses_and_no_others() {
         // Each service an agent opens costs its start-up; the world's lists and its event are
@@ -200,7 +189,11 @@ mod tests {
             let groups: Vec<usize> = a.inputs().map(|(g, _)| g).collect();
             assert_eq!(groups, [input_group(40)]);
             assert_eq!(
-                (nodes(w.near().unwrap()), nodes(&w.state), nodes(&w.alpha)),
+                (
+                    nodes_on(w.near().unwrap()),
+                    nodes_on(&w.state),
+                    nodes_on(&w.alpha)
+                ),
                 (1, 2, 2)
             );
         }

@@ -209,6 +209,16 @@ impl Services {
     }
 }
 
+/// How many nodes have `service` open.
+pub fn nodes_on<P: PortFactory<Service = ipc::Service>>(service: &P) -> usize {
+    let mut n = 0;
+    let _ = service.nodes(|_| {
+        n += 1;
+        CallbackProgression::Continue
+    });
+    n
+}
+
 /// A service on which the world publishes slices to every agent (and inspectors): at most
 /// `buffer` samples queued per subscriber, `borrowed` held at once.
 pub(crate) fn world_slices<T, H>(

@@ -12,12 +12,7 @@ const LET_GO: Duration = Duration::from_secs(5);
 
 /// How many nodes have a service open (at least this one).
 fn nodes<P: PortFactory<Service = ipc::Service>>(service: &P) -> usize {
-    let mut n = 0;
-    let _ = service.nodes(|_| {
-        n += 1;
-        CallbackProgression::Continue
-    });
-    n.max(1)
+    shm::nodes_on(service).max(1)
 }
 
 impl Ctx<'_> {
