@@ -8,6 +8,7 @@ use std::time::{Duration, Instant};
 #[test]
 fn bench_prints_its_table_and_writes_bench_json() {
     let dir = tempfile::tempdir().unwrap();
+    let stat_before = proc_stat();
     let o = Command::new(tests::bin("launch"))
         .args([
             "bench",
@@ -24,9 +25,12 @@ fn bench_prints_its_table_and_writes_bench_json() {
         .arg(dir.path())
         .output()
         .unwrap();
+    let stat_after = proc_stat();
     let out = String::from_utf8_lossy(&o.stdout);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     for needle in [
+        "idle",
+        "steal",
         "wake-up floor",
         "pipe",
         "iceoryx2 event",
@@ -107,6 +111,28 @@ fn bench_prints_its_table_and_writes_bench_json() {
         assert!((rate - ticks / seconds).abs() < 1e-6 * rate, "{row:#}");
         // Holding the world between segments loses no wake-up.
         assert_eq!(row["found_by_timeout"], 0, "{row:#}");
+        // The machine's CPU time over the segments: shares of it, and no more of it than the
+        // kernel counted over the whole bench (read here, from /proc/stat, around it).
+        let cpu = &row["cpu"];
+        let (idle, steal) = (
+            cpu["idle"].as_f64().unwrap(),
+            cpu["steal"].as_f64().unwrap(),
+        );
+        assert!(
+            (0.0..=1.0).contains(&idle) && (0.0..=1.0).contains(&steal),
+            "{row:#}"
+        );
+        assert!(idle + steal <= 1.0 + 1e-12, "{row:#}");
+        let ticks = cpu["clock_ticks"].as_u64().unwrap();
+        let whole: Vec<u64> = (0..3).map(|i| stat_after[i] - stat_before[i]).collect();
+        assert!(
+            ticks > 0 && ticks <= whole.iter().sum::<u64>(),
+            "{row:#} against {whole:?}"
+        );
+        assert!(
+            idle * ticks as f64 <= whole[1] as f64 + 0.5,
+            "{row:#} against {whole:?}"
+        );
         let around = &row["floors_before_after"];
         for key in ["fanout", "futex"] {
             let [before, after] = [0, 1].map(|i| around[key][i].as_f64().unwrap());
@@ -123,6 +149,16 @@ fn bench_prints_its_table_and_writes_bench_json() {
     for f in ["world_overruns", "deadline_misses"] {
         assert!(rt[f].as_u64().is_some(), "{f}: {rt:#}");
     }
+}
+
+/// The machine's CPU time since boot from /proc/stat's first line, clock ticks: [busy (user,
+/// nice, system, irq, softirq), idle (idle, iowait), steal].
+fn proc_stat() -> [u64; 3] {
+    let stat = std::fs::read_to_string("/proc/stat").unwrap();
+    let f: Vec<u64> = (stat.lines().next().unwrap().split_whitespace().skip(1))
+        .map(|v| v.parse().unwrap())
+        .collect();
+    [f[0] + f[1] + f[2] + f[5] + f[6], f[3] + f[4], f[7]]
 }
 
 #[test]

@@ -13,11 +13,13 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
+mod cpu;
 mod floors;
 mod memory;
 mod segments;
 mod sweep;
 
+pub use cpu::{CpuShare, CpuTimes};
 pub use floors::*;
 use memory::*;
 use segments::Watch;
@@ -114,6 +116,10 @@ pub struct Row {
     /// `faults.wakeups.found_by_timeout`): 0, holding the world between segments included.
     #[serde(default)]
     pub found_by_timeout: u64,
+    /// The machine's CPU time over the segments: the share idle, and the share the hypervisor
+    /// took for other guests (steal).
+    #[serde(default)]
+    pub cpu: Option<CpuShare>,
     /// From spawning the world to tick 0 with every agent connected, s.
     pub startup_s: f64,
     /// From the last tick to every process gone, s.
@@ -353,6 +359,7 @@ pub fn row(setup: &Setup, robots: usize) -> anyhow::Result<Row> {
         floors_before_after: Some(FloorsBeforeAfter::new(floors_before, floors_after)),
         segments,
         found_by_timeout: m.faults.wakeups.found_by_timeout,
+        cpu: watched.cpu.and_then(|c| c.share()),
         startup_s,
         shutdown_s: (total - startup_s - m.wall_s).max(0.0),
         pss_per_agent_mib: pss_mib,
@@ -383,11 +390,11 @@ pub fn table(b: &Bench) -> String {
     );
     let _ = writeln!(
         out,
-        "fan-out floors: ticks/s of N idle processes woken over pipes / over one shared futex word (the run's bell), answering, no work, measured before the run, between its {SEGMENTS} segments (the run held) and after it (drift: the better floor after the run against before); /floor: the median over the segments of each one's ticks/s against the better floor on both sides of it (range: the lowest and highest)"
+        "fan-out floors: ticks/s of N idle processes woken over pipes / over one shared futex word (the run's bell), answering, no work, measured before the run, between its {SEGMENTS} segments (the run held) and after it (drift: the better floor after the run against before); /floor: the median over the segments of each one's ticks/s against the better floor on both sides of it (range: the lowest and highest); idle, steal: the machine's CPU time over the segments left idle and taken by the hypervisor for other guests (/proc/stat)"
     );
     let _ = writeln!(
         out,
-        "{:>6} {:>7} {:>12} {:>12} {:>10} {:>11} {:>7} {:>10} {:>12} {:>7} {:>10} {:>9} {:>10} {:>11} {:>10}",
+        "{:>6} {:>7} {:>12} {:>12} {:>10} {:>11} {:>7} {:>10} {:>12} {:>7} {:>10} {:>5} {:>5} {:>9} {:>10} {:>11} {:>10}",
         "N",
         "ticks",
         "ticks/s mp",
@@ -399,6 +406,8 @@ pub fn table(b: &Bench) -> String {
         "µs/agent-tick",
         "/floor",
         "range",
+        "idle",
+        "steal",
         "start s",
         "shutdown s",
         "PSS/agent",
@@ -407,7 +416,7 @@ pub fn table(b: &Bench) -> String {
     for r in &b.rows {
         let _ = writeln!(
             out,
-            "{:>6} {:>7} {:>12.0} {:>12.0} {:>10.0} {:>11.0} {:>7} {:>10.1} {:>12.2} {:>7.2} {:>10} {:>9.2} {:>10.2} {:>7.2} MiB {:>6.1} MiB",
+            "{:>6} {:>7} {:>12.0} {:>12.0} {:>10.0} {:>11.0} {:>7} {:>10.1} {:>12.2} {:>7.2} {:>10} {:>5} {:>5} {:>9.2} {:>10.2} {:>7.2} MiB {:>6.1} MiB",
             r.robots,
             r.ticks,
             r.ticks_per_s_multi_process,
@@ -420,6 +429,8 @@ pub fn table(b: &Bench) -> String {
             r.us_per_agent_tick,
             r.floor_ratio,
             ratio_range(&r.segments),
+            percent(r.cpu.map(|c| c.idle)),
+            percent(r.cpu.map(|c| c.steal)),
             r.startup_s,
             r.shutdown_s,
             r.pss_per_agent_mib,
@@ -452,6 +463,11 @@ fn ratio_range(segments: &[Segment]) -> String {
         (Some(lo), Some(hi)) => format!("{lo:.2}-{hi:.2}"),
         _ => "-".into(),
     }
+}
+
+/// A share as "13%" ("-" with none).
+fn percent(share: Option<f64>) -> String {
+    share.map_or_else(|| "-".into(), |s| format!("{:.0}%", 100.0 * s))
 }
 
 /// Where `launch bench` writes by default: runs/bench-<UTC timestamp>.

@@ -4,6 +4,7 @@
 //! after it. This machine's speed moves within a minute; a ratio against floors measured only
 //! before and after the whole run compares figures of different minutes.
 
+use super::cpu::CpuTimes;
 use super::*;
 use anyhow::Context as _;
 use nix::sys::signal::{Signal, kill};
@@ -68,6 +69,8 @@ pub fn median_ratio(segments: &[Segment]) -> f64 {
 pub(super) struct Watched {
     pub segments: Vec<(u64, f64)>,
     pub floors_between: Vec<[f64; 2]>,
+    /// The machine's CPU time over the segments (None where `/proc/stat` is not read).
+    pub cpu: Option<CpuTimes>,
 }
 
 /// What a watcher needs: the run, and how to measure the floors.
@@ -160,13 +163,20 @@ impl Watch<'_> {
             return Ok(watched);
         }
         for k in 0..SEGMENTS {
-            let (from, began) = (bell.tick(), Instant::now());
+            let (from, began, cpu) = (bell.tick(), Instant::now(), CpuTimes::read());
             let complete = self.until(|| u64::from(bell.tick().since(from)) >= self.ticks);
             let (ticks, seconds) = (bell.tick().since(from), began.elapsed().as_secs_f64());
             if !complete {
                 break;
             }
             watched.segments.push((u64::from(ticks), seconds));
+            let spent = CpuTimes::read()
+                .zip(cpu)
+                .map(|(now, then)| now.since(&then));
+            watched.cpu = match k {
+                0 => spent,
+                _ => watched.cpu.zip(spent).map(|(sum, d)| sum.plus(&d)),
+            };
             if k + 1 < SEGMENTS {
                 let held = Held::new(self, world, &bell)?;
                 self.resting.store(true, Relaxed);
