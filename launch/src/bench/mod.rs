@@ -19,7 +19,7 @@ mod memory;
 mod segments;
 mod sweep;
 
-pub use cpu::{CpuShare, CpuTimes};
+pub use cpu::CpuShare;
 pub use floors::*;
 use memory::*;
 use segments::Watch;
