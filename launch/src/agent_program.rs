@@ -1,10 +1,11 @@
-//! Which program runs a robot. The workspace's `agent` executable, when it sits beside `launch`
-//! and was built from the same sources, is preferred to `launch agent`: it is a quarter of the
-//! size, so an agent's tick touches fewer code pages (with a thousand processes taking turns on
-//! two cores, nothing of one agent is still cached when its next tick comes). Any doubt (no
-//! such file, it does not answer, another build id) falls back to `launch agent`, which is
-//! always the code this `launch` was built with; an `agent` of another build is named in a
-//! warning, since its fallback is correct but slower.
+//! Which program runs a robot. The workspace's `agent` executable, when it was built from the
+//! same sources, is preferred to `launch agent`: it is a quarter of the size, so an agent's tick
+//! touches fewer code pages (with a thousand processes taking turns on two cores, nothing of one
+//! agent is still cached when its next tick comes). Of the agents, the `robot` profile's build
+//! (`cargo build --profile robot -p agent`: one program of fat LTO and one codegen unit) comes
+//! first, then the one beside `launch`. Any doubt (no such file, it does not answer, another
+//! build id) falls back to the next, and last to `launch agent`, which is always the code this
+//! `launch` was built with; an `agent` of another build is named in a warning.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -15,28 +16,46 @@ pub struct AgentProgram {
     exe: PathBuf,
     /// Whether the program is `launch` itself, which needs the `agent` subcommand.
     subcommand: bool,
+    /// Whether the program is the `robot` profile's build of the agent.
+    robot_build: bool,
 }
 
 impl AgentProgram {
-    /// The `agent` executable beside `launch_exe` if its build id is this build's, else
-    /// `launch_exe agent`.
+    /// The first of the `robot` profile's `agent` and the `agent` beside `launch_exe` whose
+    /// build id is this build's, else `launch_exe agent`.
     pub fn find(launch_exe: &Path) -> Self {
-        let sibling = launch_exe.with_file_name("agent");
-        match build_id_of(&sibling) {
-            Some(id) if id == agent::BUILD_ID => {
-                tracing::debug!(exe = %sibling.display(), "robots run the agent executable");
-                Self {
-                    exe: sibling,
-                    subcommand: false,
+        let candidates = [
+            robot_build(launch_exe).map(|exe| (exe, true)),
+            Some((launch_exe.with_file_name("agent"), false)),
+        ];
+        let mut stale: Option<(PathBuf, u64)> = None;
+        for (exe, robot_build) in candidates.into_iter().flatten() {
+            match build_id_of(&exe) {
+                Some(id) if id == agent::BUILD_ID => {
+                    tracing::debug!(exe = %exe.display(), "robots run the agent executable");
+                    if let Some((stale, id)) = stale {
+                        another_build(&stale, id, &exe);
+                    }
+                    return Self {
+                        exe,
+                        subcommand: false,
+                        robot_build,
+                    };
                 }
-            }
-            other => {
-                if let Some(id) = other {
-                    another_build(&sibling, id);
-                }
-                Self::launch(launch_exe)
+                Some(id) => stale = stale.or(Some((exe, id))),
+                None => {}
             }
         }
+        let program = Self::launch(launch_exe);
+        if let Some((stale, id)) = stale {
+            another_build(&stale, id, launch_exe);
+        }
+        program
+    }
+
+    /// Whether this is the `robot` profile's build of the agent.
+    pub fn is_robot_build(&self) -> bool {
+        self.robot_build
     }
 
     /// `launch_exe agent`.
@@ -44,6 +63,7 @@ impl AgentProgram {
         Self {
             exe: launch_exe.to_path_buf(),
             subcommand: true,
+            robot_build: false,
         }
     }
 
@@ -82,20 +102,32 @@ impl AgentProgram {
     }
 }
 
-/// An `agent` of another build sits beside `launch` (one of the two was rebuilt alone, as
-/// `cargo build -p launch` does): robots run as `launch agent`, which is correct but slower,
-/// so the user is told, once per process.
-fn another_build(sibling: &Path, id: u64) {
+/// The profile (Cargo.toml) that builds the agent as one program of fat LTO: about 12 % less
+/// CPU per agent-tick at N = 1,024 than the release build (docs/performance.md).
+pub const ROBOT: &str = "robot";
+
+/// Where `cargo build --profile robot -p agent` puts the agent for a `launch_exe` of the same
+/// target directory: `<target>/robot/agent` beside `<target>/<profile>/launch`.
+fn robot_build(launch_exe: &Path) -> Option<PathBuf> {
+    Some(launch_exe.parent()?.parent()?.join(ROBOT).join("agent"))
+}
+
+/// An `agent` of another build was found (it was not rebuilt with the sources, as `cargo build
+/// -p launch` leaves it): robots run as `chosen`, which is correct but may be slower, so the user
+/// is told, once per process.
+fn another_build(stale: &Path, id: u64, chosen: &Path) {
     static TOLD: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
     if TOLD.swap(true, std::sync::atomic::Ordering::Relaxed) {
         return;
     }
     tracing::warn!(
-        exe = %sibling.display(),
+        exe = %stale.display(),
         theirs = format_args!("{id:016x}"),
         ours = format_args!("{:016x}", agent::BUILD_ID),
-        "the agent executable is of another build: robots run as `launch agent`, a larger \
-         program whose ticks cost more; `cargo build --release --workspace` rebuilds both"
+        robots = %chosen.display(),
+        "the agent executable is of another build: robots run as the other program, correct \
+         but whose ticks may cost more; `cargo build --profile robot -p agent` rebuilds the \
+         fastest"
     );
 }
 
@@ -160,23 +192,56 @@ mod tests {
         assert!(tunables.split(':').any(|t| t == NO_RSEQ), "{tunables}");
     }
 
-    /// A stand-in `agent` beside a stand-in `launch` in a fresh directory.
+    /// A stand-in program at `path` that runs `script`.
+    fn stand_in(path: &Path, script: &str) {
+        std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+        std::fs::write(path, format!("#!/bin/sh\n{script}\n")).unwrap();
+        std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o755)).unwrap();
+    }
+
+    /// A stand-in `launch` in `<fresh target dir>/release`, and a stand-in `agent` beside it.
     fn sibling(script: &str) -> (tempfile::TempDir, PathBuf) {
         let dir = tempfile::tempdir().unwrap();
-        let launch = dir.path().join("launch");
-        std::fs::write(&launch, "").unwrap();
-        let agent = dir.path().join("agent");
-        std::fs::write(&agent, format!("#!/bin/sh\n{script}\n")).unwrap();
-        std::fs::set_permissions(&agent, std::fs::Permissions::from_mode(0o755)).unwrap();
+        let launch = dir.path().join("release").join("launch");
+        stand_in(&launch, "");
+        stand_in(&launch.with_file_name("agent"), script);
         (dir, launch)
+    }
+
+    fn this_build() -> String {
+        format!("echo {:016x}", agent::BUILD_ID)
     }
 
     #[test]
     fn an_agent_of_this_build_is_chosen() {
-        let (_dir, launch) = sibling(&format!("echo {:016x}", agent::BUILD_ID));
+        let (_dir, launch) = sibling(&this_build());
         let p = AgentProgram::find(&launch);
         assert_eq!(p.exe(), launch.with_file_name("agent"));
         assert_eq!(p.command().get_args().count(), 0);
+        assert!(!p.is_robot_build());
+    }
+
+    #[test]
+    fn the_robot_build_comes_first() {
+        let (dir, launch) = sibling(&this_build());
+        let robot = dir.path().join(ROBOT).join("agent");
+        stand_in(&robot, &this_build());
+        let p = AgentProgram::find(&launch);
+        assert_eq!(p.exe(), robot);
+        assert!(p.is_robot_build());
+        assert_eq!(p.command().get_args().count(), 0);
+    }
+
+    #[test]
+    fn a_robot_build_of_another_build_is_passed_over() {
+        let (dir, launch) = sibling(&this_build());
+        let robot = dir.path().join(ROBOT).join("agent");
+        stand_in(&robot, &format!("echo {:016x}", agent::BUILD_ID ^ 1));
+        let p = AgentProgram::find(&launch);
+        assert_eq!(p.exe(), launch.with_file_name("agent"));
+        assert!(!p.is_robot_build());
+        std::fs::remove_file(launch.with_file_name("agent")).unwrap();
+        assert_eq!(AgentProgram::find(&launch), AgentProgram::launch(&launch));
     }
 
     #[test]
@@ -202,7 +267,7 @@ mod tests {
     #[test]
     fn no_agent_beside_launch_means_launch_agent() {
         let dir = tempfile::tempdir().unwrap();
-        let launch = dir.path().join("launch");
+        let launch = dir.path().join("release").join("launch");
         assert_eq!(AgentProgram::find(&launch), AgentProgram::launch(&launch));
     }
 }

@@ -47,12 +47,20 @@ fn bench_prints_its_table_and_writes_bench_json() {
         serde_json::from_str(&std::fs::read_to_string(dir.path().join("bench.json")).unwrap())
             .unwrap();
     assert!(b["machine"]["cores"].as_u64().unwrap() >= 1);
-    // The robots ran as the agent executable of this build (the PSS column counts them).
+    // The robots ran as the agent executable of this build (the PSS column counts them): the
+    // `robot` profile's when it was built, else the one beside `launch`.
+    let program = launch::agent_program::AgentProgram::find(&tests::bin("launch"));
+    assert_ne!(
+        program.exe(),
+        tests::bin("launch"),
+        "an agent of this build"
+    );
     assert_eq!(
         b["agent_exe"].as_str().unwrap(),
-        tests::bin("agent").display().to_string(),
+        program.exe().display().to_string(),
         "{b:#}"
     );
+    assert_eq!(b["agent_robot_build"], program.is_robot_build(), "{b:#}");
     for f in ["pipe_round_trip_us", "iceoryx2_event_round_trip_us"] {
         assert!(b["floor"][f].as_f64().unwrap() > 0.0, "{f}: {b:#}");
     }
@@ -211,14 +219,19 @@ fn a_bench_killed_while_it_holds_a_run_leaves_the_run_going_to_its_end() {
         std::thread::sleep(Duration::from_millis(20));
     }
     assert_ne!(state(world), Some('T'), "the world was left stopped");
+    // A peer forked just before the kill names the namespace only once it has exec'd, a moment
+    // later, and then ends at once (its parent is gone): the peers are gone when two looks
+    // half a second apart see none.
+    let gone = || tests::processes_with(&["bench-peer", &futex]).is_empty();
     let peers = Instant::now() + Duration::from_secs(10);
-    while !tests::processes_with(&["bench-peer", &futex]).is_empty() && Instant::now() < peers {
+    while !(gone() && {
+        std::thread::sleep(Duration::from_millis(500));
+        gone()
+    }) && Instant::now() < peers
+    {
         std::thread::sleep(Duration::from_millis(20));
     }
-    assert!(
-        tests::processes_with(&["bench-peer", &futex]).is_empty(),
-        "the floors' peers outlived the bench"
-    );
+    assert!(gone(), "the floors' peers outlived the bench");
     let ended = Instant::now() + Duration::from_secs(120);
     while state(world).is_some() && Instant::now() < ended {
         std::thread::sleep(Duration::from_millis(50));

@@ -170,6 +170,9 @@ pub struct Bench {
     /// The program the robots ran as (the `agent` executable of this build, or `launch`).
     #[serde(default)]
     pub agent_exe: String,
+    /// Whether that program is the `robot` profile's build of the agent (fat LTO).
+    #[serde(default)]
+    pub agent_robot_build: bool,
     /// The real-time run, when asked for.
     #[serde(default)]
     pub realtime: Option<RealtimeRow>,
@@ -384,9 +387,14 @@ pub fn table(b: &Bench) -> String {
     );
     let _ = writeln!(
         out,
-        "mode {}, lock-step, paper-64 physics; robots run as {}",
+        "mode {}, lock-step, paper-64 physics; robots run as {}{}",
         b.mode.as_str(),
-        b.agent_exe
+        b.agent_exe,
+        if b.agent_robot_build {
+            " (the robot build)"
+        } else {
+            " (not the robot build, whose ticks cost less: `cargo build --profile robot -p agent`)"
+        }
     );
     let _ = writeln!(
         out,

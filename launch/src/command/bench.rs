@@ -86,15 +86,14 @@ impl Executable for BenchCmd {
                 Some(bench::realtime_row(&setup, t).context("the real-time run")?)
             }
         };
+        let program = crate::agent_program::AgentProgram::find(setup.exe);
         let b = Bench {
             machine,
             mode: self.mode,
             floor,
             rows,
-            agent_exe: crate::agent_program::AgentProgram::find(setup.exe)
-                .exe()
-                .display()
-                .to_string(),
+            agent_exe: program.exe().display().to_string(),
+            agent_robot_build: program.is_robot_build(),
             realtime,
         };
         print!("{}", bench::table(&b));
