@@ -25,6 +25,14 @@ pub fn bin(name: &str) -> PathBuf {
     path
 }
 
+/// The program `launch` runs robots as, which must be an `agent` executable of this build (the
+/// `robot` profile's when it was built, else the one beside `launch`), never `launch agent`.
+pub fn agent_program() -> launch::agent_program::AgentProgram {
+    let program = launch::agent_program::AgentProgram::find(&bin("launch"));
+    assert_ne!(program.exe(), bin("launch"), "an agent of this build");
+    program
+}
+
 /// Runs one mode in process, calling `observe` with the world (at tick k) and every agent's step for tick k.
 pub fn run_observed(
     scenario: &Scenario,

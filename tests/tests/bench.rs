@@ -49,12 +49,7 @@ fn bench_prints_its_table_and_writes_bench_json() {
     assert!(b["machine"]["cores"].as_u64().unwrap() >= 1);
     // The robots ran as the agent executable of this build (the PSS column counts them): the
     // `robot` profile's when it was built, else the one beside `launch`.
-    let program = launch::agent_program::AgentProgram::find(&tests::bin("launch"));
-    assert_ne!(
-        program.exe(),
-        tests::bin("launch"),
-        "an agent of this build"
-    );
+    let program = tests::agent_program();
     assert_eq!(
         b["agent_exe"].as_str().unwrap(),
         program.exe().display().to_string(),

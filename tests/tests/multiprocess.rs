@@ -130,12 +130,7 @@ fn agents_are_separate_processes_and_a_waiting_run_is_idle() {
     let tag = format!("{id}-tunable");
     // The robots run the workspace's `agent` executable (of this build: the `robot` profile's
     // when it was built, else the one beside `launch`), not `launch agent`.
-    let program = launch::agent_program::AgentProgram::find(&tests::bin("launch"));
-    assert_ne!(
-        program.exe(),
-        tests::bin("launch"),
-        "an agent of this build"
-    );
+    let program = tests::agent_program();
     let agent_exe = format!("{} ", program.exe().display());
     let started = Instant::now();
     let mut agents = Vec::new();
