@@ -1,7 +1,8 @@
-//! The agent's build id: a hash of every source its behaviour depends on (this crate, the
-//! protocol crate, the manifests and the lock file). `launch` compares the id of the `agent`
-//! executable beside it with the one compiled into itself before it runs robots with it, so a
-//! stale executable is never used.
+//! The build id of the agent, and of the world (whose manifest names this script): a hash of
+//! every source the crate's behaviour depends on (the crate, the protocol crate, the manifests
+//! and the lock file). `launch` compares the id of an `agent` or `world` executable with the one
+//! compiled into itself before it runs robots or the world with it, so a stale executable is
+//! never used.
 
 use std::hash::{DefaultHasher, Hasher};
 use std::path::{Path, PathBuf};
@@ -10,7 +11,7 @@ fn main() {
     let here = PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("set by cargo"));
     let root = here
         .parent()
-        .expect("the agent crate sits in the workspace")
+        .expect("the crate sits in the workspace")
         .to_path_buf();
     let inputs = [
         here.join("src"),
@@ -36,7 +37,7 @@ fn main() {
     std::fs::write(
         out.join("build_id.rs"),
         format!(
-            "/// The hash of the sources this agent was built from.\npub const BUILD_ID: u64 = 0x{:016x};\n",
+            "/// The hash of the sources this executable was built from.\npub const BUILD_ID: u64 = 0x{:016x};\n",
             hash.finish()
         ),
     )

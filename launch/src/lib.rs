@@ -1,6 +1,5 @@
 //! The user's entry point: resolves a scenario, runs it on a transport, writes and reports results.
 
-pub mod agent_program;
 pub mod bench;
 pub mod command;
 pub mod export;
@@ -15,6 +14,7 @@ pub mod inspect;
 pub mod limits;
 pub mod multiprocess;
 pub mod output;
+pub mod program;
 pub mod progress;
 pub mod report;
 pub mod republish;

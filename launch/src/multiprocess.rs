@@ -2,14 +2,14 @@
 //! `launch` runs itself as those processes (`launch world`, `launch agent`), so what it spawns is
 //! always the build that runs.
 
-use crate::agent_program::AgentProgram;
+use crate::program::{Program, Role};
 use crate::supervisor::{Agents, Restart, Seen};
 use protocol::hosts::HostEventKind;
 use protocol::shm::{IpcError, RunEntry, RunId};
 use protocol::{Mode, Scenario};
 use std::fs::File;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitStatus, Stdio};
+use std::process::{Child, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 use world::{FaultEvent, FaultKind, ModeOutcome};
 
@@ -173,12 +173,12 @@ struct ModeContext<'a> {
 }
 
 impl ModeContext<'_> {
-    fn spawn_world(&self) -> Result<Child, LaunchError> {
+    fn spawn_world(&self, program: &Program) -> Result<Child, LaunchError> {
         let log = File::create(&self.world_log)
             .map_err(io(format!("creating {}", self.world_log.display())))?;
         let opts = self.opts;
-        Command::new(&opts.exe)
-            .arg("world")
+        program
+            .command()
             .args(["--run-id", self.run.as_str(), "--mode", self.mode.as_str()])
             .arg("--scenario")
             .arg(self.scenario_file)
@@ -192,15 +192,10 @@ impl ModeContext<'_> {
             .stdout(Stdio::null())
             .stderr(log)
             .spawn()
-            .map_err(io(format!("starting {}", opts.exe.display())))
+            .map_err(io(format!("starting {}", program.exe().display())))
     }
 
-    fn spawn_agent(
-        &self,
-        program: &AgentProgram,
-        log: &File,
-        i: usize,
-    ) -> Result<Child, LaunchError> {
+    fn spawn_agent(&self, program: &Program, log: &File, i: usize) -> Result<Child, LaunchError> {
         let extra = (self.opts.agent_args.iter())
             .filter(|(r, _)| *r == i)
             .flat_map(|(_, a)| a);
@@ -243,7 +238,7 @@ pub fn run_mode(
     };
     let agents_file = File::create(&ctx.agents_log)
         .map_err(io(format!("creating {}", ctx.agents_log.display())))?;
-    let world = ctx.spawn_world()?;
+    let world = ctx.spawn_world(&Program::find(Role::World, &opts.exe))?;
     register(world.id());
     let restart = Restart {
         policy: opts.restart,
@@ -254,7 +249,7 @@ pub fn run_mode(
         world,
         agents: Agents::empty(restart),
     };
-    let program = AgentProgram::find(&opts.exe);
+    let program = Program::find(Role::Agent, &opts.exe);
     let spawn_agent = |i: usize| ctx.spawn_agent(&program, &agents_file, i);
     // The robots of this host; the others run on the hosts of the hosts file.
     let local: Vec<usize> = match &opts.hosts {

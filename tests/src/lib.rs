@@ -27,9 +27,24 @@ pub fn bin(name: &str) -> PathBuf {
 
 /// The program `launch` runs robots as, which must be an `agent` executable of this build (the
 /// `robot` profile's when it was built, else the one beside `launch`), never `launch agent`.
-pub fn agent_program() -> launch::agent_program::AgentProgram {
-    let program = launch::agent_program::AgentProgram::find(&bin("launch"));
-    assert_ne!(program.exe(), bin("launch"), "an agent of this build");
+pub fn agent_program() -> launch::program::Program {
+    program(launch::program::Role::Agent)
+}
+
+/// The program `launch` runs the world as, which must be a `world` executable of this build
+/// (the `robot` profile's when it was built, else the one beside `launch`), never `launch world`.
+pub fn world_program() -> launch::program::Program {
+    program(launch::program::Role::World)
+}
+
+fn program(role: launch::program::Role) -> launch::program::Program {
+    let program = launch::program::Program::find(role, &bin("launch"));
+    assert_ne!(
+        program.exe(),
+        bin("launch"),
+        "a {} of this build",
+        role.name()
+    );
     program
 }
 

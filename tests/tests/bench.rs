@@ -47,15 +47,23 @@ fn bench_prints_its_table_and_writes_bench_json() {
         serde_json::from_str(&std::fs::read_to_string(dir.path().join("bench.json")).unwrap())
             .unwrap();
     assert!(b["machine"]["cores"].as_u64().unwrap() >= 1);
-    // The robots ran as the agent executable of this build (the PSS column counts them): the
-    // `robot` profile's when it was built, else the one beside `launch`.
-    let program = tests::agent_program();
-    assert_eq!(
-        b["agent_exe"].as_str().unwrap(),
-        program.exe().display().to_string(),
-        "{b:#}"
-    );
-    assert_eq!(b["agent_robot_build"], program.is_robot_build(), "{b:#}");
+    // The robots and the world ran as the executables of this build (the PSS column counts
+    // the robots): the `robot` profile's when it was built, else the ones beside `launch`.
+    for (program, role) in [
+        (tests::agent_program(), "agent"),
+        (tests::world_program(), "world"),
+    ] {
+        assert_eq!(
+            b[format!("{role}_exe")].as_str().unwrap(),
+            program.exe().display().to_string(),
+            "{b:#}"
+        );
+        assert_eq!(
+            b[format!("{role}_robot_build")],
+            program.is_robot_build(),
+            "{b:#}"
+        );
+    }
     for f in ["pipe_round_trip_us", "iceoryx2_event_round_trip_us"] {
         assert!(b["floor"][f].as_f64().unwrap() > 0.0, "{f}: {b:#}");
     }

@@ -139,7 +139,9 @@ fn agents_are_separate_processes_and_a_waiting_run_is_idle() {
         agents = tests::processes_with(&[&agent_exe, &tag]);
     }
     assert_eq!(agents.len(), robots, "agent processes alive for {tag}");
-    let world = tests::processes_with(&[" world ", &tag]);
+    // The world likewise runs as the workspace's `world` executable of this build.
+    let world_exe = format!("{} ", tests::world_program().exe().display());
+    let world = tests::processes_with(&[&world_exe, &tag]);
     assert_eq!(world.len(), 1, "one world process");
     // Let start-up finish (every agent's input port is up), then measure one second of the hold.
     let run_name = tag.clone();
@@ -403,8 +405,9 @@ fn a_reader_of_the_worlds_lists_gets_exact_lists() {
     tests::assert_clean(&id, &["tunable"]);
 }
 
-/// An `agent` executable of another build beside `launch` (one of them rebuilt alone): the
-/// robots run as `launch agent`, the run is as ever, and the user is told once, not per mode.
+/// An `agent` and a `world` executable of another build beside `launch` (one of them rebuilt
+/// alone): the robots run as `launch agent` and the world as `launch world`, the run is as
+/// ever, and the user is told once of each, not per mode.
 #[test]
 fn an_agent_executable_of_another_build_is_named_and_not_run() {
     use std::os::unix::fs::PermissionsExt;
@@ -412,9 +415,11 @@ fn an_agent_executable_of_another_build_is_named_and_not_run() {
     let bin = dir.path().join("bin");
     std::fs::create_dir(&bin).unwrap();
     std::fs::copy(tests::bin("launch"), bin.join("launch")).unwrap();
-    let agent = bin.join("agent");
-    std::fs::write(&agent, "#!/bin/sh\necho 0123456789abcdef\n").unwrap();
-    std::fs::set_permissions(&agent, std::fs::Permissions::from_mode(0o755)).unwrap();
+    for role in ["agent", "world"] {
+        let stale = bin.join(role);
+        std::fs::write(&stale, "#!/bin/sh\necho 0123456789abcdef\n").unwrap();
+        std::fs::set_permissions(&stale, std::fs::Permissions::from_mode(0o755)).unwrap();
+    }
     let id = tests::run_id("otherbuild");
     let out = dir.path().join("run");
     let o = Command::new(bin.join("launch"))
@@ -427,12 +432,10 @@ fn an_agent_executable_of_another_build_is_named_and_not_run() {
         .expect("launch runs");
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(o.status.success(), "{err}");
-    assert_eq!(
-        err.matches("the agent executable is of another build")
-            .count(),
-        1,
-        "{err}"
-    );
+    for role in ["agent", "world"] {
+        let told = format!("the {role} executable is of another build");
+        assert_eq!(err.matches(&told).count(), 1, "{err}");
+    }
     let s = tests::summary(&out);
     for mode in ["nominal", "tunable", "guarded"] {
         assert_eq!(s["modes"][mode]["complete"], true, "{mode}: {s:#}");

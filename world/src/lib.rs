@@ -13,6 +13,8 @@ mod summary;
 pub mod view;
 mod world;
 
+include!(concat!(env!("OUT_DIR"), "/build_id.rs"));
+
 pub use initial::*;
 pub use physics::*;
 pub use sensing::*;

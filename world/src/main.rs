@@ -1,5 +1,5 @@
 use anyhow::Context;
-use clap::Parser;
+use clap::{CommandFactory, FromArgMatches, Parser};
 use std::process::ExitCode;
 
 /// The world of a swarm run, as its own process: integrates the physics, senses the obstacle,
@@ -7,11 +7,24 @@ use std::process::ExitCode;
 #[derive(Debug, Parser)]
 #[command(name = "world", version, about)]
 struct Cli {
+    /// Print the hash of the sources this executable was built from, and exit (`launch` asks
+    /// before it runs a world with this executable). Given alone: the run's arguments are not
+    /// required with it.
+    #[arg(long, exclusive = true)]
+    build_id: bool,
     #[command(flatten)]
     args: world::process::WorldArgs,
 }
 
 fn main() -> ExitCode {
+    // One parse of the command line: `--build-id` is looked at before the run's arguments are
+    // taken from it, which it need not carry.
+    let matches = Cli::command().get_matches();
+    if matches.get_flag("build_id") {
+        println!("{:016x}", world::BUILD_ID);
+        return ExitCode::SUCCESS;
+    }
+    let cli = Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit());
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
@@ -19,7 +32,6 @@ fn main() -> ExitCode {
         )
         .with_writer(std::io::stderr)
         .init();
-    let cli = Cli::parse();
     match world::process::run(&cli.args)
         .with_context(|| format!("world of run {}", cli.args.run_id))
     {
@@ -52,6 +64,25 @@ mod cli_tests {
     /// clap's own check of the definition: names, conflicts, defaults, value parsers.
     #[test]
     fn the_command_line_is_well_formed() {
-        <Cli as clap::CommandFactory>::command().debug_assert();
+        Cli::command().debug_assert();
+    }
+
+    #[test]
+    fn build_id_is_asked_alone_and_a_world_needs_its_arguments() {
+        let parse = |args: &[&str]| Cli::command().try_get_matches_from(args);
+        assert!(
+            parse(&["world", "--build-id"])
+                .unwrap()
+                .get_flag("build_id")
+        );
+        let both = parse(&["world", "--build-id", "--run-id", "r"]).unwrap_err();
+        assert_eq!(both.kind(), clap::error::ErrorKind::ArgumentConflict);
+        let m = parse(&["world", "--mode", "tunable"]).unwrap_err();
+        assert_eq!(m.kind(), clap::error::ErrorKind::MissingRequiredArgument);
+        assert!(m.to_string().contains("--run-id"), "{m}");
+        let m = parse(&["world", "--run-id", "r"]).unwrap();
+        assert!(!m.get_flag("build_id"));
+        let cli = Cli::from_arg_matches(&m).unwrap();
+        assert_eq!(cli.args.run_id.as_str(), "r");
     }
 }

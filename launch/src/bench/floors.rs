@@ -277,10 +277,10 @@ pub fn fanout_futex(exe: &Path, children: usize, ticks: u64) -> anyhow::Result<f
 }
 
 /// A benchmark peer (`exe bench-peer ...`), started as the runtime starts robots
-/// ([`crate::agent_program::lean`]), so that the floors and the runs pay the same per process.
+/// ([`crate::program::lean`]), so that the floors and the runs pay the same per process.
 fn peer(exe: &Path) -> Command {
     let mut c = Command::new(exe);
-    crate::agent_program::lean(&mut c);
+    crate::program::lean(&mut c);
     c.env(PARENT, std::process::id().to_string());
     c
 }

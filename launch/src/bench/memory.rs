@@ -40,18 +40,27 @@ pub(super) enum Role {
 /// The role of process `pid` in `run`, from its command line (None when it is gone).
 fn role(pid: u32, run: &str) -> Option<Role> {
     let raw = std::fs::read(format!("/proc/{pid}/cmdline")).ok()?;
-    let args: Vec<&[u8]> = raw.split(|&b| b == 0).collect();
+    Some(role_of(&raw, run))
+}
+
+/// The role of the process whose command line (NUL-separated, as /proc gives it) is `cmdline`.
+fn role_of(cmdline: &[u8], run: &str) -> Role {
+    let args: Vec<&[u8]> = cmdline.split(|&b| b == 0).collect();
     let has = |s: &str| args.contains(&s.as_bytes());
-    Some(if !has(run) {
+    // The world runs as `launch world` or as a `world` executable.
+    let world_exe = args
+        .first()
+        .is_some_and(|a| a.rsplit(|&b| b == b'/').next() == Some(&b"world"[..]));
+    if !has(run) {
         Role::Other
     } else if has("--robot") {
         // An agent runs as `launch agent` or as the `agent` executable; both name a robot.
         Role::Agent
-    } else if args.get(1) == Some(&&b"world"[..]) {
+    } else if args.get(1) == Some(&&b"world"[..]) || world_exe {
         Role::World
     } else {
         Role::Other
-    })
+    }
 }
 
 /// The pids of the world and the agents of a run, from /proc. The command line of a run's
@@ -129,4 +138,31 @@ pub(super) fn sample_memory(
         agent_peak.values().sum::<u64>() as f64 / agent_peak.len() as f64
     };
     (mib(mean), mib(world_peak as f64))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_world_and_the_agents_are_told_by_their_command_lines() {
+        let role = |args: &[&str]| role_of(args.join("\0").as_bytes(), "r-tunable");
+        let run = ["--run-id", "r-tunable"];
+        assert_eq!(
+            role(&[&["/t/release/launch", "world"], &run[..]].concat()),
+            Role::World
+        );
+        assert_eq!(role(&[&["/t/robot/world"], &run[..]].concat()), Role::World);
+        assert_eq!(role(&[&["world"], &run[..]].concat()), Role::World);
+        let agent = [&["/t/robot/agent"], &run[..], &["--robot", "3"]].concat();
+        assert_eq!(role(&agent), Role::Agent);
+        let agent = [&["/t/release/launch", "agent"], &run[..], &["--robot", "3"]].concat();
+        assert_eq!(role(&agent), Role::Agent);
+        assert_eq!(
+            role(&[&["/t/release/launch", "run"], &run[..]].concat()),
+            Role::Other
+        );
+        assert_eq!(role(&[&["/t/notworld"], &run[..]].concat()), Role::Other);
+        assert_eq!(role(&["/t/robot/world", "--run-id", "s"]), Role::Other);
+    }
 }

@@ -160,6 +160,16 @@ impl FloorsBeforeAfter {
     }
 }
 
+/// What the header says of a program that runs in the bench, by whether it is the `robot`
+/// profile's build.
+fn built(robot_build: bool) -> &'static str {
+    if robot_build {
+        " (the robot build)"
+    } else {
+        " (not the robot build, whose ticks cost less: `cargo build --profile robot -p agent -p world`)"
+    }
+}
+
 /// The whole benchmark, as written to bench.json.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Bench {
@@ -173,6 +183,12 @@ pub struct Bench {
     /// Whether that program is the `robot` profile's build of the agent (fat LTO).
     #[serde(default)]
     pub agent_robot_build: bool,
+    /// The program the world ran as (the `world` executable of this build, or `launch`).
+    #[serde(default)]
+    pub world_exe: String,
+    /// Whether that program is the `robot` profile's build of the world.
+    #[serde(default)]
+    pub world_robot_build: bool,
     /// The real-time run, when asked for.
     #[serde(default)]
     pub realtime: Option<RealtimeRow>,
@@ -387,14 +403,12 @@ pub fn table(b: &Bench) -> String {
     );
     let _ = writeln!(
         out,
-        "mode {}, lock-step, paper-64 physics; robots run as {}{}",
+        "mode {}, lock-step, paper-64 physics; robots run as {}{}; the world as {}{}",
         b.mode.as_str(),
         b.agent_exe,
-        if b.agent_robot_build {
-            " (the robot build)"
-        } else {
-            " (not the robot build, whose ticks cost less: `cargo build --profile robot -p agent`)"
-        }
+        built(b.agent_robot_build),
+        b.world_exe,
+        built(b.world_robot_build),
     );
     let _ = writeln!(
         out,

@@ -3,6 +3,7 @@
 
 use super::Executable;
 use crate::bench::{self, Bench, Floor};
+use crate::program::{Program, Role};
 use anyhow::Context;
 use protocol::{Mode, ScenarioArgs};
 use std::path::PathBuf;
@@ -86,14 +87,17 @@ impl Executable for BenchCmd {
                 Some(bench::realtime_row(&setup, t).context("the real-time run")?)
             }
         };
-        let program = crate::agent_program::AgentProgram::find(setup.exe);
+        let agent = Program::find(Role::Agent, setup.exe);
+        let world = Program::find(Role::World, setup.exe);
         let b = Bench {
             machine,
             mode: self.mode,
             floor,
             rows,
-            agent_exe: program.exe().display().to_string(),
-            agent_robot_build: program.is_robot_build(),
+            agent_exe: agent.exe().display().to_string(),
+            agent_robot_build: agent.is_robot_build(),
+            world_exe: world.exe().display().to_string(),
+            world_robot_build: world.is_robot_build(),
             realtime,
         };
         print!("{}", bench::table(&b));

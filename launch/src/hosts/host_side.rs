@@ -312,7 +312,7 @@ impl Relays {
 
 /// Starts one agent of a run on this host.
 fn spawn_agent(
-    program: &AgentProgram,
+    program: &Program,
     req: &StartRequest,
     p: &Prepared,
     log: &std::fs::File,
@@ -363,7 +363,7 @@ pub(super) fn relay_and_supervise(
         what: "creating agents.log".into(),
         source: e,
     })?;
-    let program = AgentProgram::find(&opts.exe);
+    let program = Program::find(Role::Agent, &opts.exe);
     let spawn = |robot: usize| spawn_agent(&program, req, p, &log, robot);
     let robots: Vec<usize> = req.robots.iter().map(|&r| r as usize).collect();
     let restart = Restart {

@@ -11,7 +11,7 @@
 //! has its robots' processes declared gone to the world ([`Uplink::GONE`]), which takes them
 //! down as it does dead local agents.
 
-use crate::agent_program::AgentProgram;
+use crate::program::{Program, Role};
 use protocol::hosts::{
     Downlink, HostEvent, HostEventKind, HostStatus, HostsFile, HostsPlan, StartReply, StartRequest,
     UplinkBatch, keys,

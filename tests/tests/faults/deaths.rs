@@ -127,12 +127,9 @@ fn real_time_finds_a_killed_agent() {
 fn a_killed_world_takes_its_agents_with_it() {
     let _one = tests::serial();
     let (_dir, id, run, child) = paced16("kill-world", "tunable", &[], 1000);
-    let world = tests::processes_with(&["world", &run])
-        .into_iter()
-        .find(|&p| {
-            std::fs::read_to_string(format!("/proc/{p}/cmdline"))
-                .is_ok_and(|c| c.split('\0').nth(1) == Some("world"))
-        })
+    let world_exe = format!("{} ", tests::world_program().exe().display());
+    let world = *tests::processes_with(&[&world_exe, &run])
+        .first()
         .expect("the world process");
     let killed = Instant::now();
     kill9(world);
