@@ -26,6 +26,7 @@ fn bench_prints_its_table_and_writes_bench_json() {
         .output()
         .unwrap();
     let stat_after = proc_stat();
+    let children_cpu = children_cpu_s();
     let out = String::from_utf8_lossy(&o.stdout);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     for needle in [
@@ -37,6 +38,8 @@ fn bench_prints_its_table_and_writes_bench_json() {
         "ticks/s mp",
         "futex floor",
         "drift",
+        "world cpu",
+        "agent cpu",
         "range",
         "PSS/agent",
         "real time: N = 64, 200 ticks at 200 ticks/s",
@@ -144,6 +147,19 @@ fn bench_prints_its_table_and_writes_bench_json() {
             idle * ticks as f64 <= whole[1] as f64 + 0.5,
             "{row:#} against {whole:?}"
         );
+        // The world's and the agents' CPU over the segments: some, and no more than the
+        // kernel gave every process this test started and waited for (getrusage, here).
+        let world_us = row["world_cpu_us_per_tick"].as_f64().unwrap();
+        let agent_us = row["agent_cpu_us_per_tick"].as_f64().unwrap();
+        assert!(world_us > 0.0 && agent_us > 0.0, "{row:#}");
+        let spent_s = segments
+            .iter()
+            .map(|s| s["ticks"].as_f64().unwrap() * (world_us + agent_us * n as f64) / 1e6)
+            .sum::<f64>();
+        assert!(
+            spent_s <= children_cpu,
+            "{spent_s} s of CPU in the segments, {children_cpu} s in all: {row:#}"
+        );
         let around = &row["floors_before_after"];
         for key in ["fanout", "futex"] {
             let [before, after] = [0, 1].map(|i| around[key][i].as_f64().unwrap());
@@ -160,6 +176,14 @@ fn bench_prints_its_table_and_writes_bench_json() {
     for f in ["world_overruns", "deadline_misses"] {
         assert!(rt[f].as_u64().is_some(), "{f}: {rt:#}");
     }
+}
+
+/// The user and system CPU time of every child this process waited for, and theirs, s.
+fn children_cpu_s() -> f64 {
+    use nix::sys::resource::{UsageWho, getrusage};
+    let u = getrusage(UsageWho::RUSAGE_CHILDREN).unwrap();
+    let s = |t: nix::sys::time::TimeVal| t.tv_sec() as f64 + t.tv_usec() as f64 / 1e6;
+    s(u.user_time()) + s(u.system_time())
 }
 
 /// The machine's CPU time since boot from /proc/stat's first line, clock ticks: [busy (user,

@@ -120,6 +120,12 @@ pub struct Row {
     /// took for other guests (steal).
     #[serde(default)]
     pub cpu: Option<CpuShare>,
+    /// The world's CPU time per tick over the segments, µs (`/proc/<pid>/schedstat`).
+    #[serde(default)]
+    pub world_cpu_us_per_tick: Option<f64>,
+    /// An agent's CPU time per tick over the segments, µs: all agents' over ticks × N.
+    #[serde(default)]
+    pub agent_cpu_us_per_tick: Option<f64>,
     /// From spawning the world to tick 0 with every agent connected, s.
     pub startup_s: f64,
     /// From the last tick to every process gone, s.
@@ -379,6 +385,8 @@ pub fn row(setup: &Setup, robots: usize) -> anyhow::Result<Row> {
         segments,
         found_by_timeout: m.faults.wakeups.found_by_timeout,
         cpu: watched.cpu.and_then(|c| c.share()),
+        world_cpu_us_per_tick: watched.run_cpu.world_us_per_tick(),
+        agent_cpu_us_per_tick: watched.run_cpu.agent_us_per_tick(robots),
         startup_s,
         shutdown_s: (total - startup_s - m.wall_s).max(0.0),
         pss_per_agent_mib: pss_mib,
@@ -412,11 +420,11 @@ pub fn table(b: &Bench) -> String {
     );
     let _ = writeln!(
         out,
-        "fan-out floors: ticks/s of N idle processes woken over pipes / over one shared futex word (the run's bell), answering, no work, measured before the run, between its {SEGMENTS} segments (the run held) and after it (drift: the better floor after the run against before); /floor: the median over the segments of each one's ticks/s against the better floor on both sides of it (range: the lowest and highest); idle, steal: the machine's CPU time over the segments left idle and taken by the hypervisor for other guests (/proc/stat)"
+        "fan-out floors: ticks/s of N idle processes woken over pipes / over one shared futex word (the run's bell), answering, no work, measured before the run, between its {SEGMENTS} segments (the run held) and after it (drift: the better floor after the run against before); /floor: the median over the segments of each one's ticks/s against the better floor on both sides of it (range: the lowest and highest); idle, steal: the machine's CPU time over the segments left idle and taken by the hypervisor for other guests (/proc/stat); world cpu, agent cpu: µs of CPU per tick the world spent, and one agent (/proc/<pid>/schedstat, over the segments)"
     );
     let _ = writeln!(
         out,
-        "{:>6} {:>7} {:>12} {:>12} {:>10} {:>11} {:>7} {:>10} {:>12} {:>7} {:>10} {:>5} {:>5} {:>9} {:>10} {:>11} {:>10}",
+        "{:>6} {:>7} {:>12} {:>12} {:>10} {:>11} {:>7} {:>10} {:>12} {:>9} {:>9} {:>7} {:>10} {:>5} {:>5} {:>9} {:>10} {:>11} {:>10}",
         "N",
         "ticks",
         "ticks/s mp",
@@ -426,6 +434,8 @@ pub fn table(b: &Bench) -> String {
         "drift",
         "µs/tick",
         "µs/agent-tick",
+        "world cpu",
+        "agent cpu",
         "/floor",
         "range",
         "idle",
@@ -438,7 +448,7 @@ pub fn table(b: &Bench) -> String {
     for r in &b.rows {
         let _ = writeln!(
             out,
-            "{:>6} {:>7} {:>12.0} {:>12.0} {:>10.0} {:>11.0} {:>7} {:>10.1} {:>12.2} {:>7.2} {:>10} {:>5} {:>5} {:>9.2} {:>10.2} {:>7.2} MiB {:>6.1} MiB",
+            "{:>6} {:>7} {:>12.0} {:>12.0} {:>10.0} {:>11.0} {:>7} {:>10.1} {:>12.2} {:>9} {:>9} {:>7.2} {:>10} {:>5} {:>5} {:>9.2} {:>10.2} {:>7.2} MiB {:>6.1} MiB",
             r.robots,
             r.ticks,
             r.ticks_per_s_multi_process,
@@ -449,6 +459,8 @@ pub fn table(b: &Bench) -> String {
                 .map_or_else(|| "-".into(), |f| format!("{:+.0}%", 100.0 * f.drift())),
             r.us_per_tick,
             r.us_per_agent_tick,
+            micros(r.world_cpu_us_per_tick),
+            micros(r.agent_cpu_us_per_tick),
             r.floor_ratio,
             ratio_range(&r.segments),
             percent(r.cpu.map(|c| c.idle)),
@@ -485,6 +497,11 @@ fn ratio_range(segments: &[Segment]) -> String {
         (Some(lo), Some(hi)) => format!("{lo:.2}-{hi:.2}"),
         _ => "-".into(),
     }
+}
+
+/// A time in µs as "3012.4" ("-" with none).
+fn micros(us: Option<f64>) -> String {
+    us.map_or_else(|| "-".into(), |us| format!("{us:.1}"))
 }
 
 /// A share as "13%" ("-" with none).

@@ -4,7 +4,7 @@
 //! after it. This machine's speed moves within a minute; a ratio against floors measured only
 //! before and after the whole run compares figures of different minutes.
 
-use super::cpu::CpuTimes;
+use super::cpu::{CpuTimes, RunCpu};
 use super::*;
 use anyhow::Context as _;
 use nix::sys::signal::{Signal, kill};
@@ -71,6 +71,8 @@ pub(super) struct Watched {
     pub floors_between: Vec<[f64; 2]>,
     /// The machine's CPU time over the segments (None where `/proc/stat` is not read).
     pub cpu: Option<CpuTimes>,
+    /// The run's world and agents' CPU time over the segments.
+    pub run_cpu: RunCpu,
 }
 
 /// What a watcher needs: the run, and how to measure the floors.
@@ -162,13 +164,19 @@ impl Watch<'_> {
         if !self.until(|| bell.tick().since(first) >= 1) {
             return Ok(watched);
         }
+        // Every agent is connected by tick 0: the processes whose CPU the segments count.
+        let (_, agents) = processes(&self.run.to_string(), &mut Default::default());
+        let world_pid = world.as_raw() as u32;
+        let run_cpu = || RunCpu::read(world_pid, &agents, u64::from(bell.tick().since(first)));
         for k in 0..SEGMENTS {
+            let spent_before = run_cpu();
             let (from, began, cpu) = (bell.tick(), Instant::now(), CpuTimes::read());
             let complete = self.until(|| u64::from(bell.tick().since(from)) >= self.ticks);
             let (ticks, seconds) = (bell.tick().since(from), began.elapsed().as_secs_f64());
             if !complete {
                 break;
             }
+            watched.run_cpu = watched.run_cpu.plus(&run_cpu().since(&spent_before));
             watched.segments.push((u64::from(ticks), seconds));
             let spent = CpuTimes::read()
                 .zip(cpu)
