@@ -70,6 +70,13 @@ pub fn run_id(name: &str) -> String {
     format!("t{}-{name}", std::process::id())
 }
 
+/// The pids of the world processes of run `run` (a mode's run id), started as
+/// [`world_program`].
+pub fn world_processes(run: &str) -> Vec<u32> {
+    let exe = format!("{} ", world_program().exe().display());
+    processes_with(&[&exe, run])
+}
+
 /// Processes whose command line contains every one of `needles`, with their pids.
 pub fn processes_with(needles: &[&str]) -> Vec<u32> {
     let Ok(dir) = std::fs::read_dir("/proc") else {

@@ -228,7 +228,7 @@ fn a_bench_killed_while_it_holds_a_run_leaves_the_run_going_to_its_end() {
     let until = Instant::now() + Duration::from_secs(120);
     // Killed while it measures the futex floor between two segments.
     let world = loop {
-        let held = tests::processes_with(&["world", &run])
+        let held = tests::world_processes(&run)
             .into_iter()
             .find(|&w| state(w) == Some('T'));
         if let Some(w) = held

@@ -140,8 +140,7 @@ fn agents_are_separate_processes_and_a_waiting_run_is_idle() {
     }
     assert_eq!(agents.len(), robots, "agent processes alive for {tag}");
     // The world likewise runs as the workspace's `world` executable of this build.
-    let world_exe = format!("{} ", tests::world_program().exe().display());
-    let world = tests::processes_with(&[&world_exe, &tag]);
+    let world = tests::world_processes(&tag);
     assert_eq!(world.len(), 1, "one world process");
     // Let start-up finish (every agent's input port is up), then measure one second of the hold.
     let run_name = tag.clone();
@@ -409,7 +408,7 @@ fn a_reader_of_the_worlds_lists_gets_exact_lists() {
 /// alone): the robots run as `launch agent` and the world as `launch world`, the run is as
 /// ever, and the user is told once of each, not per mode.
 #[test]
-fn an_agent_executable_of_another_build_is_named_and_not_run() {
+fn executables_of_another_build_are_named_and_not_run() {
     use std::os::unix::fs::PermissionsExt;
     let dir = tempfile::tempdir().unwrap();
     let bin = dir.path().join("bin");

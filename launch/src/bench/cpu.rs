@@ -1,8 +1,8 @@
 //! What the machine's CPUs did while a row's segments ran, from the kernel's totals
 //! (`/proc/stat`): the share left idle, and the share the hypervisor took for other guests
 //! (steal). A ratio that falls while steal rises was measured on a machine that was not all ours.
-//! And what the run's own processes spent (`/proc/<pid>/schedstat`): the world per tick, an
-//! agent per agent-tick.
+//! And what the run's own processes spent (every thread's `/proc/<pid>/task/<tid>/schedstat`):
+//! the world per tick, an agent per agent-tick.
 
 use serde::{Deserialize, Serialize};
 

@@ -120,7 +120,7 @@ pub struct Row {
     /// took for other guests (steal).
     #[serde(default)]
     pub cpu: Option<CpuShare>,
-    /// The world's CPU time per tick over the segments, µs (`/proc/<pid>/schedstat`).
+    /// The world's CPU time per tick over the segments, µs (every thread's schedstat).
     #[serde(default)]
     pub world_cpu_us_per_tick: Option<f64>,
     /// An agent's CPU time per tick over the segments, µs: all agents' over ticks × N.
@@ -420,7 +420,7 @@ pub fn table(b: &Bench) -> String {
     );
     let _ = writeln!(
         out,
-        "fan-out floors: ticks/s of N idle processes woken over pipes / over one shared futex word (the run's bell), answering, no work, measured before the run, between its {SEGMENTS} segments (the run held) and after it (drift: the better floor after the run against before); /floor: the median over the segments of each one's ticks/s against the better floor on both sides of it (range: the lowest and highest); idle, steal: the machine's CPU time over the segments left idle and taken by the hypervisor for other guests (/proc/stat); world cpu, agent cpu: µs of CPU per tick the world spent, and one agent (/proc/<pid>/schedstat, over the segments)"
+        "fan-out floors: ticks/s of N idle processes woken over pipes / over one shared futex word (the run's bell), answering, no work, measured before the run, between its {SEGMENTS} segments (the run held) and after it (drift: the better floor after the run against before); /floor: the median over the segments of each one's ticks/s against the better floor on both sides of it (range: the lowest and highest); idle, steal: the machine's CPU time over the segments left idle and taken by the hypervisor for other guests (/proc/stat); world cpu, agent cpu: µs of CPU per tick the world spent, and one agent (every thread's /proc/<pid>/task/<tid>/schedstat, over the segments)"
     );
     let _ = writeln!(
         out,

@@ -127,8 +127,7 @@ fn real_time_finds_a_killed_agent() {
 fn a_killed_world_takes_its_agents_with_it() {
     let _one = tests::serial();
     let (_dir, id, run, child) = paced16("kill-world", "tunable", &[], 1000);
-    let world_exe = format!("{} ", tests::world_program().exe().display());
-    let world = *tests::processes_with(&[&world_exe, &run])
+    let world = *tests::world_processes(&run)
         .first()
         .expect("the world process");
     let killed = Instant::now();

@@ -159,10 +159,7 @@ fn machine_limits_and_a_bad_output_directory_are_reported_up_front() {
 fn a_stopped_and_continued_run_completes_undisturbed() {
     let (dir, _id, run, child) =
         paced16("stopcont", "tunable", &["--restart-policy", "never"], 300);
-    let world_exe = format!("{} ", tests::world_program().exe().display());
-    let world = *tests::processes_with(&[&world_exe, &run])
-        .first()
-        .expect("world");
+    let world = *tests::world_processes(&run).first().expect("world");
     let agent = agent_pid(&run, 5);
     let signal = |pid: u32, s: nix::sys::signal::Signal| {
         nix::sys::signal::kill(nix::unistd::Pid::from_raw(pid as i32), s).expect("signal")
