@@ -154,14 +154,13 @@ fn attach(
     tracing::debug!(robot = i, run = %run, "agent announced");
 
     let mut handle = Handler {
-        agent: None,
+        states: None,
         scenario,
         mode: args.mode,
         id: i,
         robots: n,
         hash,
         answered: None,
-        spare: None,
         pid: shm::own_pid(),
         relay: BTreeMap::new(),
         delay: Duration::from_secs_f64(args.delay_ms.max(0.0) / 1e3),

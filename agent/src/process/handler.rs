@@ -61,21 +61,49 @@ impl OwnLists {
     }
 }
 
+/// The robot's state before the tick last answered and after it, in two slots that trade
+/// roles: a tick copies one into the other and steps the copy, so that no state is moved on
+/// the way of a tick and the copy reuses the memory of the one it overwrites.
+#[derive(Debug)]
+pub(super) struct States {
+    slots: [Agent; 2],
+    /// The slot holding the state after the last answer.
+    after: usize,
+}
+
+impl States {
+    pub(super) fn new(agent: Agent) -> Self {
+        Self {
+            slots: [agent.clone(), agent],
+            after: 0,
+        }
+    }
+
+    /// The state to step for a tick, which from then on is the state after the last answer:
+    /// a copy of that state for a new tick, or of the state before it when the tick is redone.
+    fn next(&mut self, redo: bool) -> &mut Agent {
+        let from = if redo { 1 - self.after } else { self.after };
+        let [a, b] = &mut self.slots;
+        let (src, dst) = if from == 0 { (&*a, b) } else { (&*b, a) };
+        dst.clone_from(src);
+        self.after = 1 - from;
+        dst
+    }
+}
+
 /// One agent's state across ticks, with the ports it reads and writes.
 pub(super) struct Handler<'a> {
     /// None until the first snapshot in which this robot is up: a robot that joins late (a
     /// restarted process) starts from that tick, with an empty tank.
-    pub(super) agent: Option<Agent>,
+    pub(super) states: Option<States>,
     pub(super) scenario: &'a protocol::Scenario,
     pub(super) mode: Mode,
     pub(super) id: usize,
     pub(super) robots: usize,
     pub(super) hash: u64,
-    /// The tick and attempt last answered, and the agent as it was before that tick, to redo
-    /// it when the world issues the tick again.
-    pub(super) answered: Option<(u64, u32, Agent)>,
-    /// A state no longer needed, kept for its memory.
-    pub(super) spare: Option<Agent>,
+    /// The tick and attempt last answered: the world may issue that tick again, to be redone
+    /// from the state before it.
+    pub(super) answered: Option<(u64, u32)>,
     /// This process's id, which the world names as the robot's owner.
     pub(super) pid: u32,
     /// α relays by the tick they take effect.
@@ -98,7 +126,7 @@ pub(super) struct Handler<'a> {
 impl Handler<'_> {
     /// Whether the world has sent a snapshot in which this robot takes part.
     pub(super) fn started(&self) -> bool {
-        self.agent.is_some()
+        self.states.is_some()
     }
 
     /// The tick whose snapshot comes next.
@@ -148,7 +176,7 @@ impl Handler<'_> {
             Newest::Done(ticks) => return Ok(Some(ticks)),
             Newest::Nothing => return Ok(None),
         };
-        let h: SnapshotHeader = *sample.user_header();
+        let h: &SnapshotHeader = sample.user_header();
         let entries = sample.payload();
         let me = &entries[self.id];
         if !me.up() || me.owner != self.pid {
@@ -161,35 +189,35 @@ impl Handler<'_> {
             // Not taken (back) yet: a restarted process waits until the world names it.
             return Ok(None);
         }
-        if let Some((t, a, _)) = &self.answered
-            && (*t > h.tick || (*t == h.tick && h.attempt <= *a))
+        if let Some((t, a)) = self.answered
+            && (t > h.tick || (t == h.tick && h.attempt <= a))
         {
             return Ok(None);
         }
         // Only the entries this robot reads are checked: checking all would cost every agent
         // O(N) per tick.
         let reach = protocol::near::reach(self.scenario.range);
-        self.lists.update(&h, entries, self.id, reach);
+        self.lists.update(h, entries, self.id, reach);
         let near = &self.lists.list;
         if !(entry_ok(me) && near.iter().all(|&j| entry_ok(&entries[j as usize]))) {
             self.refuse("snapshot with non-finite numbers or an unknown status");
             return Ok(None);
         }
-        let agent = self.agent_before(h.tick);
-        let scales = self.scales_at(&h)?;
+        let scales = self.scales_at(h)?;
+        let redo = self.answered.is_some_and(|(t, _)| t == h.tick);
+        let (id, scenario, mode) = (self.id, self.scenario, self.mode);
+        let states = self.states.get_or_insert_with(|| {
+            States::new(match h.tick {
+                0 => Agent::new(id, scenario, mode),
+                _ => Agent::joining(id, scenario, mode),
+            })
+        });
+        let next = states.next(redo);
         let lists = &self.lists;
         let group = protocol::Group::new(
             entries,
             protocol::NearView::one(self.id, &lists.list, &lists.down),
         );
-        // A copy into the spare state reuses its memory: no allocation on the way of a tick.
-        let mut next = match self.spare.take() {
-            Some(mut spare) => {
-                spare.clone_from(&agent);
-                spare
-            }
-            None => agent.clone(),
-        };
         next.retune(&h.tuning);
         let step = next.step(h.tick, group, &me.sensed, &scales);
         if !self.delay.is_zero() {
@@ -200,8 +228,7 @@ impl Handler<'_> {
         up.wakeups = self.wakeups;
         self.input.send_copy(up).map_err(port("sending input"))?;
         self.bell.arrived(1);
-        self.agent = Some(next);
-        self.answered = Some((h.tick, h.attempt, agent));
+        self.answered = Some((h.tick, h.attempt));
         self.relay.retain(|&t, _| t >= h.tick);
         Ok(None)
     }
@@ -212,7 +239,7 @@ impl Handler<'_> {
     /// goes on.
     fn newest_snapshot(&mut self) -> Result<Newest, AgentError> {
         while let Some(sample) = self.state.receive().map_err(port("receiving snapshot"))? {
-            let h: SnapshotHeader = *sample.user_header();
+            let h: &SnapshotHeader = sample.user_header();
             if h.protocol_version != shm::PROTOCOL_VERSION {
                 return Err(AgentError::Version {
                     world: h.protocol_version,
@@ -243,26 +270,6 @@ impl Handler<'_> {
             return Ok(Newest::Sample(sample));
         }
         Ok(Newest::Nothing)
-    }
-
-    /// The agent as it was before `tick`: the state before an attempt being redone, or the
-    /// last answer's result (a new one for a robot that starts or joins here).
-    fn agent_before(&mut self, tick: u64) -> Agent {
-        match self.answered.take() {
-            Some((t, _, before)) if t == tick => {
-                // Redo the tick from the state before it; the attempt's result is spare.
-                self.spare = self.agent.take();
-                before
-            }
-            answered => {
-                self.spare = answered.map(|(_, _, before)| before);
-                match self.agent.take() {
-                    Some(agent) => agent,
-                    None if tick == 0 => Agent::new(self.id, self.scenario, self.mode),
-                    None => Agent::joining(self.id, self.scenario, self.mode),
-                }
-            }
-        }
     }
 
     /// The scales broadcast for this tick, from the α relay the snapshot announces. A tick
@@ -381,6 +388,36 @@ mod tests {
             verlet.builds()
         );
         assert!(listed > 60_000, "the lattice has neighbours: {listed}");
+    }
+
+    #[test]
+    fn a_new_tick_steps_the_state_after_the_last_and_a_redo_the_state_before_it() {
+        // The tank level marks each state: what a tick's step leaves is what the next copy
+        // starts from, and a redo (any number of them) starts from the state before the tick.
+        let s = protocol::Scenario::default();
+        let mut states = States::new(Agent::new(0, &s, Mode::Tunable));
+        let level = |a: &Agent| a.tank.level;
+        let start = level(&states.slots[0]);
+        let step = |states: &mut States, redo: bool, to: f64| -> f64 {
+            let next = states.next(redo);
+            let from = level(next);
+            next.tank.level = to;
+            from
+        };
+        assert_eq!(step(&mut states, false, 1.0), start, "tick 0");
+        assert_eq!(
+            step(&mut states, false, 2.0),
+            1.0,
+            "tick 1, from tick 0's result"
+        );
+        assert_eq!(step(&mut states, true, 3.0), 1.0, "tick 1 redone");
+        assert_eq!(step(&mut states, true, 4.0), 1.0, "tick 1 redone again");
+        assert_eq!(
+            step(&mut states, false, 5.0),
+            4.0,
+            "tick 2, from the last attempt"
+        );
+        assert_eq!(level(&states.slots[states.after]), 5.0);
     }
 
     #[test]
