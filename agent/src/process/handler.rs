@@ -72,7 +72,7 @@ pub(super) struct States {
 }
 
 impl States {
-    pub(super) fn new(agent: Agent) -> Self {
+    fn new(agent: Agent) -> Self {
         Self {
             slots: [agent.clone(), agent],
             after: 0,
