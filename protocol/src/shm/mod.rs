@@ -29,6 +29,7 @@ use serde::{Deserialize, Serialize};
 use std::path::{Path as FsPath, PathBuf};
 
 mod messages;
+pub mod pid;
 mod registry;
 mod run_id;
 mod services;

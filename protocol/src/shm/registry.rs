@@ -52,8 +52,7 @@ impl RunEntry {
 
     /// Whether the run's world process is still alive.
     pub fn is_alive(&self) -> bool {
-        PathBuf::from(format!("/proc/{}", self.world_pid)).exists()
-            && self.run().is_ok_and(|r| r.live_nodes() > 0)
+        self.world_process_alive() && self.run().is_ok_and(|r| r.live_nodes() > 0)
     }
 }
 
@@ -93,12 +92,9 @@ impl RunEntry {
         toml::from_str(&std::fs::read_to_string(Self::path(run_id)).ok()?).ok()
     }
 
-    /// Whether the world process of this entry still exists (one system call; on this host).
+    /// Whether the world process of this entry still runs on this host (a zombie does not).
     pub fn world_process_alive(&self) -> bool {
-        match nix::sys::signal::kill(nix::unistd::Pid::from_raw(self.world_pid as i32), None) {
-            Ok(()) => true,
-            Err(e) => e == nix::errno::Errno::EPERM,
-        }
+        pid::running(self.world_pid)
     }
 
     /// Every registered run (alive or not), oldest first.

@@ -36,9 +36,12 @@ fn ctrl_c_writes_an_incomplete_summary_and_leaves_nothing() {
 
 /// `launch clean --dry-run` lists what a crashed run left (here: every process of it killed);
 /// `launch run` removes it at start-up (as `launch clean` does), and leaves a live run alone.
+/// The killed processes stay zombies all along, as under a container's init that never reaps
+/// them: this test process adopts its orphaned descendants and reaps them only at the end.
 #[test]
 fn clean_removes_crashed_runs_only() {
     let _one = tests::serial();
+    let _adopt = Subreaper::new();
     let dir = tempfile::tempdir().unwrap();
     let crashed = tests::run_id("crashed");
     let live = tests::run_id("alive");
@@ -62,12 +65,14 @@ fn clean_removes_crashed_runs_only() {
     }
     let mut pids = tests::processes_with(&[crashed_run.as_str()]);
     pids.push(a.id());
-    for p in pids {
+    for &p in &pids {
         let _ = nix::sys::signal::kill(
             nix::unistd::Pid::from_raw(p as i32),
             nix::sys::signal::Signal::SIGKILL,
         );
     }
+    let orphans = pids.iter().filter(|&&p| p != a.id()).copied().collect();
+    _adopt.reap_later(orphans);
     let _ = finish(a, Duration::from_secs(10));
     assert!(!crashed_run.leftovers().is_empty(), "a crash leaves files");
     std::thread::sleep(Duration::from_millis(2100));
@@ -198,4 +203,33 @@ fn a_stopped_and_continued_run_completes_undisturbed() {
         mode["trajectory_hash"],
         single["modes"]["tunable"]["trajectory_hash"]
     );
+}
+
+/// While it lives, this process is the child subreaper of its descendants: a killed process
+/// whose parent is gone too becomes its zombie, not init's. It reaps the processes it was told
+/// of when dropped, and stops adopting.
+struct Subreaper(std::cell::RefCell<Vec<u32>>);
+
+impl Subreaper {
+    fn new() -> Self {
+        nix::sys::prctl::set_child_subreaper(true).expect("PR_SET_CHILD_SUBREAPER");
+        Self(Default::default())
+    }
+
+    fn reap_later(&self, pids: Vec<u32>) {
+        self.0.borrow_mut().extend(pids);
+    }
+}
+
+impl Drop for Subreaper {
+    fn drop(&mut self) {
+        use nix::sys::wait::{WaitPidFlag, waitpid};
+        for &p in self.0.borrow().iter() {
+            let pid = nix::unistd::Pid::from_raw(p as i32);
+            // Each was killed; one that is not this process's child (its parent still waits
+            // for it) returns ECHILD at once.
+            let _ = waitpid(pid, Some(WaitPidFlag::__WALL));
+        }
+        let _ = nix::sys::prctl::set_child_subreaper(false);
+    }
 }

@@ -1,7 +1,7 @@
 //! Who may speak for each robot, and where an uplink stands against the tick being collected.
 
 use crate::World;
-use protocol::shm::{self, Uplink};
+use protocol::shm::{self, Uplink, pid};
 use std::time::Instant;
 
 /// Where an input stands against the tick being collected.
@@ -145,7 +145,7 @@ impl Gate {
     /// exists; on another host, until its bridge says it is gone.
     pub(super) fn lives(&self, robot: usize) -> bool {
         match self.pids[robot] {
-            Some(p) if self.hosts[robot] == 0 => process_alive(p),
+            Some(p) if self.hosts[robot] == 0 => pid::exists(p),
             Some(_) => !self.gone[robot],
             None => false,
         }
@@ -154,7 +154,7 @@ impl Gate {
     /// As [`Gate::lives`], and on the world's host not a zombie either.
     pub(super) fn runs(&self, robot: usize) -> bool {
         match self.pids[robot] {
-            Some(p) if self.hosts[robot] == 0 => process_running(p),
+            Some(p) if self.hosts[robot] == 0 => pid::running(p),
             _ => self.lives(robot),
         }
     }
@@ -179,28 +179,6 @@ impl Gate {
         } else {
             Timing::Invalid("stale tick")
         }
-    }
-}
-
-/// Whether process `pid` runs: it exists and is not a zombie waiting to be reaped.
-pub(super) fn process_running(pid: u32) -> bool {
-    if !process_alive(pid) {
-        return false;
-    }
-    // /proc/<pid>/stat: "pid (comm) S ...", the state after the last ')'.
-    std::fs::read_to_string(format!("/proc/{pid}/stat"))
-        .ok()
-        .and_then(|t| {
-            let state = t.rsplit_once(')')?.1.trim_start().chars().next()?;
-            Some(!matches!(state, 'Z' | 'X'))
-        })
-        .unwrap_or(true)
-}
-
-pub(super) fn process_alive(pid: u32) -> bool {
-    match nix::sys::signal::kill(nix::unistd::Pid::from_raw(pid as i32), None) {
-        Ok(()) => true,
-        Err(e) => e == nix::errno::Errno::EPERM,
     }
 }
 
