@@ -259,11 +259,13 @@ fn a_bench_killed_while_it_holds_a_run_leaves_the_run_going_to_its_end() {
         std::thread::sleep(Duration::from_millis(20));
     }
     assert!(gone(), "the floors' peers outlived the bench");
+    // Ended: gone, or a zombie of an init that does not reap (the bench was its parent).
+    let runs = |pid| state(pid).is_some_and(|s| s != 'Z');
     let ended = Instant::now() + Duration::from_secs(120);
-    while state(world).is_some() && Instant::now() < ended {
+    while runs(world) && Instant::now() < ended {
         std::thread::sleep(Duration::from_millis(50));
     }
-    assert!(state(world).is_none(), "the held run never ended");
+    assert!(!runs(world), "the held run never ended");
     tests::assert_clean(&run.replace("-tunable", ""), &["tunable"]);
     // The floors' namespace, which only the bench removed.
     for ns in ["bench-futex", "bench-event"] {
