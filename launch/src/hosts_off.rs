@@ -1,5 +1,6 @@
-//! `launch` built without the `hosts` feature, so without the Zenoh bridge: every way to ask
-//! for several hosts (`launch host`, `launch run --hosts`) gets one line saying how to build it.
+//! `launch` built without the `hosts` feature (`--no-default-features`), so without the Zenoh
+//! bridge: every way to ask for several hosts (`launch host`, `launch run --hosts`) gets one
+//! line saying how to build it.
 //! The types stand in for those of the bridge and cannot be made, so the runners compile
 //! unchanged and never reach them.
 
@@ -11,7 +12,7 @@ use std::time::Duration;
 
 /// How to get the bridge.
 pub const NOT_BUILT: &str = "this launch was built without the `hosts` feature (Zenoh between \
-    hosts): build it with `cargo build --release -p launch --features hosts`";
+    hosts): build it with its default features, `cargo build --release -p launch`";
 
 /// Why several hosts cannot run.
 #[derive(Debug, thiserror::Error)]
