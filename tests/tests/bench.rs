@@ -260,7 +260,7 @@ fn a_bench_killed_while_it_holds_a_run_leaves_the_run_going_to_its_end() {
     }
     assert!(gone(), "the floors' peers outlived the bench");
     // Ended: gone, or a zombie of an init that does not reap (the bench was its parent).
-    let runs = |pid| state(pid).is_some_and(|s| s != 'Z');
+    let runs = protocol::shm::pid::running;
     let ended = Instant::now() + Duration::from_secs(120);
     while runs(world) && Instant::now() < ended {
         std::thread::sleep(Duration::from_millis(50));

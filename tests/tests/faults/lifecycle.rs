@@ -41,7 +41,7 @@ fn ctrl_c_writes_an_incomplete_summary_and_leaves_nothing() {
 #[test]
 fn clean_removes_crashed_runs_only() {
     let _one = tests::serial();
-    let _adopt = Subreaper::new();
+    let mut adopter = Subreaper::new();
     let dir = tempfile::tempdir().unwrap();
     let crashed = tests::run_id("crashed");
     let live = tests::run_id("alive");
@@ -72,7 +72,7 @@ fn clean_removes_crashed_runs_only() {
         );
     }
     let orphans = pids.iter().filter(|&&p| p != a.id()).copied().collect();
-    _adopt.reap_later(orphans);
+    adopter.reap_later(orphans);
     let _ = finish(a, Duration::from_secs(10));
     assert!(!crashed_run.leftovers().is_empty(), "a crash leaves files");
     std::thread::sleep(Duration::from_millis(2100));
@@ -208,23 +208,23 @@ fn a_stopped_and_continued_run_completes_undisturbed() {
 /// While it lives, this process is the child subreaper of its descendants: a killed process
 /// whose parent is gone too becomes its zombie, not init's. It reaps the processes it was told
 /// of when dropped, and stops adopting.
-struct Subreaper(std::cell::RefCell<Vec<u32>>);
+struct Subreaper(Vec<u32>);
 
 impl Subreaper {
     fn new() -> Self {
         nix::sys::prctl::set_child_subreaper(true).expect("PR_SET_CHILD_SUBREAPER");
-        Self(Default::default())
+        Self(Vec::new())
     }
 
-    fn reap_later(&self, pids: Vec<u32>) {
-        self.0.borrow_mut().extend(pids);
+    fn reap_later(&mut self, pids: Vec<u32>) {
+        self.0.extend(pids);
     }
 }
 
 impl Drop for Subreaper {
     fn drop(&mut self) {
         use nix::sys::wait::{WaitPidFlag, waitpid};
-        for &p in self.0.borrow().iter() {
+        for &p in &self.0 {
             let pid = nix::unistd::Pid::from_raw(p as i32);
             // Each was killed; one that is not this process's child (its parent still waits
             // for it) returns ECHILD at once.
