@@ -216,15 +216,7 @@ fn a_bench_killed_while_it_holds_a_run_leaves_the_run_going_to_its_end() {
     // The whole argument, followed by the next one's space: bench-futex-701 is also the start
     // of bench-futex-7015, another test's bench.
     let futex = format!("bench-futex-{} ", bench.id());
-    let state = |pid: u32| -> Option<char> {
-        let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
-        stat.rsplit_once(')')?
-            .1
-            .split_whitespace()
-            .next()?
-            .chars()
-            .next()
-    };
+    let state = protocol::shm::pid::state;
     let until = Instant::now() + Duration::from_secs(120);
     // Killed while it measures the futex floor between two segments.
     let world = loop {

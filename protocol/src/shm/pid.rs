@@ -12,17 +12,15 @@ pub fn exists(pid: u32) -> bool {
 /// that is gone too stays a zombie until the machine's init reaps it, which some containers'
 /// init never does.
 pub fn running(pid: u32) -> bool {
-    if !exists(pid) {
-        return false;
-    }
+    exists(pid) && state(pid).is_none_or(|s| !matches!(s, 'Z' | 'X'))
+}
+
+/// The state letter `ps` shows for process `pid` (`R`, `S`, `T`, `Z`, ...), None when it is
+/// gone or unreadable.
+pub fn state(pid: u32) -> Option<char> {
     // /proc/<pid>/stat: "pid (comm) S ...", the state after the last ')'.
-    std::fs::read_to_string(format!("/proc/{pid}/stat"))
-        .ok()
-        .and_then(|t| {
-            let state = t.rsplit_once(')')?.1.trim_start().chars().next()?;
-            Some(!matches!(state, 'Z' | 'X'))
-        })
-        .unwrap_or(true)
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    stat.rsplit_once(')')?.1.trim_start().chars().next()
 }
 
 #[cfg(test)]
@@ -40,6 +38,7 @@ mod tests {
             std::thread::sleep(std::time::Duration::from_millis(5));
         }
         assert!(exists(pid), "a zombie still exists");
+        assert_eq!(state(pid), Some('Z'));
         child.wait().unwrap();
         assert!(!exists(pid) && !running(pid));
     }
