@@ -8,6 +8,7 @@ use protocol::{Mode, ScenarioArgs, ScenarioError};
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
+mod floor;
 mod handler;
 
 use handler::Handler;
@@ -36,6 +37,9 @@ pub struct AgentArgs {
     /// Test only: sleep this long before answering each tick, ms (a deliberately slow robot).
     #[arg(long, default_value_t = 0.0, hide = true)]
     pub delay_ms: f64,
+    /// `launch bench` only: carry the run's traffic and do no work ([`floor`]).
+    #[arg(long, hide = true)]
+    pub transport_floor: bool,
 }
 
 /// Why an agent stopped before the run's end.
@@ -140,6 +144,9 @@ fn attach(
     let hash = scenario.hash();
     let node = run.robot_node(&format!("agent-{i}"))?;
     let ports = Ports::open(&node, run, n, i)?;
+    if args.transport_floor {
+        return floor::run(&node, &ports, args, hash);
+    }
     let (state, alpha, input) = (&ports.state, &ports.alpha, &ports.input);
     let bell = Bell::open_or_create(run)?;
     // The world may not be listening yet: the hello is repeated until its first snapshot comes.

@@ -37,6 +37,8 @@ fn bench_prints_its_table_and_writes_bench_json() {
         "iceoryx2 event",
         "ticks/s mp",
         "futex floor",
+        "transport",
+        "/transport",
         "drift",
         "world cpu",
         "agent cpu",
@@ -159,6 +161,15 @@ fn bench_prints_its_table_and_writes_bench_json() {
         assert!(
             spent_s <= children_cpu,
             "{spent_s} s of CPU in the segments, {children_cpu} s in all: {row:#}"
+        );
+        // The transport floor, before and after the run, and the run's rate against its mean.
+        let transport = row["transport_floor_ticks_per_s"].as_array().unwrap();
+        let t: Vec<f64> = transport.iter().map(|t| t.as_f64().unwrap()).collect();
+        assert!(t.len() == 2 && t.iter().all(|&t| t > 0.0), "{row:#}");
+        let against = row["transport_ratio"].as_f64().unwrap();
+        assert!(
+            (against - 2.0 * rate / (t[0] + t[1])).abs() < 1e-9,
+            "{row:#}"
         );
         let around = &row["floors_before_after"];
         for key in ["fanout", "futex"] {

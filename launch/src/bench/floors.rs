@@ -284,3 +284,87 @@ fn peer(exe: &Path) -> Command {
     c.env(PARENT, std::process::id().to_string());
     c
 }
+
+/// The transport floor: N robot processes of the runs' own program (`--transport-floor`) that
+/// each receive the snapshot and send an input over the run's own services every tick, woken by
+/// the bell as the robots are, with no model on either side; this process publishes a snapshot
+/// of N entries, rings, waits for the N arrivals and receives the N inputs. µs per tick.
+pub fn fanout_transport(
+    agent: &crate::program::Program,
+    (file, scenario): (&Path, &Scenario),
+    ticks: u64,
+) -> anyhow::Result<f64> {
+    use protocol::shm::{self, Services, SnapshotHeader};
+    use protocol::wake::Bell;
+    let run = RunId::new(&format!("bench-transport-{}", std::process::id()))?;
+    let (robots, hash) = (scenario.robots, scenario.hash());
+    let result = (|| -> anyhow::Result<f64> {
+        let node = run.quiet_node("world", true)?;
+        let services = Services::open(&node, &run, robots)?;
+        let ports = services.world_ports(robots, 0)?;
+        let inputs: Vec<_> = (services.inputs())
+            .map(|(_, s)| s.subscriber_builder().create())
+            .collect::<Result<_, _>>()?;
+        let bell = Bell::open_or_create(&run)?;
+        let start = bell.arrivals();
+        let warm = ticks / 10;
+        let mut kids = Vec::with_capacity(robots);
+        for i in 0..robots {
+            let mut c = agent.robot(&run, Mode::Tunable, i, file);
+            c.arg("--transport-floor")
+                .env(PARENT, std::process::id().to_string());
+            kids.push(c.spawn()?);
+        }
+        let wait_all = |base: protocol::wake::Stamp| -> anyhow::Result<()> {
+            let until = Instant::now() + PEERS_START;
+            let all = robots as u32;
+            loop {
+                let seen = bell.arrivals();
+                let have = seen.since(base);
+                if have >= all {
+                    return Ok(());
+                }
+                anyhow::ensure!(Instant::now() < until, "{have} of {all} robots answered");
+                bell.wait_arrivals(seen, all - have, Duration::from_millis(100));
+            }
+        };
+        let publish = |tick: u64, flags: u32| -> anyhow::Result<()> {
+            let mut sample = ports.state.loan_slice_uninit(robots)?;
+            *sample.user_header_mut() = SnapshotHeader {
+                protocol_version: shm::PROTOCOL_VERSION,
+                flags,
+                tick,
+                scenario_hash: hash,
+                robots: robots as u32,
+                ..Default::default()
+            };
+            sample.write_from_fn(|_| Default::default()).send()?;
+            bell.ring();
+            Ok(())
+        };
+        wait_all(start)?;
+        let mut tick = 0u64;
+        let mut round = || -> anyhow::Result<()> {
+            let base = bell.arrivals();
+            publish(tick, 0)?;
+            wait_all(base)?;
+            let mut got = 0;
+            for sub in &inputs {
+                while let Some(u) = sub.receive()? {
+                    got += usize::from(u.payload().input.tick == tick);
+                }
+            }
+            anyhow::ensure!(got == robots, "tick {tick}: {got} of {robots} inputs");
+            tick += 1;
+            Ok(())
+        };
+        let us = per_call_us(warm, ticks, &mut round)?;
+        publish(tick, SnapshotHeader::DONE)?;
+        for mut k in kids {
+            k.wait()?;
+        }
+        Ok(us)
+    })();
+    run.remove_leftovers();
+    result
+}

@@ -105,6 +105,15 @@ pub struct Row {
     /// the mean of its measurements.
     #[serde(default)]
     pub futex_floor_ticks_per_s: f64,
+    /// Ticks per second of the transport floor at this N ([`fanout_transport`]: the robots'
+    /// program carrying a tick's traffic over the run's services, no model), measured just
+    /// before and just after the run.
+    #[serde(default)]
+    pub transport_floor_ticks_per_s: Option<[f64; 2]>,
+    /// The run's ticks/s over the mean of the two transport floors: how much of the gap to the
+    /// floors the model leaves, the rest being iceoryx2's.
+    #[serde(default)]
+    pub transport_ratio: Option<f64>,
     /// The two floors measured just before and just after the run, ticks/s: how far the
     /// machine's speed moved while the row was measured.
     #[serde(default)]
@@ -312,6 +321,12 @@ pub fn row(setup: &Setup, robots: usize) -> anyhow::Result<Row> {
     std::fs::create_dir_all(&out)?;
     let file = out.join("scenario.toml");
     std::fs::write(&file, toml::to_string(&s)?)?;
+    let agent = crate::program::Program::find(crate::program::Role::Agent, exe);
+    let transport = || -> anyhow::Result<f64> {
+        let us = fanout_transport(&agent, (&file, &s), floor_ticks);
+        Ok(1e6 / us.map_err(|e| e.context("the transport floor"))?)
+    };
+    let transport_before = transport()?;
     let run_id = RunId::new(&format!("bench{robots}-{}", std::process::id()))?;
     let opts = options(
         exe,
@@ -353,6 +368,7 @@ pub fn row(setup: &Setup, robots: usize) -> anyhow::Result<Row> {
         "N = {robots}: the multi-process trajectory differs from the in-process one"
     );
     let floors_after = FloorsBeforeAfter::measure(exe, robots, floor_ticks)?;
+    let transport_floor = [transport_before, transport()?];
     let floors: Vec<[f64; 2]> = std::iter::once(floors_before)
         .chain(watched.floors_between.iter().copied())
         .chain(std::iter::once(floors_after))
@@ -381,6 +397,8 @@ pub fn row(setup: &Setup, robots: usize) -> anyhow::Result<Row> {
         floor_ratio: median_ratio(&segments),
         fanout_floor_ticks_per_s: mean(0),
         futex_floor_ticks_per_s: mean(1),
+        transport_floor_ticks_per_s: Some(transport_floor),
+        transport_ratio: Some(2.0 * ticks_per_s / (transport_floor[0] + transport_floor[1])),
         floors_before_after: Some(FloorsBeforeAfter::new(floors_before, floors_after)),
         segments,
         found_by_timeout: m.faults.wakeups.found_by_timeout,
@@ -420,17 +438,18 @@ pub fn table(b: &Bench) -> String {
     );
     let _ = writeln!(
         out,
-        "fan-out floors: ticks/s of N idle processes woken over pipes / over one shared futex word (the run's bell), answering, no work, measured before the run, between its {SEGMENTS} segments (the run held) and after it (drift: the better floor after the run against before); /floor: the median over the segments of each one's ticks/s against the better floor on both sides of it (range: the lowest and highest); idle, steal: the machine's CPU time over the segments left idle and taken by the hypervisor for other guests (/proc/stat); world cpu, agent cpu: µs of CPU per tick the world spent, and one agent (every thread's /proc/<pid>/task/<tid>/schedstat, over the segments)"
+        "fan-out floors: ticks/s of N idle processes woken over pipes / over one shared futex word (the run's bell), answering, no work, measured before the run, between its {SEGMENTS} segments (the run held) and after it (drift: the better floor after the run against before); /floor: the median over the segments of each one's ticks/s against the better floor on both sides of it (range: the lowest and highest); transport: ticks/s of N robot processes that only carry a tick's traffic over the run's own iceoryx2 services (receive the snapshot, send an input) and a parent that only publishes, rings and receives, no model, the mean of its measurements before and after the run; /transport: the run's ticks/s against it; idle, steal: the machine's CPU time over the segments left idle and taken by the hypervisor for other guests (/proc/stat); world cpu, agent cpu: µs of CPU per tick the world spent, and one agent (every thread's /proc/<pid>/task/<tid>/schedstat, over the segments)"
     );
     let _ = writeln!(
         out,
-        "{:>6} {:>7} {:>12} {:>12} {:>10} {:>11} {:>7} {:>10} {:>12} {:>9} {:>9} {:>7} {:>10} {:>5} {:>5} {:>9} {:>10} {:>11} {:>10}",
+        "{:>6} {:>7} {:>12} {:>12} {:>10} {:>11} {:>9} {:>7} {:>10} {:>12} {:>9} {:>9} {:>7} {:>10} {:>10} {:>5} {:>5} {:>9} {:>10} {:>11} {:>10}",
         "N",
         "ticks",
         "ticks/s mp",
         "ticks/s ip",
         "pipe floor",
         "futex floor",
+        "transport",
         "drift",
         "µs/tick",
         "µs/agent-tick",
@@ -438,6 +457,7 @@ pub fn table(b: &Bench) -> String {
         "agent cpu",
         "/floor",
         "range",
+        "/transport",
         "idle",
         "steal",
         "start s",
@@ -448,13 +468,15 @@ pub fn table(b: &Bench) -> String {
     for r in &b.rows {
         let _ = writeln!(
             out,
-            "{:>6} {:>7} {:>12.0} {:>12.0} {:>10.0} {:>11.0} {:>7} {:>10.1} {:>12.2} {:>9} {:>9} {:>7.2} {:>10} {:>5} {:>5} {:>9.2} {:>10.2} {:>7.2} MiB {:>6.1} MiB",
+            "{:>6} {:>7} {:>12.0} {:>12.0} {:>10.0} {:>11.0} {:>9} {:>7} {:>10.1} {:>12.2} {:>9} {:>9} {:>7.2} {:>10} {:>10} {:>5} {:>5} {:>9.2} {:>10.2} {:>7.2} MiB {:>6.1} MiB",
             r.robots,
             r.ticks,
             r.ticks_per_s_multi_process,
             r.ticks_per_s_in_process,
             r.fanout_floor_ticks_per_s,
             r.futex_floor_ticks_per_s,
+            (r.transport_floor_ticks_per_s)
+                .map_or_else(|| "-".into(), |t| format!("{:.0}", (t[0] + t[1]) / 2.0)),
             r.floors_before_after
                 .map_or_else(|| "-".into(), |f| format!("{:+.0}%", 100.0 * f.drift())),
             r.us_per_tick,
@@ -463,6 +485,7 @@ pub fn table(b: &Bench) -> String {
             micros(r.agent_cpu_us_per_tick),
             r.floor_ratio,
             ratio_range(&r.segments),
+            (r.transport_ratio).map_or_else(|| "-".into(), |t| format!("{t:.2}")),
             percent(r.cpu.map(|c| c.idle)),
             percent(r.cpu.map(|c| c.steal)),
             r.startup_s,
