@@ -1,5 +1,6 @@
 //! The wake-up floors: two processes ping-ponging over a pipe and over an iceoryx2 event, and N
-//! idle processes woken over pipes and over the run's bell.
+//! idle processes woken over pipes and over the run's bell; and the transport floor, N robot
+//! processes carrying a tick's traffic over the run's services with no model.
 
 use super::*;
 

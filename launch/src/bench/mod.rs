@@ -1,7 +1,8 @@
 //! `launch bench`: the runtime against the compute floor (the in-process run) and the wake-up
 //! floors (two processes ping-ponging over a pipe and over an iceoryx2 event; N idle processes
-//! woken over pipes and over the run's bell), measured in the same invocation on the same
-//! machine; and one real-time run at the paper's own rate.
+//! woken over pipes and over the run's bell), and the transport floor (the run's traffic with
+//! no model), measured in the same invocation on the same machine; and one real-time run at
+//! the paper's own rate.
 
 use crate::multiprocess::{self, ProcessOptions, RestartPolicy};
 use iceoryx2::prelude::*;
