@@ -224,6 +224,26 @@ pub fn futex_peer(run: &str, ticks: u64) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// Waits until `peers` arrivals have come on the bell since `base`; an error after
+/// [`PEERS_START`].
+fn all_arrived(
+    bell: &protocol::wake::Bell,
+    base: protocol::wake::Stamp,
+    peers: usize,
+) -> anyhow::Result<()> {
+    let until = Instant::now() + PEERS_START;
+    let all = peers as u32;
+    loop {
+        let seen = bell.arrivals();
+        let have = seen.since(base);
+        if have >= all {
+            return Ok(());
+        }
+        anyhow::ensure!(Instant::now() < until, "{have} of {all} peers answered");
+        bell.wait_arrivals(seen, all - have, Duration::from_millis(100));
+    }
+}
+
 /// The fan-out floor over the runtime's own wake-up layer: N child processes asleep on the
 /// tick word of one bell, all woken by one ring; each answers with an arrival, and the last
 /// arrival wakes this process. µs per tick.
@@ -244,23 +264,7 @@ pub fn fanout_futex(exe: &Path, children: usize, ticks: u64) -> anyhow::Result<f
                     .spawn()?,
             );
         }
-        let all = children as u32;
-        let wait_all = |base: protocol::wake::Stamp| -> anyhow::Result<()> {
-            let until = Instant::now() + PEERS_START;
-            loop {
-                let seen = bell.arrivals();
-                let have = seen.since(base);
-                if have >= all {
-                    return Ok(());
-                }
-                anyhow::ensure!(
-                    Instant::now() < until,
-                    "{} of {all} children answered",
-                    have
-                );
-                bell.wait_arrivals(seen, all - have, Duration::from_millis(100));
-            }
-        };
+        let wait_all = |base| all_arrived(&bell, base, children);
         wait_all(start)?;
         let tick = || -> anyhow::Result<()> {
             let base = bell.arrivals();
@@ -316,19 +320,7 @@ pub fn fanout_transport(
                 .env(PARENT, std::process::id().to_string());
             kids.push(c.spawn()?);
         }
-        let wait_all = |base: protocol::wake::Stamp| -> anyhow::Result<()> {
-            let until = Instant::now() + PEERS_START;
-            let all = robots as u32;
-            loop {
-                let seen = bell.arrivals();
-                let have = seen.since(base);
-                if have >= all {
-                    return Ok(());
-                }
-                anyhow::ensure!(Instant::now() < until, "{have} of {all} robots answered");
-                bell.wait_arrivals(seen, all - have, Duration::from_millis(100));
-            }
-        };
+        let wait_all = |base| all_arrived(&bell, base, robots);
         let publish = |tick: u64, flags: u32| -> anyhow::Result<()> {
             let mut sample = ports.state.loan_slice_uninit(robots)?;
             *sample.user_header_mut() = SnapshotHeader {

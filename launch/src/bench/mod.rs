@@ -111,8 +111,8 @@ pub struct Row {
     /// before and just after the run.
     #[serde(default)]
     pub transport_floor_ticks_per_s: Option<[f64; 2]>,
-    /// The run's ticks/s over the mean of the two transport floors: how much of the gap to the
-    /// floors the model leaves, the rest being iceoryx2's.
+    /// The run's ticks/s over the mean of the two transport floors: the share of the
+    /// transport's own rate that the model leaves.
     #[serde(default)]
     pub transport_ratio: Option<f64>,
     /// The two floors measured just before and just after the run, ticks/s: how far the
