@@ -145,7 +145,7 @@ fn attach(
     let node = run.robot_node(&format!("agent-{i}"))?;
     let ports = Ports::open(&node, run, n, i)?;
     if args.transport_floor {
-        return floor::run(&node, &ports, args, hash);
+        return floor::run((run, &node), &ports, args, hash);
     }
     let (state, alpha, input) = (&ports.state, &ports.alpha, &ports.input);
     let bell = Bell::open_or_create(run)?;

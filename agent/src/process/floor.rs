@@ -15,13 +15,15 @@ const NAP: Duration = Duration::from_millis(500);
 /// Answers the parent's snapshots until one says done; an error after `--world-timeout` of
 /// silence once the process that started this one is gone, or after `--startup-timeout`.
 pub(super) fn run(
-    node: &iceoryx2::node::Node<iceoryx2::service::ipc::Service>,
+    (run, node): (
+        &shm::RunId,
+        &iceoryx2::node::Node<iceoryx2::service::ipc::Service>,
+    ),
     ports: &Ports,
     args: &AgentArgs,
     hash: u64,
 ) -> Result<AgentExit, AgentError> {
-    let run = shm::RunId::new(&args.run_id)?;
-    let bell = Bell::open(&run)?;
+    let bell = Bell::open(run)?;
     let parent = std::os::unix::process::parent_id();
     let own = protocol::ControlInput {
         robot: args.robot as u32,
