@@ -1,30 +1,19 @@
 use anyhow::Context;
-use clap::{CommandFactory, FromArgMatches, Parser};
+use protocol::program::{self, Asked};
 use std::process::ExitCode;
 
-/// One robot of a swarm run, as its own process: reads the world's snapshots from shared memory,
-/// computes its control input and α*, and publishes them.
-#[derive(Debug, Parser)]
-#[command(name = "agent", version, about)]
-struct Cli {
-    /// Print the hash of the sources this executable was built from, and exit (`launch` asks
-    /// before it runs robots with this executable). Given alone: the robot's arguments are not
-    /// required with it.
-    #[arg(long, exclusive = true)]
-    build_id: bool,
-    #[command(flatten)]
-    args: agent::process::AgentArgs,
-}
+/// The first line of `agent --help`.
+const ABOUT: &str = "One robot of a swarm run, as its own process: reads the world's snapshots \
+from shared memory, computes its control input and α*, and publishes them";
 
 fn main() -> ExitCode {
-    // One parse of the command line: `--build-id` is looked at before the robot's arguments
-    // are taken from it, which it need not carry.
-    let matches = Cli::command().get_matches();
-    if matches.get_flag("build_id") {
-        println!("{:016x}", agent::BUILD_ID);
-        return ExitCode::SUCCESS;
-    }
-    let cli = Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit());
+    let args = match program::parse::<agent::process::AgentArgs>("agent", ABOUT) {
+        Asked::BuildId => {
+            println!("{:016x}", agent::BUILD_ID);
+            return ExitCode::SUCCESS;
+        }
+        Asked::Run(args) => args,
+    };
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
@@ -32,7 +21,7 @@ fn main() -> ExitCode {
         )
         .with_writer(std::io::stderr)
         .init();
-    match agent::process::run(&cli.args).with_context(|| format!("agent {}", cli.args.robot)) {
+    match agent::process::run(&args).with_context(|| format!("agent {}", args.robot)) {
         Ok(_) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e:#}");
@@ -44,29 +33,31 @@ fn main() -> ExitCode {
 #[cfg(test)]
 mod cli_tests {
     use super::*;
+    use agent::process::AgentArgs;
+
+    fn parse(args: &[&str]) -> Result<Asked<AgentArgs>, clap::Error> {
+        let matches = program::command::<AgentArgs>("agent", ABOUT).try_get_matches_from(args)?;
+        program::asked(&matches)
+    }
 
     /// clap's own check of the definition: names, conflicts, defaults, value parsers.
     #[test]
     fn the_command_line_is_well_formed() {
-        Cli::command().debug_assert();
+        program::command::<AgentArgs>("agent", ABOUT).debug_assert();
     }
 
     #[test]
     fn build_id_is_asked_alone_and_a_robot_needs_its_arguments() {
-        let parse = |args: &[&str]| Cli::command().try_get_matches_from(args);
-        assert!(
-            parse(&["agent", "--build-id"])
-                .unwrap()
-                .get_flag("build_id")
-        );
-        let both = parse(&["agent", "--build-id", "--robot", "3"]).unwrap_err();
-        assert_eq!(both.kind(), clap::error::ErrorKind::ArgumentConflict);
+        assert!(matches!(
+            parse(&["agent", "--build-id"]),
+            Ok(Asked::BuildId)
+        ));
         let m = parse(&["agent", "--robot", "3"]).unwrap_err();
         assert_eq!(m.kind(), clap::error::ErrorKind::MissingRequiredArgument);
         assert!(m.to_string().contains("--run-id"), "{m}");
-        let m = parse(&["agent", "--run-id", "r", "--robot", "3"]).unwrap();
-        assert!(!m.get_flag("build_id"));
-        let cli = Cli::from_arg_matches(&m).unwrap();
-        assert_eq!((cli.args.run_id.as_str(), cli.args.robot), ("r", 3));
+        match parse(&["agent", "--run-id", "r", "--robot", "3"]) {
+            Ok(Asked::Run(a)) => assert_eq!((a.run_id.as_str(), a.robot), ("r", 3)),
+            other => panic!("{other:?}"),
+        }
     }
 }

@@ -36,6 +36,7 @@ pub mod hosts;
 pub mod message;
 pub mod model;
 pub mod near;
+pub mod program;
 pub mod scenario;
 pub mod shm;
 pub mod tuning;

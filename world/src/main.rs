@@ -1,30 +1,20 @@
 use anyhow::Context;
-use clap::{CommandFactory, FromArgMatches, Parser};
+use protocol::program::{self, Asked};
 use std::process::ExitCode;
 
-/// The world of a swarm run, as its own process: integrates the physics, senses the obstacle,
-/// keeps the metrics and the energy ledger, and steps its agents in lock-step over shared memory.
-#[derive(Debug, Parser)]
-#[command(name = "world", version, about)]
-struct Cli {
-    /// Print the hash of the sources this executable was built from, and exit (`launch` asks
-    /// before it runs a world with this executable). Given alone: the run's arguments are not
-    /// required with it.
-    #[arg(long, exclusive = true)]
-    build_id: bool,
-    #[command(flatten)]
-    args: world::process::WorldArgs,
-}
+/// The first line of `world --help`.
+const ABOUT: &str = "The world of a swarm run, as its own process: integrates the physics, \
+senses the obstacle, keeps the metrics and the energy ledger, and steps its agents in lock-step \
+over shared memory";
 
 fn main() -> ExitCode {
-    // One parse of the command line: `--build-id` is looked at before the run's arguments are
-    // taken from it, which it need not carry.
-    let matches = Cli::command().get_matches();
-    if matches.get_flag("build_id") {
-        println!("{:016x}", world::BUILD_ID);
-        return ExitCode::SUCCESS;
-    }
-    let cli = Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit());
+    let args = match program::parse::<world::process::WorldArgs>("world", ABOUT) {
+        Asked::BuildId => {
+            println!("{:016x}", world::BUILD_ID);
+            return ExitCode::SUCCESS;
+        }
+        Asked::Run(args) => args,
+    };
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
@@ -32,9 +22,7 @@ fn main() -> ExitCode {
         )
         .with_writer(std::io::stderr)
         .init();
-    match world::process::run(&cli.args)
-        .with_context(|| format!("world of run {}", cli.args.run_id))
-    {
+    match world::process::run(&args).with_context(|| format!("world of run {}", args.run_id)) {
         Ok(world::process::WorldExit::Finished(o)) => {
             println!("{}", result_line(&o.summary));
             ExitCode::SUCCESS
@@ -60,29 +48,31 @@ fn result_line(s: &world::ModeSummary) -> String {
 #[cfg(test)]
 mod cli_tests {
     use super::*;
+    use world::process::WorldArgs;
+
+    fn parse(args: &[&str]) -> Result<Asked<WorldArgs>, clap::Error> {
+        let matches = program::command::<WorldArgs>("world", ABOUT).try_get_matches_from(args)?;
+        program::asked(&matches)
+    }
 
     /// clap's own check of the definition: names, conflicts, defaults, value parsers.
     #[test]
     fn the_command_line_is_well_formed() {
-        Cli::command().debug_assert();
+        program::command::<WorldArgs>("world", ABOUT).debug_assert();
     }
 
     #[test]
     fn build_id_is_asked_alone_and_a_world_needs_its_arguments() {
-        let parse = |args: &[&str]| Cli::command().try_get_matches_from(args);
-        assert!(
-            parse(&["world", "--build-id"])
-                .unwrap()
-                .get_flag("build_id")
-        );
-        let both = parse(&["world", "--build-id", "--run-id", "r"]).unwrap_err();
-        assert_eq!(both.kind(), clap::error::ErrorKind::ArgumentConflict);
+        assert!(matches!(
+            parse(&["world", "--build-id"]),
+            Ok(Asked::BuildId)
+        ));
         let m = parse(&["world", "--mode", "tunable"]).unwrap_err();
         assert_eq!(m.kind(), clap::error::ErrorKind::MissingRequiredArgument);
         assert!(m.to_string().contains("--run-id"), "{m}");
-        let m = parse(&["world", "--run-id", "r"]).unwrap();
-        assert!(!m.get_flag("build_id"));
-        let cli = Cli::from_arg_matches(&m).unwrap();
-        assert_eq!(cli.args.run_id.as_str(), "r");
+        match parse(&["world", "--run-id", "r"]) {
+            Ok(Asked::Run(a)) => assert_eq!(a.run_id.as_str(), "r"),
+            other => panic!("{other:?}"),
+        }
     }
 }
