@@ -1,7 +1,7 @@
 //! What a run needs of the machine, checked before anything is spawned: file descriptors,
 //! processes, /dev/shm, memory, and room for the results. Each shortfall names its limit.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// The world's file descriptors: about two per robot (its ports' connections) plus a base.
 /// Measured: 127 at N = 16 and 215 at N = 64.
@@ -146,19 +146,66 @@ impl Machine {
     }
 }
 
+/// An output directory as [`check_output`] found or made it.
+#[derive(Debug)]
+#[must_use = "a command that fails should remove the directories it made and left empty"]
+pub struct Output {
+    /// The directories this command made, the output directory first, up to the first
+    /// ancestor that existed before.
+    made: Vec<PathBuf>,
+}
+
+impl Output {
+    fn before_making(dir: &Path) -> Self {
+        let made = dir
+            .ancestors()
+            .take_while(|d| !d.as_os_str().is_empty() && !d.exists())
+            .map(Path::to_path_buf)
+            .collect();
+        Self { made }
+    }
+
+    /// Removes the directories this command made where nothing was written into them, so that
+    /// a command that fails before it writes leaves no empty directory behind.
+    pub fn remove_if_unused(&self) {
+        for dir in &self.made {
+            // Only an empty directory is removed: whatever was written stays, and so do the
+            // directories above it.
+            if std::fs::remove_dir(dir).is_err() {
+                return;
+            }
+        }
+    }
+}
+
 /// The output directory exists (created if needed), is writable, and has room for the results.
-pub fn check_output(dir: &Path, robots: usize, ticks: u64, modes: usize) -> Result<(), LimitError> {
+pub fn check_output(
+    dir: &Path,
+    robots: usize,
+    ticks: u64,
+    modes: usize,
+) -> Result<Output, LimitError> {
     let fail = |reason: String| LimitError::Output {
         dir: dir.display().to_string(),
         reason,
     };
+    let output = Output::before_making(dir);
     std::fs::create_dir_all(dir).map_err(|e| fail(format!("cannot be created: {e}")))?;
-    let probe = dir.join(".write-test");
-    std::fs::write(&probe, b"").map_err(|e| fail(format!("is not writable: {e}")))?;
-    let _ = std::fs::remove_file(&probe);
-    let free = nix::sys::statvfs::statvfs(dir)
-        .map_or(u64::MAX, |s| s.blocks_available() * s.fragment_size());
-    space(dir, modes as u64 * output_bytes(robots, ticks), free)
+    let checked = (|| {
+        let probe = dir.join(".write-test");
+        std::fs::write(&probe, b"").map_err(|e| fail(format!("is not writable: {e}")))?;
+        let _ = std::fs::remove_file(&probe);
+        let free = nix::sys::statvfs::statvfs(dir)
+            .map_or(u64::MAX, |s| s.blocks_available() * s.fragment_size());
+        space(dir, modes as u64 * output_bytes(robots, ticks), free)
+    })();
+    match checked {
+        Ok(()) => Ok(output),
+        Err(e) => {
+            output.remove_if_unused();
+            Err(e)
+        }
+    }
 }
 
 fn space(dir: &Path, need: u64, free: u64) -> Result<(), LimitError> {
@@ -217,5 +264,31 @@ mod tests {
         let e = space(Path::new("/out"), output_bytes(64, 30_000), 50 << 20).unwrap_err();
         assert!(e.to_string().contains("/out has 50 MiB free"), "{e}");
         assert!(space(Path::new("/out"), output_bytes(64, 30_000), 1 << 40).is_ok());
+    }
+
+    #[test]
+    fn a_failed_command_removes_the_directories_it_made_while_empty() {
+        let root = tempfile::tempdir().unwrap();
+        let out = root.path().join("runs/a");
+        let output = check_output(&out, 2, 10, 1).unwrap();
+        assert!(out.is_dir());
+        output.remove_if_unused();
+        assert!(!root.path().join("runs").exists(), "runs/ was made for it");
+
+        // What was written stays, and with it the directories above.
+        let output = check_output(&out, 2, 10, 1).unwrap();
+        std::fs::write(out.join("worker.log"), "").unwrap();
+        output.remove_if_unused();
+        assert!(out.join("worker.log").exists());
+
+        // A directory that was there before is left as it was.
+        let empty = root.path().join("empty");
+        std::fs::create_dir(&empty).unwrap();
+        check_output(&empty, 2, 10, 1).unwrap().remove_if_unused();
+        assert!(empty.is_dir());
+        // Made under one that was there: only the new one goes.
+        let under = empty.join("new");
+        check_output(&under, 2, 10, 1).unwrap().remove_if_unused();
+        assert!(!under.exists() && empty.is_dir());
     }
 }

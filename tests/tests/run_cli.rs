@@ -255,3 +255,39 @@ fn every_documented_command_parses() {
     assert!(checked >= 20, "only {checked} documented commands found");
     println!("{checked} documented commands parse");
 }
+
+/// A command refused before it writes anything leaves no directory behind: `run` whose hosts
+/// file is missing, and `bench` with an N no scenario allows (refused before any floor is
+/// measured).
+#[test]
+fn a_refused_command_leaves_no_directory() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("runs/r");
+    let o = tests::launch(&[
+        "run",
+        "--hosts",
+        "/nonexistent/hosts.toml",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("/nonexistent/hosts.toml"),
+        "{err}"
+    );
+    assert!(
+        !dir.path().join("runs").exists(),
+        "run left {}",
+        out.display()
+    );
+
+    let out = dir.path().join("bench");
+    let o = tests::launch(&["bench", "--robots", "16,0", "--out", out.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "{err}");
+    assert_eq!(
+        err.trim(),
+        "error: --robots 0: robots = 0 must be at least 2"
+    );
+    assert!(!out.exists(), "bench left {}", out.display());
+}

@@ -296,6 +296,22 @@ pub fn realtime_row(setup: &Setup, ticks: u64) -> anyhow::Result<RealtimeRow> {
 }
 
 /// One N: the in-process floor, then the multi-process run with memory sampling.
+/// The scenario of the row at N = `robots`: `base` with N robots for `ticks` ticks, its
+/// lattice and obstacle placed for N.
+pub fn scenario_at(
+    base: &Scenario,
+    robots: usize,
+    ticks: u64,
+) -> Result<Scenario, protocol::scenario::ScenarioError> {
+    let mut s = base.clone();
+    s.robots = robots;
+    s.duration = ticks as f64 * s.dt;
+    s.spacing = None;
+    s.obstacle = None;
+    s.validate()?;
+    Ok(s)
+}
+
 pub fn row(setup: &Setup, robots: usize) -> anyhow::Result<Row> {
     let Setup {
         exe,
@@ -309,12 +325,7 @@ pub fn row(setup: &Setup, robots: usize) -> anyhow::Result<Row> {
     // on both sides of it.
     let floor_ticks = (ticks / SEGMENTS).clamp(1, 500);
     let floors_before = FloorsBeforeAfter::measure(exe, robots, floor_ticks)?;
-    let mut s = base.clone();
-    s.robots = robots;
-    s.duration = ticks as f64 * s.dt;
-    s.spacing = None;
-    s.obstacle = None;
-    s.validate()?;
+    let s = scenario_at(base, robots, ticks)?;
     let inproc = crate::inprocess::run_mode(&s, mode, None, 1)?;
     let ticks_per_s_in_process = inproc.summary.ticks_per_s;
 

@@ -5,8 +5,8 @@ use super::Executable;
 use crate::bench::{self, Bench, Floor};
 use crate::program::{Program, Role};
 use anyhow::Context;
-use protocol::{Mode, ScenarioArgs};
-use std::path::PathBuf;
+use protocol::{Mode, Scenario, ScenarioArgs};
+use std::path::{Path, PathBuf};
 
 #[derive(Debug, Clone, clap::Args)]
 pub struct BenchCmd {
@@ -47,8 +47,23 @@ impl Executable for BenchCmd {
         }
         let exe = std::env::current_exe().context("locating the launch executable")?;
         let base = self.scenario.build()?;
+        for &n in &self.robots {
+            bench::scenario_at(&base, n, self.ticks).with_context(|| format!("--robots {n}"))?;
+        }
         let out = self.out.clone().unwrap_or_else(bench::default_dir);
-        crate::limits::check_output(&out, 0, 0, 1)?;
+        let output = crate::limits::check_output(&out, 0, 0, 1)?;
+        let result = self.measure(&exe, &base, &out);
+        if result.is_err() {
+            output.remove_if_unused();
+        }
+        result
+    }
+}
+
+impl BenchCmd {
+    /// The floors and the rows, then the real-time run; prints the table and writes
+    /// bench.json into `out`.
+    fn measure(&self, exe: &Path, base: &Scenario, out: &Path) -> anyhow::Result<()> {
         let max = self.robots.iter().copied().max().unwrap_or(0);
         crate::limits::Machine::read().check(max, 1)?;
         crate::multiprocess::install_signal_forwarding();
@@ -59,17 +74,17 @@ impl Executable for BenchCmd {
         );
         let floor = Floor {
             round_trips: self.round_trips,
-            pipe_round_trip_us: bench::pipe_round_trip(&exe, self.round_trips)
+            pipe_round_trip_us: bench::pipe_round_trip(exe, self.round_trips)
                 .context("pipe ping-pong")?,
-            iceoryx2_event_round_trip_us: bench::event_round_trip(&exe, self.round_trips)
+            iceoryx2_event_round_trip_us: bench::event_round_trip(exe, self.round_trips)
                 .context("iceoryx2 event ping-pong")?,
         };
         let setup = bench::Setup {
-            exe: &exe,
-            base: &base,
+            exe,
+            base,
             mode: self.mode,
             ticks: self.ticks,
-            dir: &out,
+            dir: out,
         };
         let mut rows = Vec::new();
         for &n in &self.robots {
@@ -107,9 +122,7 @@ impl Executable for BenchCmd {
         println!("wrote {}", path.display());
         Ok(())
     }
-}
 
-impl BenchCmd {
     /// `--sweep`: the study benchmark; writes sweep-bench.json.
     fn sweep_bench(&self) -> anyhow::Result<()> {
         let out = self.out.clone().unwrap_or_else(bench::default_dir);

@@ -23,9 +23,10 @@ pub enum NodesVerb {
 impl Executable for Nodes {
     fn execute(self) -> anyhow::Result<()> {
         let NodesVerb::List { run } = self.verb;
+        let runs = inspect::select_many(run.as_deref())?;
         let mut out = crate::output::stdout();
         writeln!(out, "{:<40} {:<14} {:>8}  STATE", "RUN", "NODE", "PID")?;
-        for e in inspect::select_many(run.as_deref())? {
+        for e in runs {
             for n in inspect::list_nodes(&e)? {
                 let pid = n.pid.map_or("-".into(), |p| p.to_string());
                 writeln!(out, "{:<40} {:<14} {:>8}  {}", n.run, n.name, pid, n.state)?;

@@ -8,7 +8,7 @@ use anyhow::Context;
 use clap::{Args, ValueEnum};
 use protocol::shm::RunId;
 use protocol::{Mode, Scenario, ScenarioArgs};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 /// Which modes to run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -188,7 +188,25 @@ impl Executable for Run {
         };
         let out = self.out_dir(&scenario)?;
         let modes = modes_of(&self.mode);
-        crate::limits::check_output(&out, scenario.robots, scenario.ticks(), modes.len())?;
+        let output =
+            crate::limits::check_output(&out, scenario.robots, scenario.ticks(), modes.len())?;
+        let result = self.run_into(scenario, run_id, &out, &modes);
+        if result.is_err() {
+            output.remove_if_unused();
+        }
+        result
+    }
+}
+
+impl Run {
+    /// Runs the modes into `out`, then writes the summary, the report and the figures.
+    fn run_into(
+        &self,
+        scenario: Scenario,
+        run_id: RunId,
+        out: &Path,
+        modes: &[Mode],
+    ) -> anyhow::Result<()> {
         if self.transport == RunTransport::Iceoryx2 {
             crate::limits::Machine::read().check(scenario.robots, modes.len())?;
         }
@@ -203,12 +221,12 @@ impl Executable for Run {
         let hosts = self.connect_hosts(scenario.robots)?;
         let plan = hosts.as_ref().map(|h| h.plan.clone());
         let view = self.start_view(&scenario)?;
-        let progress = crate::progress::Progress::new(&scenario, &modes, self.quiet);
+        let progress = crate::progress::Progress::new(&scenario, modes, self.quiet);
         let outcomes = match self.transport {
             RunTransport::InProcess => inprocess::run_modes_with_progress(
                 &scenario,
-                &modes,
-                Some(&out),
+                modes,
+                Some(out),
                 self.record_every,
                 if self.full_log {
                     inprocess::RunLog::Full
@@ -230,8 +248,8 @@ impl Executable for Run {
                 let follower = progress.follow(opts.run_id.to_string());
                 let viewers = view
                     .as_ref()
-                    .map(|v| crate::view::Followers::start(v, &scenario, &opts.run_id, &modes));
-                let result = multiprocess::run_modes(&scenario, &modes, &out, &opts);
+                    .map(|v| crate::view::Followers::start(v, &scenario, &opts.run_id, modes));
+                let result = multiprocess::run_modes(&scenario, modes, out, &opts);
                 drop(viewers);
                 progress.finish();
                 if let Some(f) = follower {
@@ -245,7 +263,7 @@ impl Executable for Run {
             v.stop();
         }
         if !self.full_log {
-            crate::seal::seal_run(&out, &modes);
+            crate::seal::seal_run(out, modes);
         }
         let mut summary = RunSummary::new(scenario, self.transport.into(), &outcomes);
         if let Some(plan) = &plan {
@@ -268,7 +286,7 @@ impl Executable for Run {
                 path.display()
             );
         }
-        let figures = crate::figures::write_report(&out, &summary)?;
+        let figures = crate::figures::write_report(out, &summary)?;
         for f in &figures {
             println!("figure  {}", f.display());
         }
