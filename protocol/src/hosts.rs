@@ -104,9 +104,9 @@ impl HostsFile {
 
     /// Parses a hosts file's text; `path` names it in errors.
     pub fn parse(text: &str, path: &str) -> Result<Self, HostsError> {
-        toml::from_str(text).map_err(|e| HostsError::Parse {
-            path: path.to_string(),
-            detail: e.to_string().trim().to_string(),
+        toml::from_str(text).map_err(|e| {
+            let (path, detail) = crate::toml_error::one_line(path, text, &e);
+            HostsError::Parse { path, detail }
         })
     }
 
@@ -433,8 +433,9 @@ mod tests {
         let e = HostsFile::parse(&bad, "h").unwrap().plan(8).unwrap_err();
         assert!(e.to_string().contains("'udp/10.0.0.3:7447'"), "{e}");
         let unknown = FILE.replace("robots = \"6\"", "robot = \"6\"");
-        let e = HostsFile::parse(&unknown, "h").unwrap_err();
-        assert!(e.to_string().contains("robot"), "{e}");
+        let e = HostsFile::parse(&unknown, "h").unwrap_err().to_string();
+        assert!(e.starts_with("h line 12: unknown field `robot`"), "{e}");
+        assert!(!e.contains('\n'), "one line: {e}");
         let backwards = FILE.replace("\"6\"", "\"6-2\"");
         assert!(HostsFile::parse(&backwards, "h").unwrap().plan(8).is_err());
         let same = FILE.replace("10.0.0.3", "10.0.0.2");

@@ -39,6 +39,7 @@ pub mod near;
 pub mod program;
 pub mod scenario;
 pub mod shm;
+pub mod toml_error;
 pub mod tuning;
 pub mod wake;
 

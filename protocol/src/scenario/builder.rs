@@ -139,14 +139,8 @@ impl ScenarioBuilder {
     /// Merges a TOML document (`origin` names it in errors, e.g. the file path).
     pub fn merge_toml(mut self, text: &str, origin: &str) -> Result<Self, ScenarioError> {
         let doc: toml::Table = text.parse().map_err(|e: toml::de::Error| {
-            let line = e
-                .span()
-                .map(|s| format!(" line {}", text[..s.start].lines().count().max(1)))
-                .unwrap_or_default();
-            ScenarioError::Syntax {
-                origin: format!("{origin}{line}"),
-                reason: e.message().trim().to_string(),
-            }
+            let (origin, reason) = crate::toml_error::one_line(origin, text, &e);
+            ScenarioError::Syntax { origin, reason }
         })?;
         // All fields at once, checked by one deserialization; only a document with an unknown
         // field or a bad value is applied field by field, to name the first that is wrong.
