@@ -22,6 +22,8 @@ use std::path::{Path, PathBuf};
 pub enum SweepError {
     #[error("'{0}': an axis is FIELD=V1,V2,... (a range of whole numbers as A-B)")]
     Axis(String),
+    #[error("{field} = {from}-{to}: the range goes backwards (write {to}-{from})")]
+    Backwards { field: String, from: u64, to: u64 },
     #[error("axis {axis}: --set {set}: {reason}")]
     Value {
         axis: String,

@@ -27,7 +27,11 @@ impl Axis {
         }
         let mut values = Vec::new();
         for v in split_top_level(list) {
-            values.extend(expand_range(v));
+            values.extend(expand_range(v).map_err(|(from, to)| SweepError::Backwards {
+                field: field.to_string(),
+                from,
+                to,
+            })?);
         }
         Ok(Self {
             field: field.to_string(),
@@ -59,15 +63,18 @@ fn split_top_level(list: &str) -> Vec<&str> {
     out
 }
 
-/// "3-6" is 3, 4, 5, 6; anything else is itself.
-fn expand_range(v: &str) -> Vec<String> {
+/// "3-6" is 3, 4, 5, 6; anything else is itself. A range of whole numbers that goes
+/// backwards ("6-3") is refused, with its ends.
+fn expand_range(v: &str) -> Result<Vec<String>, (u64, u64)> {
     if let Some((a, b)) = v.split_once('-')
         && let (Ok(a), Ok(b)) = (a.parse::<u64>(), b.parse::<u64>())
-        && a <= b
     {
-        return (a..=b).map(|k| k.to_string()).collect();
+        if a > b {
+            return Err((a, b));
+        }
+        return Ok((a..=b).map(|k| k.to_string()).collect());
     }
-    vec![v.to_string()]
+    Ok(vec![v.to_string()])
 }
 
 /// What every case starts from: a preset, a scenario file, fixed overrides and the duration.
@@ -317,6 +324,11 @@ mod tests {
         );
         assert_eq!(Axis::parse("f_c=-0.5").unwrap().values, ["-0.5"]);
         assert!(Axis::parse("kappa_d").is_err());
+        let backwards = Axis::parse("seed=1,5-2").unwrap_err();
+        assert_eq!(
+            backwards.to_string(),
+            "seed = 5-2: the range goes backwards (write 2-5)"
+        );
     }
 
     #[test]
