@@ -199,14 +199,12 @@ pub fn assert_clean(id: &str, modes: &[&str]) {
     }
 }
 
-/// A short run of 8 robots in process (2,000 ticks, an early contact) into `dir`, with
-/// `extra` arguments: its summary.
+/// The short scenario's arguments: 8 robots, 2,000 ticks, an early contact.
+pub const SHORT: [&str; 6] = ["-n", "8", "--duration", "10", "--set", "obstacle_offset=16"];
+
+/// A short run ([`SHORT`]) in process into `dir`, with `extra` arguments: its summary.
 pub fn short_run(dir: &std::path::Path, extra: &[&str]) -> serde_json::Value {
-    let args = [
-        &["-n", "8", "--duration", "10", "--set", "obstacle_offset=16"][..],
-        extra,
-    ]
-    .concat();
+    let args = [&SHORT[..], extra].concat();
     in_process(dir, &args)
 }
 

@@ -252,3 +252,68 @@ fn a_full_log_is_kept_in_full_and_replays() {
     assert_eq!(reader.format(), world::runlog::Format::Full);
     ok(launch(&["replay", run.to_str().unwrap()]));
 }
+
+/// `launch export --csv` writes a multi-process run's CSVs again from its sealed recordings:
+/// at the run's own `--record-every`, byte for byte the files the run wrote; at every tick, a
+/// row per robot and tick. The run's own directory is refused as the target.
+#[test]
+fn export_csv_rewrites_the_runs_own_csvs_from_its_recordings() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    let id = tests::run_id("export-csv");
+    let args = [
+        &["run", "-q"][..],
+        &tests::SHORT,
+        &["--mode", "tunable,guarded", "--record-every", "7"],
+        &["--run-id", &id, "--out", run.to_str().unwrap()],
+    ]
+    .concat();
+    ok(launch(&args));
+    tests::assert_clean(&id, &["tunable", "guarded"]);
+
+    let csv = dir.path().join("csv");
+    let every = |k: &str, out: &Path| {
+        ok(launch(&[
+            "export",
+            run.to_str().unwrap(),
+            "--csv",
+            out.to_str().unwrap(),
+            "--every",
+            k,
+        ]))
+    };
+    let printed = every("7", &csv);
+    assert!(
+        printed.contains("guarded/{trajectory,contacts,energy}.csv"),
+        "{printed}"
+    );
+    for mode in ["tunable", "guarded"] {
+        for file in ["trajectory.csv", "contacts.csv", "energy.csv"] {
+            let theirs = std::fs::read(run.join(mode).join(file)).unwrap();
+            let ours = std::fs::read(csv.join(mode).join(file)).unwrap();
+            assert!(theirs.len() > 100, "{mode}/{file} is all but empty");
+            assert!(theirs == ours, "{mode}/{file} differs from the run's");
+        }
+    }
+
+    let fine = dir.path().join("fine");
+    every("1", &fine);
+    let rows = std::fs::read_to_string(fine.join("tunable/trajectory.csv"))
+        .unwrap()
+        .lines()
+        .count();
+    // A header, and 8 robots at each of the 2,001 ticks 0..=2,000.
+    assert_eq!(rows, 1 + 8 * 2001);
+
+    let o = launch(&[
+        "export",
+        run.to_str().unwrap(),
+        "--csv",
+        run.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("the run's own directory"),
+        "{err}"
+    );
+}

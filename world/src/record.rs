@@ -38,12 +38,24 @@ impl Recorder {
         scenario: &Scenario,
         mode: Mode,
     ) -> std::io::Result<Self> {
+        let mut r = Self::csv_only(dir, every, scenario, mode)?;
+        r.log = Some(Log::Full(RunLogWriter::create(
+            &dir.join("run.log"),
+            r.header.clone(),
+        )?));
+        Ok(r)
+    }
+
+    /// The CSVs alone, with no run.log (a replay writing the CSVs of a recording again).
+    pub fn csv_only(
+        dir: &Path,
+        every: u64,
+        scenario: &Scenario,
+        mode: Mode,
+    ) -> std::io::Result<Self> {
         std::fs::create_dir_all(dir)?;
         let header = header(scenario, mode)?;
-        let log = Some(Log::Full(RunLogWriter::create(
-            &dir.join("run.log"),
-            header.clone(),
-        )?));
+        let log = None;
         let open = |name: &str, columns: &str| -> std::io::Result<BufWriter<File>> {
             let mut w = BufWriter::new(File::create(dir.join(name))?);
             writeln!(w, "{columns}")?;

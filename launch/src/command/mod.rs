@@ -78,7 +78,7 @@ pub enum Command {
     Clean(Clean),
     /// Write the figures and report.md of a run directory.
     Report(Report),
-    /// Export a run's recordings as an MCAP file for Foxglove.
+    /// Export a run's recordings: an MCAP file for Foxglove, or the run's CSVs at another resolution.
     Export(Export),
     /// Re-derive a run's summary from its recordings (<mode>/run.log) alone.
     Replay(Replay),

@@ -22,7 +22,7 @@ mod replay;
 mod sealed;
 
 pub use full::RunLogWriter;
-pub use replay::{Law, Predict, replay, replay_observed, seal};
+pub use replay::{Law, Predict, replay, replay_observed, replay_to_csv, seal};
 pub use sealed::{SealStats, SealedRunLogWriter};
 
 use framing::FrameReader;

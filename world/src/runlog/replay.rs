@@ -39,10 +39,42 @@ pub fn replay(path: &Path, law: &dyn Law) -> Result<ModeOutcome, RunLogError> {
 pub fn replay_observed(
     path: &Path,
     law: &dyn Law,
+    observe: impl FnMut(&World, &TickFrame) -> std::io::Result<()>,
+) -> Result<ModeOutcome, RunLogError> {
+    replay_into(path, law, None, observe)
+}
+
+/// [`replay`], writing the run's CSVs again into `dir` (trajectory and energy every `every`
+/// ticks and at the last, every contact sample), as the run wrote them with
+/// `--record-every` = `every`.
+pub fn replay_to_csv(
+    path: &Path,
+    law: &dyn Law,
+    dir: &Path,
+    every: u64,
+) -> Result<ModeOutcome, RunLogError> {
+    replay_into(path, law, Some((dir, every)), |_, _| Ok(()))
+}
+
+fn replay_into(
+    path: &Path,
+    law: &dyn Law,
+    csv: Option<(&Path, u64)>,
     mut observe: impl FnMut(&World, &TickFrame) -> std::io::Result<()>,
 ) -> Result<ModeOutcome, RunLogError> {
     let mut log = RunLogReader::open(path)?;
     let mut world = new_world(&log)?;
+    if let Some((dir, every)) = csv {
+        let h = &log.header;
+        let recorder =
+            crate::Recorder::csv_only(dir, every, &h.scenario, h.mode).map_err(|source| {
+                RunLogError::Io {
+                    path: dir.display().to_string(),
+                    source,
+                }
+            })?;
+        world = world.with_recorder(recorder);
+    }
     match log.format() {
         Format::Full => drive_full(&mut log, &mut world, &mut observe)?,
         Format::Sealed { .. } => {

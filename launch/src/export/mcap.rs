@@ -1,29 +1,15 @@
-//! `launch export`: a run's recordings as an MCAP file for Foxglove, with Foxglove's SDK: the
-//! same channels as the live view ([`crate::view`]): per mode a 3-D scene (`foxglove.SceneUpdate`),
-//! its frame transform (`foxglove.FrameTransforms`) and the plots, logged at simulated time.
-//! The recording is replayed through the world, so every figure is the run's own.
+//! `launch export --mcap`: a run's recordings as an MCAP file for Foxglove, with Foxglove's SDK:
+//! the same channels as the live view ([`crate::view`]): per mode a 3-D scene
+//! (`foxglove.SceneUpdate`), its frame transform (`foxglove.FrameTransforms`) and the plots,
+//! logged at simulated time. The recording is replayed through the world, so every figure is the
+//! run's own.
 
+use super::{ExportError, recordings};
 use crate::view::{LogTime, ModeChannels};
 use foxglove::Context;
-use protocol::Mode;
 use std::collections::BTreeMap;
 use std::path::Path;
 use world::view::ViewFrame;
-
-/// Why an export failed.
-#[derive(Debug, thiserror::Error)]
-pub enum ExportError {
-    #[error(transparent)]
-    RunLog(#[from] world::runlog::RunLogError),
-    #[error("writing {path}")]
-    Mcap {
-        path: String,
-        #[source]
-        source: foxglove::FoxgloveError,
-    },
-    #[error("{0}: no recording (<mode>/run.log) found")]
-    NoRecording(String),
-}
 
 /// Message counts per topic of an export.
 pub type Counts = BTreeMap<String, u64>;
@@ -32,14 +18,7 @@ pub type Counts = BTreeMap<String, u64>;
 /// at the last tick; MCAP chunks are lz4-compressed.
 pub fn export_mcap(dir: &Path, file: &Path, every: u64) -> Result<Counts, ExportError> {
     let path = file.display().to_string();
-    let logs: Vec<(Mode, std::path::PathBuf)> = Mode::ALL
-        .into_iter()
-        .map(|m| (m, dir.join(m.as_str()).join("run.log")))
-        .filter(|(_, log)| log.exists())
-        .collect();
-    if logs.is_empty() {
-        return Err(ExportError::NoRecording(dir.display().to_string()));
-    }
+    let logs = recordings(dir)?;
     let ctx = Context::new();
     let options =
         foxglove::McapWriteOptions::default().compression(Some(foxglove::McapCompression::Lz4));
