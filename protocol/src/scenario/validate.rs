@@ -124,14 +124,14 @@ impl Scenario {
             return Err(fail(
                 "delta_d",
                 self.delta_d,
-                format!("must be greater than delta_s = {}", self.delta_s),
+                format!("must be greater than delta_s = {}", num(self.delta_s)),
             ));
         }
         if self.range <= self.delta_d {
             return Err(fail(
                 "range",
                 self.range,
-                format!("must be greater than delta_d = {}", self.delta_d),
+                format!("must be greater than delta_d = {}", num(self.delta_d)),
             ));
         }
         if self.jitter >= self.lattice_spacing() {
@@ -140,7 +140,7 @@ impl Scenario {
                 self.jitter,
                 format!(
                     "must be smaller than the lattice spacing {}",
-                    self.lattice_spacing()
+                    num(self.lattice_spacing())
                 ),
             ));
         }
@@ -155,7 +155,7 @@ impl Scenario {
             return Err(fail(
                 "alpha_max",
                 self.alpha_max,
-                format!("must be greater than alpha_min = {}", self.alpha_min),
+                format!("must be greater than alpha_min = {}", num(self.alpha_min)),
             ));
         }
         if !(self.alpha_min..=self.alpha_max).contains(&self.alpha_0) {
@@ -164,7 +164,8 @@ impl Scenario {
                 self.alpha_0,
                 format!(
                     "must lie in [alpha_min, alpha_max] = [{}, {}]",
-                    self.alpha_min, self.alpha_max
+                    num(self.alpha_min),
+                    num(self.alpha_max)
                 ),
             ));
         }
@@ -179,7 +180,7 @@ impl Scenario {
             return Err(fail(
                 "gamma_max",
                 self.gamma_max,
-                format!("must be greater than gamma_min = {}", self.gamma_min),
+                format!("must be greater than gamma_min = {}", num(self.gamma_min)),
             ));
         }
         if !(0.0..=1.0).contains(&self.tank_fill) {
@@ -189,28 +190,28 @@ impl Scenario {
             return Err(fail(
                 "tank_initial",
                 self.tank_initial,
-                format!("must not exceed tank_max = {}", self.tank_max),
+                format!("must not exceed tank_max = {}", num(self.tank_max)),
             ));
         }
         if self.t_bar < self.dt {
             return Err(fail(
                 "t_bar",
                 self.t_bar,
-                format!("must not be shorter than dt = {}", self.dt),
+                format!("must not be shorter than dt = {}", num(self.dt)),
             ));
         }
         if self.duration < self.dt {
             return Err(fail(
                 "duration",
                 self.duration,
-                format!("must not be shorter than dt = {}", self.dt),
+                format!("must not be shorter than dt = {}", num(self.dt)),
             ));
         }
         if self.ticks() > 1 << 32 {
             return Err(fail(
                 "duration",
                 self.duration,
-                format!("gives more than 2^32 ticks at dt = {}", self.dt),
+                format!("gives more than 2^32 ticks at dt = {}", num(self.dt)),
             ));
         }
         Ok(())
@@ -221,7 +222,45 @@ impl Scenario {
 fn fail(field: &'static str, value: f64, reason: impl Into<String>) -> ScenarioError {
     ScenarioError::OutOfRange {
         field,
-        value: value.to_string(),
+        value: num(value),
         reason: reason.into(),
+    }
+}
+
+/// A number as a message gives it: as written for everyday magnitudes (`0.005`, `4`), in
+/// exponent form for very small or large ones (`1e-300`), where the plain form runs to hundreds
+/// of digits.
+pub(crate) fn num(x: f64) -> String {
+    if x == 0.0 || !x.is_finite() || (1e-6..1e15).contains(&x.abs()) {
+        x.to_string()
+    } else {
+        format!("{x:e}")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn refusal(set: &str) -> String {
+        let b = crate::ScenarioBuilder::from_preset("paper-64").unwrap();
+        let s = b.set(set).unwrap().build().unwrap_err().to_string();
+        assert!(!s.contains('\n'), "one line: {s}");
+        s
+    }
+
+    #[test]
+    fn numbers_read_as_written_and_extremes_in_exponent_form() {
+        assert_eq!(
+            refusal("delta_d=4"),
+            "delta_d = 4 must be greater than delta_s = 5"
+        );
+        assert_eq!(
+            refusal("dt=1e-300"),
+            "duration = 150 gives more than 2^32 ticks at dt = 1e-300"
+        );
+        assert_eq!(num(0.005), "0.005");
+        assert_eq!(num(-2.5e20), "-2.5e20");
+        assert_eq!(num(f64::NAN), "NaN");
     }
 }
