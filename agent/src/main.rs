@@ -36,8 +36,7 @@ mod cli_tests {
     use agent::process::AgentArgs;
 
     fn parse(args: &[&str]) -> Result<Asked<AgentArgs>, clap::Error> {
-        let matches = program::command::<AgentArgs>("agent", ABOUT).try_get_matches_from(args)?;
-        program::asked(&matches)
+        program::try_parse_from("agent", ABOUT, args)
     }
 
     /// clap's own check of the definition: names, conflicts, defaults, value parsers.

@@ -44,6 +44,15 @@ pub fn asked<A: Args>(matches: &ArgMatches) -> Result<Asked<A>, clap::Error> {
     Ok(Asked::Run(ProgramCli::<A>::from_arg_matches(matches)?.args))
 }
 
+/// Parses `args` (the program's name first) as program `name`.
+pub fn try_parse_from<A: Args>(
+    name: &'static str,
+    about: &'static str,
+    args: &[&str],
+) -> Result<Asked<A>, clap::Error> {
+    asked(&command::<A>(name, about).try_get_matches_from(args)?)
+}
+
 /// Parses this process's command line as program `name`; on bad input, clap's message and
 /// exit status.
 pub fn parse<A: Args>(name: &'static str, about: &'static str) -> Asked<A> {
@@ -65,8 +74,7 @@ mod tests {
     }
 
     fn parse_from(args: &[&str]) -> Result<Asked<Robot>, clap::Error> {
-        let matches = command::<Robot>("robot", "A robot.").try_get_matches_from(args)?;
-        asked(&matches)
+        try_parse_from("robot", "A robot.", args)
     }
 
     /// clap's own check of the definition: names, conflicts, defaults, value parsers.

@@ -51,8 +51,7 @@ mod cli_tests {
     use world::process::WorldArgs;
 
     fn parse(args: &[&str]) -> Result<Asked<WorldArgs>, clap::Error> {
-        let matches = program::command::<WorldArgs>("world", ABOUT).try_get_matches_from(args)?;
-        program::asked(&matches)
+        program::try_parse_from("world", ABOUT, args)
     }
 
     /// clap's own check of the definition: names, conflicts, defaults, value parsers.
