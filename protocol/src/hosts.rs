@@ -77,7 +77,7 @@ pub enum HostsError {
     WorldRobots { value: String },
     #[error("host '{host}' runs no robot (robots is missing or empty)")]
     NoRobots { host: String },
-    #[error("no host named '{name}' in the hosts file (hosts: {known})")]
+    #[error("no host named '{name}' (hosts: {known})")]
     Unknown { name: String, known: String },
 }
 

@@ -291,3 +291,41 @@ fn a_refused_command_leaves_no_directory() {
     );
     assert!(!out.exists(), "bench left {}", out.display());
 }
+
+/// A hosts file that cannot be used is named once in the error, whatever is wrong with it
+/// and whichever verb reads it.
+#[test]
+fn a_bad_hosts_file_is_named_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let write = |name: &str, text: &str| {
+        let path = dir.path().join(name);
+        std::fs::write(&path, text).unwrap();
+        path.display().to_string()
+    };
+    let world = "[world]\nname = \"w\"\nendpoint = \"tcp/127.0.0.1:7447\"\n";
+    let syntax = write("syntax.toml", &format!("{world}[[host]]\nname = = 1\n"));
+    let twice = write(
+        "twice.toml",
+        &format!("{world}[[host]]\nname = \"w\"\nendpoint = \"tcp/127.0.0.1:7448\"\n"),
+    );
+    let missing = dir.path().join("missing.toml").display().to_string();
+    let out = dir.path().join("out").display().to_string();
+    // The verb, its arguments after the file, the file, and what the error says.
+    let (run, host) = (["--out", out.as_str()], ["--name", "x"]);
+    let cases = [
+        ("run", run, &syntax, "line 5"),
+        ("run", run, &twice, "named twice"),
+        ("run", run, &missing, "reading"),
+        ("host", host, &syntax, "line 5"),
+        ("host", host, &twice, "no host named 'x'"),
+    ];
+    for (verb, rest, file, says) in cases {
+        let args = [[verb, "--hosts", file].as_slice(), &rest].concat();
+        let o = tests::launch(&args);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "{args:?} went ahead");
+        assert_eq!(err.lines().count(), 1, "{args:?}: {err}");
+        assert_eq!(err.matches(file).count(), 1, "{args:?}: {err}");
+        assert!(err.contains(says), "{args:?}: {err}");
+    }
+}

@@ -44,7 +44,7 @@ impl Executable for Host {
             self.world_timeout
         );
         let file = protocol::hosts::HostsFile::read(&self.hosts)?;
-        let me = file.index_of(&self.name)?;
+        let me = (file.index_of(&self.name)).with_context(|| self.hosts.display().to_string())?;
         anyhow::ensure!(
             me != 0,
             "'{}' is the world's host of {}: run `launch run --hosts {}` there instead",

@@ -337,10 +337,8 @@ impl Run {
                     self.link_timeout
                 );
                 let link_timeout = std::time::Duration::from_secs_f64(self.link_timeout);
-                Some(
-                    crate::hosts::HostsRun::connect(path, robots, link_timeout)
-                        .with_context(|| format!("the hosts file {}", path.display()))?,
-                )
+                // The file's own errors name it; Zenoh's name the endpoint.
+                Some(crate::hosts::HostsRun::connect(path, robots, link_timeout)?)
             }
             None => None,
         })

@@ -72,6 +72,13 @@ pub enum BridgeError {
     Wake(#[from] WakeError),
     #[error(transparent)]
     Hosts(#[from] protocol::hosts::HostsError),
+    /// A hosts file that cannot serve this run: its path, and why as the source.
+    #[error("{path}")]
+    Plan {
+        path: String,
+        #[source]
+        source: protocol::hosts::HostsError,
+    },
     #[error("host '{host}': {detail}")]
     Host { host: String, detail: String },
     #[error("{what}: {source}")]
@@ -154,6 +161,9 @@ impl HostsRun {
 /// Reads and checks a hosts file for a run of N robots.
 pub fn plan(path: &Path, robots: usize) -> Result<(HostsFile, HostsPlan), BridgeError> {
     let file = HostsFile::read(path)?;
-    let plan = file.plan(robots)?;
+    let plan = file.plan(robots).map_err(|source| BridgeError::Plan {
+        path: path.display().to_string(),
+        source,
+    })?;
     Ok((file, plan))
 }
