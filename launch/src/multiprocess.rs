@@ -18,7 +18,7 @@ use world::{FaultEvent, FaultKind, ModeOutcome};
 pub enum LaunchError {
     #[error(transparent)]
     Ipc(#[from] IpcError),
-    #[error("{what}: {source}")]
+    #[error("{what}")]
     Io {
         what: String,
         #[source]
@@ -548,7 +548,7 @@ fn resume_when_ready(base: &str) {
         if !live.is_empty() {
             for e in live {
                 if let Err(err) = crate::inspect::resume(&e, Duration::from_secs(60)) {
-                    eprintln!("resuming {}: {err}", e.run_id);
+                    eprintln!("resuming {}: {}", e.run_id, protocol::error::chain(&err));
                 }
             }
             return;

@@ -23,7 +23,7 @@ pub enum RepublishError {
     Rate(f64),
     #[error("run id {0} is in use by a live run")]
     InUse(String),
-    #[error("registering the run: {0}")]
+    #[error("registering the run")]
     Io(#[from] std::io::Error),
 }
 

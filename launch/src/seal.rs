@@ -44,7 +44,10 @@ pub fn seal_run(out: &Path, modes: &[Mode]) {
                 ),
                 Ok(None) => {}
                 Err(e) => {
-                    eprintln!("warning: {mode}: run.log kept in full, it cannot be sealed: {e}")
+                    eprintln!(
+                        "warning: {mode}: run.log kept in full, it cannot be sealed: {}",
+                        protocol::error::chain(&e)
+                    )
                 }
             });
         }

@@ -32,6 +32,7 @@
 //! one `TuneRequest` per message.
 
 pub mod energy;
+pub mod error;
 pub mod hosts;
 pub mod message;
 pub mod model;

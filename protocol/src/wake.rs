@@ -40,7 +40,7 @@ const START_TAKEN: u32 = 2;
 
 #[derive(Debug, thiserror::Error)]
 pub enum WakeError {
-    #[error("opening the run's bell {path}: {source}")]
+    #[error("opening the run's bell {path}")]
     Open {
         path: PathBuf,
         source: std::io::Error,

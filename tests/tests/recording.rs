@@ -6,12 +6,21 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use tests::{floats, launch, ok};
 
-/// `launch replay DIR` fails, without a panic, with a message holding every needle.
+/// `launch replay` of `dir` fails in one line that names its tunable recording once and says
+/// each of `needles`.
 fn replay_fails_naming(dir: &Path, needles: &[&str]) {
     let o = launch(&["replay", dir.to_str().unwrap()]);
     assert!(!o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!err.contains("panicked"), "{err}");
+    assert_eq!(err.lines().count(), 1, "{err}");
+    let log = dir.join("tunable/run.log").display().to_string();
+    assert_eq!(err.matches(&log).count(), 1, "{err}");
+    let parts: Vec<&str> = err.trim().split(": ").collect();
+    assert!(
+        parts.windows(2).all(|w| w[0] != w[1]),
+        "a cause twice: {err}"
+    );
     for n in needles {
         assert!(err.contains(n), "'{n}' missing from: {err}");
     }
@@ -52,6 +61,10 @@ fn replay_reproduces_the_summary_and_bad_recordings_name_the_frame() {
     check(&["corrupted", "frame"]);
     std::fs::write(&target, b"not a recording").unwrap();
     check(&["not a run.log"]);
+    std::fs::remove_file(&target).unwrap();
+    std::fs::create_dir(&target).unwrap();
+    check(&["Is a directory"]);
+    std::fs::remove_dir(&target).unwrap();
     let mut older = bytes.clone();
     older[7] = b'1';
     std::fs::write(&target, &older).unwrap();
@@ -97,6 +110,7 @@ fn replay_reproduces_the_summary_and_bad_recordings_name_the_frame() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && !err.contains("panicked"), "{err}");
     assert!(err.contains("tick 3") && err.contains("sender 99"), "{err}");
+    assert_eq!(err.matches("broken").count(), 1, "{err}");
 }
 
 /// A sealed recording names the first tick whose hash, or whose key state, is not the

@@ -76,7 +76,7 @@ pub enum WorldError {
     Diverged { tick: u64, robot: usize },
     #[error("the run is over: all {0} ticks are done")]
     Finished(u64),
-    #[error("writing results: {0}")]
+    #[error("writing results")]
     Io(#[from] std::io::Error),
 }
 

@@ -2,7 +2,6 @@
 //! Foxglove, or as the run's CSVs again at another resolution.
 
 use super::Executable;
-use anyhow::Context;
 use std::path::PathBuf;
 
 #[derive(Debug, Clone, clap::Args)]
@@ -26,18 +25,16 @@ pub struct Export {
 
 impl Executable for Export {
     fn execute(self) -> anyhow::Result<()> {
-        let exporting = || format!("exporting {}", self.dir.display());
+        // Every error names the file or directory it is about.
         if let Some(file) = &self.mcap {
-            let counts =
-                crate::export::export_mcap(&self.dir, file, self.every).with_context(exporting)?;
+            let counts = crate::export::export_mcap(&self.dir, file, self.every)?;
             for (topic, n) in &counts {
                 println!("{topic:<24} {n} messages");
             }
             println!("wrote {}", file.display());
         }
         if let Some(out) = &self.csv {
-            let written =
-                crate::export::export_csv(&self.dir, out, self.every).with_context(exporting)?;
+            let written = crate::export::export_csv(&self.dir, out, self.every)?;
             for dir in written {
                 println!("wrote {}/{{trajectory,contacts,energy}}.csv", dir.display());
             }

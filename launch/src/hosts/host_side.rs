@@ -136,7 +136,7 @@ pub(super) fn start_run(
                 pids: &pids,
             };
             if let Err(e) = host_run(ctx, req, prepared, started_tx) {
-                tracing::error!(run = %run_id, "{e}");
+                tracing::error!(run = %run_id, "{}", protocol::error::chain(&e));
             }
         })
     };
@@ -239,7 +239,7 @@ pub(super) fn host_run(
     })?;
     let result = relay_and_supervise(ctx, &req, &p, &started);
     if let Err(e) = &result {
-        let _ = started.send(Err(e.to_string()));
+        let _ = started.send(Err(protocol::error::chain(e)));
     }
     RunEntry::unregister(run.as_str());
     run.remove_leftovers();

@@ -81,7 +81,7 @@ pub enum BridgeError {
     },
     #[error("host '{host}': {detail}")]
     Host { host: String, detail: String },
-    #[error("{what}: {source}")]
+    #[error("{what}")]
     Io {
         what: String,
         #[source]

@@ -41,7 +41,7 @@ pub(super) fn world_down(
         std::thread::spawn(move || {
             while let Some(frame) = queue.pop() {
                 if let Err(e) = publisher.put(frame.as_slice()).wait() {
-                    tracing::error!("sending to a host: {e}");
+                    tracing::error!("sending to a host: {}", protocol::error::chain(&*e));
                     break;
                 }
                 tracing::debug!(bytes = frame.len(), "frame sent");

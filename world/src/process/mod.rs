@@ -117,7 +117,7 @@ pub enum ProcessError {
         waited: f64,
         missing: Vec<usize>,
     },
-    #[error("writing the outcome: {0}")]
+    #[error("writing the outcome")]
     Io(#[from] std::io::Error),
 }
 

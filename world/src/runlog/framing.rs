@@ -65,7 +65,17 @@ impl FrameReader {
         })?;
         let mut input = BufReader::with_capacity(1 << 20, file);
         let mut magic = [0u8; 8];
-        if input.read_exact(&mut magic).is_err() || !magic.starts_with(b"SWPRLOG") {
+        // A file too short for the magic is not a recording; one that cannot be read is an error.
+        let read = match input.read_exact(&mut magic) {
+            Err(e) if e.kind() != std::io::ErrorKind::UnexpectedEof => {
+                return Err(RunLogError::Io {
+                    path: name,
+                    source: e,
+                });
+            }
+            read => read.is_ok(),
+        };
+        if !read || !magic.starts_with(b"SWPRLOG") {
             return Err(RunLogError::Magic(name));
         }
         let r = Self {

@@ -72,7 +72,7 @@ pub enum Format {
 /// Why a recording cannot be read or replayed.
 #[derive(Debug, thiserror::Error)]
 pub enum RunLogError {
-    #[error("{path}: {source}")]
+    #[error("{path}")]
     Io {
         path: String,
         #[source]
@@ -118,7 +118,8 @@ pub enum RunLogError {
     Incomplete { path: String, last: u64, ticks: u64 },
     #[error("{path}: is sealed; its ticks are read by replaying it")]
     Sealed { path: String },
-    #[error("{path}: tick {tick}: {source}")]
+    /// The world refused the recording's tick `tick`; the source names the tick too.
+    #[error("{path}")]
     World {
         path: String,
         tick: u64,
