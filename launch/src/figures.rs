@@ -55,38 +55,42 @@ struct ModeData {
     outcome: ModeOutcome,
 }
 
-fn read_csv(path: &Path) -> Result<Vec<Vec<f64>>, FigureError> {
-    let text = std::fs::read_to_string(path).map_err(|e| FigureError::Input {
+/// The rows of a CSV the run wrote with header `columns`, each of that many numbers.
+fn read_csv(path: &Path, columns: &str) -> Result<Vec<Vec<f64>>, FigureError> {
+    let bad = |reason: String| FigureError::Input {
         path: path.display().to_string(),
-        reason: e.to_string(),
-    })?;
-    text.lines()
-        .skip(1)
-        .enumerate()
-        .map(|(i, line)| {
-            line.split(',')
+        reason,
+    };
+    let mut r = csv::Reader::from_path(path).map_err(|e| bad(e.to_string()))?;
+    let header = r.headers().map_err(|e| bad(e.to_string()))?;
+    if !header.iter().eq(columns.split(',')) {
+        return Err(bad(format!("its columns are not a run's ({columns})")));
+    }
+    // The reader refuses a row whose length is not the header's.
+    r.records()
+        .map(|rec| {
+            let rec = rec.map_err(|e| bad(e.to_string()))?;
+            let line = rec.position().map_or(0, |p| p.line());
+            rec.iter()
                 .map(|c| c.parse::<f64>())
                 .collect::<Result<Vec<f64>, _>>()
-                .map_err(|e| FigureError::Input {
-                    path: path.display().to_string(),
-                    reason: format!("line {}: {e}", i + 2),
-                })
+                .map_err(|e| bad(format!("line {line}: {e}")))
         })
         .collect()
 }
 
 fn load(dir: &Path, mode: Mode) -> Result<ModeData, FigureError> {
     let d = dir.join(mode.as_str());
-    let contacts = read_csv(&d.join("contacts.csv"))?
+    let contacts = read_csv(&d.join("contacts.csv"), world::CONTACTS_COLUMNS)?
         .into_iter()
         .map(|r| (r[1], r[2] as usize, r[4], r[5]))
         .collect();
-    let energy = read_csv(&d.join("energy.csv"))?
+    let energy = read_csv(&d.join("energy.csv"), world::ENERGY_COLUMNS)?
         .into_iter()
         .map(|r| [r[1], r[2], r[3], r[4], r[5]])
         .collect();
     let mut paths: BTreeMap<usize, Vec<(f64, f64)>> = BTreeMap::new();
-    for r in read_csv(&d.join("trajectory.csv"))? {
+    for r in read_csv(&d.join("trajectory.csv"), world::TRAJECTORY_COLUMNS)? {
         paths.entry(r[2] as usize).or_default().push((r[3], r[4]));
     }
     let path = d.join("outcome.bin");
@@ -469,6 +473,12 @@ pub(crate) use render;
 pub fn write_report(dir: &Path, summary: &RunSummary) -> Result<Vec<PathBuf>, FigureError> {
     register_font();
     let s = &summary.scenario;
+    if summary.modes.is_empty() {
+        return Err(FigureError::Input {
+            path: dir.join("summary.json").display().to_string(),
+            reason: "it holds no mode's results".into(),
+        });
+    }
     let data: Vec<ModeData> = summary
         .modes
         .keys()

@@ -188,6 +188,29 @@ fn report_writes_all_five_figures() {
     let out = ok(launch(&["report", run.to_str().unwrap()]));
     assert_eq!(out.lines().filter(|l| l.starts_with("figure")).count(), 5);
     assert!(figures.join("5-top-view.png").exists());
+
+    // Files the run did not write are refused in one line naming the file, never a panic.
+    let refused = |file: &str, needle: &str| {
+        let o = launch(&["report", run.to_str().unwrap()]);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success() && err.lines().count() == 1, "{err}");
+        assert!(err.contains(file) && err.contains(needle), "{err}");
+    };
+    let trajectory = run.join("tunable/trajectory.csv");
+    let columns = "tick,t,robot,x,y,z,vx,vy,vz,alpha,in_contact";
+    let kept = std::fs::read(&trajectory).unwrap();
+    std::fs::write(&trajectory, "tick,t\n1,2\n").unwrap();
+    refused("trajectory.csv", "not a run's");
+    std::fs::write(&trajectory, format!("{columns}\n1,2\n")).unwrap();
+    refused("trajectory.csv", "2 fields");
+    std::fs::write(&trajectory, format!("{columns}\n1,2,3,4,5,6,7,8,9,x,1\n")).unwrap();
+    refused("trajectory.csv", "line 2");
+    std::fs::write(&trajectory, kept).unwrap();
+    let summary = run.join("summary.json");
+    let mut s: Value = serde_json::from_str(&std::fs::read_to_string(&summary).unwrap()).unwrap();
+    s["modes"] = serde_json::json!({});
+    std::fs::write(&summary, s.to_string()).unwrap();
+    refused("summary.json", "no mode's results");
 }
 
 #[test]

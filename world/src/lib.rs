@@ -22,7 +22,7 @@ pub use summary::*;
 pub use world::*;
 
 pub use ledger::{EnergySummary, Ledger, TankSummary};
-pub use record::Recorder;
+pub use record::{CONTACTS_COLUMNS, ENERGY_COLUMNS, Recorder, TRAJECTORY_COLUMNS};
 
 use nalgebra::Vector3;
 use protocol::{

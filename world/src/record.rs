@@ -7,6 +7,13 @@ use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::Path;
 
+/// The header of `<mode>/trajectory.csv`: a row per robot per recorded tick.
+pub const TRAJECTORY_COLUMNS: &str = "tick,t,robot,x,y,z,vx,vy,vz,alpha,in_contact";
+/// The header of `<mode>/contacts.csv`: a row per robot in contact per tick.
+pub const CONTACTS_COLUMNS: &str = "tick,t,robot,s_norm,alpha,cost";
+/// The header of `<mode>/energy.csv`: a row per recorded tick.
+pub const ENERGY_COLUMNS: &str = "tick,t,h_s,supplied,dissipated,injected";
+
 /// Writes `<dir>/trajectory.csv`, `contacts.csv`, `energy.csv` and `run.log`.
 pub struct Recorder {
     every: u64,
@@ -66,12 +73,9 @@ impl Recorder {
             dir: dir.to_path_buf(),
             header,
             log,
-            trajectory: open(
-                "trajectory.csv",
-                "tick,t,robot,x,y,z,vx,vy,vz,alpha,in_contact",
-            )?,
-            contacts: open("contacts.csv", "tick,t,robot,s_norm,alpha,cost")?,
-            energy: open("energy.csv", "tick,t,h_s,supplied,dissipated,injected")?,
+            trajectory: open("trajectory.csv", TRAJECTORY_COLUMNS)?,
+            contacts: open("contacts.csv", CONTACTS_COLUMNS)?,
+            energy: open("energy.csv", ENERGY_COLUMNS)?,
         })
     }
 
