@@ -40,32 +40,36 @@ pub fn initial_conditions(s: &Scenario) -> Result<(Vec<RobotState>, [f64; 3]), S
     for x in &mut xs {
         *x -= bary;
     }
-    for i in 0..xs.len() {
-        for j in i + 1..xs.len() {
-            let r = (xs[i] - xs[j]).norm();
-            if r <= s.delta_s {
-                return Err(ScenarioError::TooClose {
-                    i,
-                    j,
-                    distance: r,
-                    delta_s: s.delta_s,
-                });
-            }
-        }
-    }
+    let states: Vec<RobotState> = xs
+        .iter()
+        .map(|x| RobotState {
+            x: (*x).into(),
+            v: [0.0; 3],
+        })
+        .collect();
+    check_spacing(s, &states)?;
     let obstacle = s.obstacle.unwrap_or_else(|| {
         let front = xs.iter().map(|x| x.x).fold(f64::NEG_INFINITY, f64::max);
         [front + s.obstacle_offset, xs[0].y, xs[0].z]
     });
     check_obstacle(s, &xs, obstacle)?;
-    let states = xs
-        .into_iter()
-        .map(|x| RobotState {
-            x: x.into(),
-            v: [0.0; 3],
-        })
-        .collect();
     Ok((states, obstacle))
+}
+
+/// No two robots start within delta_s of each other; the first such pair (i < j) is named. The
+/// pairs are found on a grid of cell size delta_s, linear in N, as every pair compared finds them.
+fn check_spacing(s: &Scenario, states: &[RobotState]) -> Result<(), ScenarioError> {
+    let mut near = protocol::near::Near::default();
+    near.rebuild_all(states, s.delta_s);
+    match near.pairs().next() {
+        Some((i, j)) => Err(ScenarioError::TooClose {
+            i,
+            j,
+            distance: protocol::near::distance(states, i, j),
+            delta_s: s.delta_s,
+        }),
+        None => Ok(()),
+    }
 }
 
 /// A point obstacle must start outside the group and out of contact; a wall, out of contact.
@@ -111,4 +115,57 @@ pub(crate) fn check_obstacle(
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The first pair (i < j) within delta_s, comparing every pair.
+    fn first_too_close(xs: &[RobotState], delta_s: f64) -> Option<(usize, usize)> {
+        let x = |i: usize| Vector3::from(xs[i].x);
+        (0..xs.len())
+            .flat_map(|i| (i + 1..xs.len()).map(move |j| (i, j)))
+            .find(|&(i, j)| (x(i) - x(j)).norm() <= delta_s)
+    }
+
+    #[test]
+    fn the_pair_named_too_close_is_the_first_of_every_pair_compared() {
+        let (mut refused, mut found) = (0, 0);
+        for seed in 1..=12 {
+            let s = Scenario {
+                robots: 343,
+                spacing: Some(6.0),
+                jitter: if seed % 2 == 0 { 1.6 } else { 0.4 },
+                seed,
+                ..Default::default()
+            };
+            let jittered = Scenario {
+                delta_s: 0.0,
+                ..s.clone()
+            };
+            let xs = initial_conditions(&Scenario {
+                k_o: 0.0,
+                ..jittered
+            })
+            .unwrap()
+            .0;
+            let want = first_too_close(&xs, s.delta_s);
+            match initial_conditions(&s) {
+                Err(ScenarioError::TooClose { i, j, distance, .. }) => {
+                    assert_eq!(Some((i, j)), want, "seed {seed}");
+                    assert!(distance <= s.delta_s);
+                    refused += 1;
+                }
+                other => {
+                    assert_eq!(want, None, "seed {seed}: {other:?}");
+                    found += 1;
+                }
+            }
+        }
+        assert!(
+            refused > 0 && found > 0,
+            "{refused} refused, {found} accepted"
+        );
+    }
 }
