@@ -24,6 +24,16 @@ pub enum SweepError {
     Axis(String),
     #[error("{field} = {from}-{to}: the range goes backwards (write {to}-{from})")]
     Backwards { field: String, from: u64, to: u64 },
+    #[error(
+        "{field} = {values}: an axis has at most {max} values, as a study has at most {max} cases (split it into several studies)",
+        max = study::MAX_CASES
+    )]
+    TooManyValues { field: String, values: String },
+    #[error(
+        "the study has more than {max} cases (values per axis: {axes}); split it into several studies",
+        max = study::MAX_CASES
+    )]
+    TooManyCases { axes: String },
     #[error("axis {axis}: --set {set}: {reason}")]
     Value {
         axis: String,

@@ -27,11 +27,8 @@ impl Axis {
         }
         let mut values = Vec::new();
         for v in split_top_level(list) {
-            values.extend(expand_range(v).map_err(|(from, to)| SweepError::Backwards {
-                field: field.to_string(),
-                from,
-                to,
-            })?);
+            let room = MAX_CASES - values.len();
+            values.extend(expand_range(field, v, room)?);
         }
         Ok(Self {
             field: field.to_string(),
@@ -63,16 +60,33 @@ fn split_top_level(list: &str) -> Vec<&str> {
     out
 }
 
+/// The most cases a study may have: each takes about 2.3 kB before any runs.
+pub const MAX_CASES: usize = 1_000_000;
+
 /// "3-6" is 3, 4, 5, 6; anything else is itself. A range of whole numbers that goes
-/// backwards ("6-3") is refused, with its ends.
-fn expand_range(v: &str) -> Result<Vec<String>, (u64, u64)> {
+/// backwards ("6-3") is refused, with its ends, and so is one of more than `room` values.
+fn expand_range(field: &str, v: &str, room: usize) -> Result<Vec<String>, SweepError> {
+    let too_many = || SweepError::TooManyValues {
+        field: field.to_string(),
+        values: v.to_string(),
+    };
     if let Some((a, b)) = v.split_once('-')
         && let (Ok(a), Ok(b)) = (a.parse::<u64>(), b.parse::<u64>())
     {
         if a > b {
-            return Err((a, b));
+            return Err(SweepError::Backwards {
+                field: field.to_string(),
+                from: a,
+                to: b,
+            });
+        }
+        if b - a >= room as u64 {
+            return Err(too_many());
         }
         return Ok((a..=b).map(|k| k.to_string()).collect());
+    }
+    if room == 0 {
+        return Err(too_many());
     }
     Ok(vec![v.to_string()])
 }
@@ -143,7 +157,7 @@ impl Study {
                 return Err(SweepError::Axis(a.field.clone()));
             }
         }
-        let total: usize = self.axes.iter().map(|a| a.values.len()).product();
+        let total = self.size()?;
         let mut cases = Vec::with_capacity(total);
         for index in 0..total {
             let mut rest = index;
@@ -170,9 +184,23 @@ impl Study {
         Ok(cases)
     }
 
+    /// The number of cases, the product of the axes' lengths, if it is at most [`MAX_CASES`].
+    pub fn size(&self) -> Result<usize, SweepError> {
+        let total = self.axes.iter().try_fold(1usize, |n, a| {
+            n.checked_mul(a.values.len()).filter(|&n| n <= MAX_CASES)
+        });
+        total.ok_or_else(|| SweepError::TooManyCases {
+            axes: (self.axes.iter())
+                .map(|a| format!("{} {}", a.field, a.values.len()))
+                .collect::<Vec<_>>()
+                .join(" × "),
+        })
+    }
+
     /// Checks each axis value alone over the base first, so that a bad value is named even
-    /// where another axis would fail the same case.
+    /// where another axis would fail the same case. A study of too many cases is refused first.
     pub fn check_values(&self) -> Result<(), SweepError> {
+        self.size()?;
         for a in &self.axes {
             for set in a.assignments() {
                 self.base
@@ -328,6 +356,33 @@ mod tests {
         assert_eq!(
             backwards.to_string(),
             "seed = 5-2: the range goes backwards (write 2-5)"
+        );
+    }
+
+    #[test]
+    fn a_study_of_more_than_max_cases_is_refused_before_its_values_are_made() {
+        assert_eq!(
+            Axis::parse("seed=1-999999,5").unwrap().values.len(),
+            MAX_CASES
+        );
+        let refused = |a: &str| {
+            let e = Axis::parse(a).map(|a| a.values.len()).unwrap_err();
+            e.to_string()
+        };
+        let e = refused("seed=1-999999,5,6");
+        assert!(
+            e.starts_with("seed = 6: an axis has at most 1000000 values"),
+            "{e}"
+        );
+        let e = refused("seed=0-18446744073709551615");
+        assert!(e.starts_with("seed = 0-18446744073709551615: "), "{e}");
+        let s = study(&["seed=1-1001", "kappa_d=1-1000"]);
+        let e = "the study has more than 1000000 cases (values per axis: kappa_d 1000 × seed 1001); split it into several studies";
+        assert_eq!(s.check_values().unwrap_err().to_string(), e);
+        assert_eq!(s.cases().map(|c| c.len()).unwrap_err().to_string(), e);
+        assert_eq!(
+            study(&["seed=1-1000", "kappa_d=1-1000"]).size().unwrap(),
+            MAX_CASES
         );
     }
 
