@@ -49,6 +49,6 @@ pub use model::{Coupling, ObstacleField, Scales, edge_scale};
 pub use near::{Group, Near, NearView, Verlet};
 pub use scenario::{
     AlphaSchedule, DEFAULT_PRESET, Environment, Mode, PRESETS, Potential, Scenario, ScenarioArgs,
-    ScenarioBuilder, ScenarioError,
+    ScenarioBuilder, ScenarioError, ScenarioOptions,
 };
 pub use tuning::{Retuned, Tunable, Tuning, TuningError};

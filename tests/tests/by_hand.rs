@@ -1,7 +1,7 @@
 //! The `world` and `agent` programs started by hand, as a user would in separate terminals.
 
 use protocol::shm::RunId;
-use protocol::{Mode, ScenarioArgs};
+use protocol::{Mode, ScenarioArgs, ScenarioOptions};
 use std::process::{Command, Stdio};
 
 #[test]
@@ -49,9 +49,11 @@ fn world_and_agents_started_by_hand_reproduce_the_in_process_run() {
     }
     let args = ScenarioArgs {
         robots: Some(3),
-        duration: Some(10.0),
-        sets: vec!["obstacle_offset=16".into()],
-        ..ScenarioArgs::default()
+        options: ScenarioOptions {
+            duration: Some(10.0),
+            sets: vec!["obstacle_offset=16".into()],
+            ..ScenarioOptions::default()
+        },
     };
     let reference =
         launch::inprocess::run_mode(&args.build().unwrap(), Mode::Tunable, None, 20).unwrap();

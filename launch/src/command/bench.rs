@@ -5,12 +5,13 @@ use super::Executable;
 use crate::bench::{self, Bench, Floor};
 use crate::program::{Program, Role};
 use anyhow::Context;
-use protocol::{Mode, Scenario, ScenarioArgs};
+use protocol::{Mode, Scenario, ScenarioOptions};
 use std::path::{Path, PathBuf};
 
 #[derive(Debug, Clone, clap::Args)]
 pub struct BenchCmd {
-    /// Numbers of robots to run.
+    /// Numbers of robots to run (the real-time run and --sweep take the scenario's N, as
+    /// `--set robots=N` sets it).
     #[arg(long, value_delimiter = ',', default_value = "16,64,256,1024")]
     pub robots: Vec<usize>,
     /// Ticks per run (paper-64 physics, dt = 5 ms), measured in four segments of a fifth each,
@@ -36,8 +37,9 @@ pub struct BenchCmd {
     /// Output directory for bench.json and the runs' logs (default runs/bench-<UTC timestamp>).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// The scenario: the physics of every row, and the real-time run and --sweep as given.
     #[command(flatten)]
-    pub scenario: ScenarioArgs,
+    pub scenario: ScenarioOptions,
 }
 
 impl Executable for BenchCmd {
@@ -127,12 +129,10 @@ impl BenchCmd {
     fn sweep_bench(&self) -> anyhow::Result<()> {
         let out = self.out.clone().unwrap_or_else(bench::default_dir);
         let s = &self.scenario;
-        let mut sets = s.sets.clone();
-        sets.push(format!("robots={}", s.robots.unwrap_or(64)));
         let base = crate::sweep::Base {
             preset: s.preset.clone(),
             scenario: s.scenario.clone(),
-            sets,
+            sets: s.sets.clone(),
             duration: Some(s.duration.unwrap_or(10.0)),
         };
         eprintln!(

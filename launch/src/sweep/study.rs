@@ -3,7 +3,7 @@
 //! runs.
 
 use super::SweepError;
-use protocol::{Mode, Scenario, ScenarioArgs};
+use protocol::{Mode, Scenario, ScenarioOptions};
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 
@@ -101,13 +101,13 @@ pub struct Base {
 }
 
 impl Base {
-    fn args(&self, extra: &[String]) -> ScenarioArgs {
-        ScenarioArgs {
+    fn args(&self, extra: &[String]) -> ScenarioOptions {
+        ScenarioOptions {
             preset: self.preset.clone(),
             scenario: self.scenario.clone(),
             sets: self.sets.iter().chain(extra).cloned().collect(),
             duration: self.duration,
-            ..ScenarioArgs::default()
+            ..ScenarioOptions::default()
         }
     }
 

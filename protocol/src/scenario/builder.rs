@@ -24,6 +24,16 @@ pub struct ScenarioBuilder {
 /// The scenario options every program takes: preset, then file, then `--set`, then the dedicated options.
 #[derive(Debug, Clone, Default, clap::Args)]
 pub struct ScenarioArgs {
+    #[command(flatten)]
+    pub options: ScenarioOptions,
+    /// Number of robots N.
+    #[arg(short = 'n', long)]
+    pub robots: Option<usize>,
+}
+
+/// The scenario options but N, for a program that takes its numbers of robots otherwise.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct ScenarioOptions {
     /// Embedded preset the scenario starts from.
     #[arg(long, default_value = DEFAULT_PRESET)]
     pub preset: String,
@@ -33,9 +43,6 @@ pub struct ScenarioArgs {
     /// Override one scenario field (repeatable), e.g. --set k_o=50.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub sets: Vec<String>,
-    /// Number of robots N.
-    #[arg(short = 'n', long)]
-    pub robots: Option<usize>,
     /// Seed of the initial-position jitter.
     #[arg(long)]
     pub seed: Option<u64>,
@@ -50,53 +57,63 @@ pub struct ScenarioArgs {
     pub potential: Option<Potential>,
 }
 
+impl ScenarioOptions {
+    /// The validated scenario these options describe, N as they give it.
+    pub fn build(&self) -> Result<Scenario, ScenarioError> {
+        ScenarioArgs {
+            options: self.clone(),
+            robots: None,
+        }
+        .build()
+    }
+}
+
 impl ScenarioArgs {
     /// The scenario of a TOML file alone, over the default preset (as a run's scenario.toml).
     pub fn file(path: &std::path::Path) -> Self {
         Self {
-            preset: String::new(),
-            scenario: Some(path.to_path_buf()),
-            sets: Vec::new(),
+            options: ScenarioOptions {
+                preset: String::new(),
+                scenario: Some(path.to_path_buf()),
+                ..ScenarioOptions::default()
+            },
             robots: None,
-            seed: None,
-            duration: None,
-            dt: None,
-            potential: None,
         }
     }
 
     /// The validated scenario these options describe.
     pub fn build(&self) -> Result<Scenario, ScenarioError> {
-        let preset = if self.preset.is_empty() {
+        let o = &self.options;
+        let preset = if o.preset.is_empty() {
             DEFAULT_PRESET
         } else {
-            &self.preset
+            &o.preset
         };
         let mut b = ScenarioBuilder::from_preset(preset)?;
-        if let Some(path) = &self.scenario {
+        if let Some(path) = &o.scenario {
             let text = std::fs::read_to_string(path).map_err(|e| ScenarioError::File {
                 path: path.display().to_string(),
                 reason: e.to_string(),
             })?;
             b = b.merge_toml(&text, &path.display().to_string())?;
         }
-        for s in &self.sets {
+        for s in &o.sets {
             b = b.set(s)?;
         }
         let int = |v: u64| toml::Value::Integer(v.min(i64::MAX as u64) as i64);
         if let Some(n) = self.robots {
             b = b.set_value("robots", int(n as u64), " (in --robots)")?;
         }
-        if let Some(seed) = self.seed {
+        if let Some(seed) = o.seed {
             b = b.set_value("seed", int(seed), " (in --seed)")?;
         }
-        if let Some(d) = self.duration {
+        if let Some(d) = o.duration {
             b = b.set_value("duration", toml::Value::Float(d), " (in --duration)")?;
         }
-        if let Some(dt) = self.dt {
+        if let Some(dt) = o.dt {
             b = b.set_value("dt", toml::Value::Float(dt), " (in --dt)")?;
         }
-        if let Some(p) = self.potential {
+        if let Some(p) = o.potential {
             b = b.set_value(
                 "potential",
                 toml::Value::String(p.as_str().into()),
@@ -104,15 +121,6 @@ impl ScenarioArgs {
             )?;
         }
         b.build()
-    }
-
-    /// Options that reproduce exactly this scenario from a file.
-    pub fn from_file(path: &std::path::Path) -> Self {
-        Self {
-            preset: DEFAULT_PRESET.to_string(),
-            scenario: Some(path.to_path_buf()),
-            ..Self::default()
-        }
     }
 }
 

@@ -3,7 +3,7 @@
 mod builder;
 mod validate;
 
-pub use builder::{ScenarioArgs, ScenarioBuilder};
+pub use builder::{ScenarioArgs, ScenarioBuilder, ScenarioOptions};
 use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::str::FromStr;
