@@ -122,4 +122,41 @@ mod cli_tests {
     fn the_command_line_is_well_formed() {
         <Cli as clap::CommandFactory>::command().debug_assert();
     }
+
+    /// An option of one of replay's ways is refused without that way, and two ways together.
+    #[test]
+    fn replay_takes_the_options_of_the_way_it_runs() {
+        use clap::{Parser, error::ErrorKind};
+        let parse = |args: &[&str]| {
+            let argv = ["launch", "replay", "runs/x"].iter().chain(args);
+            Cli::try_parse_from(argv).map(|_| ()).map_err(|e| e.kind())
+        };
+        for ok in [
+            &[][..],
+            &["--out", "o"],
+            &[
+                "--publish",
+                "--rate",
+                "5",
+                "--mode",
+                "nominal",
+                "--run-id",
+                "r",
+            ],
+            &["--view", "--view-rate", "10", "--every", "2"],
+        ] {
+            assert_eq!(parse(ok), Ok(()), "{ok:?}");
+        }
+        let missing = Err(ErrorKind::MissingRequiredArgument);
+        for alone in [["--rate", "5"], ["--mode", "nominal"], ["--run-id", "r"]] {
+            assert_eq!(parse(&alone), missing, "{alone:?}");
+        }
+        for alone in [["--view-rate", "10"], ["--every", "2"]] {
+            assert_eq!(parse(&alone), missing, "{alone:?}");
+        }
+        let conflict = Err(ErrorKind::ArgumentConflict);
+        assert_eq!(parse(&["--publish", "--view"]), conflict);
+        assert_eq!(parse(&["--out", "o", "--publish"]), conflict);
+        assert_eq!(parse(&["--out", "o", "--view"]), conflict);
+    }
 }

@@ -12,29 +12,29 @@ pub struct Replay {
     /// A run directory, holding <mode>/run.log.
     pub dir: PathBuf,
     /// Where to write the re-derived summary.json (default DIR/replay).
-    #[arg(long)]
+    #[arg(long, conflicts_with_all = ["publish", "view"])]
     pub out: Option<PathBuf>,
     /// Instead: re-publish the recording on the topics of a new run, for `launch topics`.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "view")]
     pub publish: bool,
     /// With --publish: ticks per second (default 1/dt, the recorded rate).
-    #[arg(long, value_parser = world::process::positive_rate)]
+    #[arg(long, requires = "publish", value_parser = world::process::positive_rate)]
     pub rate: Option<f64>,
     /// With --publish: the mode to re-publish.
-    #[arg(long, value_enum, default_value = "tunable")]
+    #[arg(long, requires = "publish", value_enum, default_value = "tunable")]
     pub mode: Mode,
     /// With --publish: the run id to publish under (default replay-<generated>).
-    #[arg(long)]
+    #[arg(long, requires = "publish")]
     pub run_id: Option<String>,
     /// Instead: serve the recording to Foxglove on ADDR, with its playback control (play,
     /// pause, seek, speed), until Ctrl-C; see docs/foxglove.md.
     #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = "127.0.0.1:8765")]
     pub view: Option<std::net::SocketAddr>,
     /// With --view: frames sent per second of wall time, at most.
-    #[arg(long, default_value_t = 30.0, value_parser = world::process::positive_rate)]
+    #[arg(long, requires = "view", default_value_t = 30.0, value_parser = world::process::positive_rate)]
     pub view_rate: f64,
     /// With --view: one frame every K ticks of the recording.
-    #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(u64).range(1..))]
+    #[arg(long, requires = "view", default_value_t = 5, value_parser = clap::value_parser!(u64).range(1..))]
     pub every: u64,
 }
 
