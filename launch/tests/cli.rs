@@ -79,6 +79,39 @@ fn bad_scenarios_are_refused_with_the_field_and_value() {
 }
 
 #[test]
+fn options_a_run_would_not_use_are_refused_naming_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("o");
+    let out = out.to_str().unwrap();
+    let in_process = |extra: &[&'static str]| {
+        let mut a = vec!["run", "--transport", "in-process", "-n", "8", "--out", out];
+        a.extend_from_slice(extra);
+        assert_refused(&a, &[extra[0], "needs --transport iceoryx2"]);
+    };
+    in_process(&["--sync", "realtime"]);
+    in_process(&["--sync", "lockstep"]);
+    in_process(&["--rate", "50"]);
+    in_process(&["--run-id", "abc"]);
+    in_process(&["--hold-start", "1"]);
+    in_process(&["--startup-timeout", "30"]);
+    in_process(&["--pause-at-start"]);
+    in_process(&["--restart-policy", "never"]);
+    in_process(&["--max-restarts", "3"]);
+    in_process(&["--max-misses", "2"]);
+    in_process(&["--hosts", "hosts.toml"]);
+    // Refused before any process starts, so no run directory is made.
+    let processes = |extra: &[&str], needles: &[&str]| {
+        let mut a = vec!["run", "-n", "8", "--out", out];
+        a.extend_from_slice(extra);
+        assert_refused(&a, needles);
+    };
+    processes(&["--rate", "50"], &["--rate", "lock-step"]);
+    processes(&["--sync", "lockstep", "--rate", "50"], &["--rate"]);
+    processes(&["--sync", "paced", "--max-misses", "2"], &["--max-misses"]);
+    assert!(!std::path::Path::new(out).exists());
+}
+
+#[test]
 fn help_lists_the_options() {
     let (ok, help, _) = launch(&["run", "--help"]);
     assert!(ok);

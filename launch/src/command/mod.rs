@@ -123,6 +123,21 @@ mod cli_tests {
         <Cli as clap::CommandFactory>::command().debug_assert();
     }
 
+    /// run's options of --hosts and of --view need them.
+    #[test]
+    fn run_takes_the_options_of_hosts_and_view_with_them() {
+        use clap::{Parser, error::ErrorKind};
+        let parse = |args: &[&str]| {
+            let argv = ["launch", "run"].iter().chain(args);
+            Cli::try_parse_from(argv).map(|_| ()).map_err(|e| e.kind())
+        };
+        let missing = Err(ErrorKind::MissingRequiredArgument);
+        assert_eq!(parse(&["--link-timeout", "1"]), missing);
+        assert_eq!(parse(&["--view-rate", "5"]), missing);
+        assert_eq!(parse(&["--hosts", "h.toml", "--link-timeout", "1"]), Ok(()));
+        assert_eq!(parse(&["--view", "--view-rate", "5"]), Ok(()));
+    }
+
     /// An option of one of replay's ways is refused without that way, and two ways together.
     #[test]
     fn replay_takes_the_options_of_the_way_it_runs() {

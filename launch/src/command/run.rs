@@ -84,37 +84,38 @@ pub struct Run {
     /// Namespace of the run's shared memory (iceoryx2); generated when absent.
     #[arg(long)]
     pub run_id: Option<String>,
-    /// iceoryx2: seconds the world holds before tick 0 once every agent has connected.
-    #[arg(long, default_value_t = 0.0)]
-    pub hold_start: f64,
-    /// iceoryx2: seconds the world waits for every agent to connect.
-    #[arg(long, default_value_t = 30.0)]
-    pub startup_timeout: f64,
+    /// iceoryx2: seconds the world holds before tick 0 once every agent has connected (default 0).
+    #[arg(long)]
+    pub hold_start: Option<f64>,
+    /// iceoryx2: seconds the world waits for every agent to connect (default 30).
+    #[arg(long)]
+    pub startup_timeout: Option<f64>,
     /// iceoryx2: wait before tick 0 until resumed (Enter, or `launch resume`), to attach inspectors.
     #[arg(long)]
     pub pause_at_start: bool,
-    /// iceoryx2: lockstep (as fast as possible), paced (lock-step, at most --rate) or realtime
-    /// (on the wall clock: late inputs are deadline misses, and held).
-    #[arg(long, value_enum, default_value = "lockstep")]
-    pub sync: world::process::Sync,
+    /// iceoryx2: lockstep (as fast as possible; the default), paced (lock-step, at most --rate)
+    /// or realtime (on the wall clock: late inputs are deadline misses, and held).
+    #[arg(long, value_enum)]
+    pub sync: Option<world::process::Sync>,
     /// iceoryx2: ticks per wall-clock second with --sync paced|realtime (default 1/dt).
     #[arg(long, value_parser = world::process::positive_rate)]
     pub rate: Option<f64>,
-    /// iceoryx2: what to do when an agent's process fails during a run.
-    #[arg(long, value_enum, default_value = "on-failure")]
-    pub restart_policy: RestartPolicy,
-    /// iceoryx2: at most this many restarts per robot and mode.
-    #[arg(long, default_value_t = 3)]
-    pub max_restarts: u32,
-    /// iceoryx2 with --sync realtime: take a robot down after this many deadline misses in a row.
-    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u32).range(1..))]
-    pub max_misses: u32,
+    /// iceoryx2: what to do when an agent's process fails during a run (default on-failure).
+    #[arg(long, value_enum)]
+    pub restart_policy: Option<RestartPolicy>,
+    /// iceoryx2: at most this many restarts per robot and mode (default 3).
+    #[arg(long)]
+    pub max_restarts: Option<u32>,
+    /// iceoryx2 with --sync realtime: take a robot down after this many deadline misses in a row
+    /// (default 10).
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
+    pub max_misses: Option<u32>,
     /// iceoryx2: run some robots on other hosts, as this hosts file says (each other host runs
     /// `launch host --hosts FILE --name NAME`); see docs/hosts.md.
     #[arg(long, value_name = "FILE")]
     pub hosts: Option<PathBuf>,
     /// With --hosts: a host silent this long has its robots taken down, seconds.
-    #[arg(long, default_value_t = 2.0)]
+    #[arg(long, requires = "hosts", default_value_t = 2.0)]
     pub link_timeout: f64,
     /// Test only: ROBOT:MS makes that robot's agent sleep MS ms before answering each tick.
     #[arg(long, hide = true, value_parser = parse_slow_agent)]
@@ -124,7 +125,7 @@ pub struct Run {
     #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = "127.0.0.1:8765")]
     pub view: Option<std::net::SocketAddr>,
     /// With --view: at most this many frames per wall-clock second.
-    #[arg(long, default_value_t = 30.0, value_parser = world::process::positive_rate)]
+    #[arg(long, requires = "view", default_value_t = 30.0, value_parser = world::process::positive_rate)]
     pub view_rate: f64,
     /// No progress bars.
     #[arg(long, short = 'q')]
@@ -181,6 +182,7 @@ impl Run {
 
 impl Executable for Run {
     fn execute(self) -> anyhow::Result<()> {
+        self.check_options()?;
         let scenario = self.resolved_scenario()?;
         let run_id = match &self.run_id {
             Some(id) => RunId::new(id)?,
@@ -297,14 +299,52 @@ impl Run {
 }
 
 impl Run {
+    /// How the world keeps time: `--sync`, lock-step when not given.
+    fn sync(&self) -> world::process::Sync {
+        self.sync.unwrap_or(world::process::Sync::Lockstep)
+    }
+
+    /// An option given that this run would not use is refused, with what it belongs to.
+    fn check_options(&self) -> anyhow::Result<()> {
+        use world::process::Sync;
+        if self.transport == RunTransport::InProcess {
+            let processes_only = [
+                ("--sync", self.sync.is_some()),
+                ("--rate", self.rate.is_some()),
+                ("--run-id", self.run_id.is_some()),
+                ("--hold-start", self.hold_start.is_some()),
+                ("--startup-timeout", self.startup_timeout.is_some()),
+                ("--pause-at-start", self.pause_at_start),
+                ("--restart-policy", self.restart_policy.is_some()),
+                ("--max-restarts", self.max_restarts.is_some()),
+                ("--max-misses", self.max_misses.is_some()),
+                ("--hosts", self.hosts.is_some()),
+            ];
+            if let Some((name, _)) = processes_only.iter().find(|(_, given)| *given) {
+                anyhow::bail!(
+                    "{name} sets how the processes of a run behave: it needs --transport iceoryx2 (in process, a run is lock-step, as fast as it can)"
+                );
+            }
+        }
+        anyhow::ensure!(
+            self.rate.is_none() || self.sync() != Sync::Lockstep,
+            "--rate paces --sync paced or realtime: a lock-step run goes as fast as it can"
+        );
+        anyhow::ensure!(
+            self.max_misses.is_none() || self.sync() == Sync::Realtime,
+            "--max-misses counts the deadline misses of --sync realtime: no other run has deadlines"
+        );
+        Ok(())
+    }
+
     /// With --view: the Foxglove server, listening; in a paced or real-time run of processes,
     /// it offers the live-tunable parameters of `scenario`.
     fn start_view(&self, scenario: &Scenario) -> anyhow::Result<Option<crate::view::ViewServer>> {
         let Some(addr) = self.view else {
             return Ok(None);
         };
-        let tunable =
-            self.transport == RunTransport::Iceoryx2 && self.sync != world::process::Sync::Lockstep;
+        let tunable = self.transport == RunTransport::Iceoryx2
+            && self.sync() != world::process::Sync::Lockstep;
         let tuning = tunable.then(|| crate::view::LiveTuning::new(scenario));
         let options = crate::view::ViewOptions {
             addr,
@@ -328,10 +368,6 @@ impl Run {
         Ok(match &self.hosts {
             Some(path) => {
                 anyhow::ensure!(
-                    self.transport == RunTransport::Iceoryx2,
-                    "--hosts runs agents as processes: it needs --transport iceoryx2"
-                );
-                anyhow::ensure!(
                     self.link_timeout.is_finite() && self.link_timeout > 0.0,
                     "invalid --link-timeout {}: must be a positive number of seconds",
                     self.link_timeout
@@ -354,11 +390,11 @@ impl Run {
             exe: std::env::current_exe().context("locating the launch executable")?,
             run_id,
             record_every: self.record_every,
-            hold_start: self.hold_start,
-            startup_timeout: self.startup_timeout,
+            hold_start: self.hold_start.unwrap_or(0.0),
+            startup_timeout: self.startup_timeout.unwrap_or(30.0),
             world_args: {
                 let mut a = Vec::new();
-                let sync = match self.sync {
+                let sync = match self.sync() {
                     world::process::Sync::Lockstep => "lockstep",
                     world::process::Sync::Paced => "paced",
                     world::process::Sync::Realtime => "realtime",
@@ -370,15 +406,17 @@ impl Run {
                 if self.pause_at_start {
                     a.push("--pause-at-start".to_string());
                 }
-                a.extend(["--max-misses".to_string(), self.max_misses.to_string()]);
+                if let Some(m) = self.max_misses {
+                    a.extend(["--max-misses".to_string(), m.to_string()]);
+                }
                 if self.view.is_some() {
                     a.extend(["--view-rate".to_string(), self.view_rate.to_string()]);
                 }
                 a
             },
             pause_at_start: self.pause_at_start,
-            restart: self.restart_policy,
-            max_restarts: self.max_restarts,
+            restart: self.restart_policy.unwrap_or(RestartPolicy::OnFailure),
+            max_restarts: self.max_restarts.unwrap_or(3),
             agent_args: self
                 .slow_agent
                 .iter()
