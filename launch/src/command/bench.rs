@@ -12,27 +12,32 @@ use std::path::{Path, PathBuf};
 pub struct BenchCmd {
     /// Numbers of robots to run (the real-time run and --sweep take the scenario's N, as
     /// `--set robots=N` sets it).
-    #[arg(long, value_delimiter = ',', default_value = "16,64,256,1024")]
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "16,64,256,1024",
+        conflicts_with = "sweep"
+    )]
     pub robots: Vec<usize>,
     /// Ticks per run (paper-64 physics, dt = 5 ms), measured in four segments of a fifth each,
     /// with the fan-out floors measured between them (a quarter of these ticks, at most 500).
-    #[arg(long, default_value_t = 2000, value_parser = clap::value_parser!(u64).range(1..))]
+    #[arg(long, default_value_t = 2000, value_parser = clap::value_parser!(u64).range(1..), conflicts_with = "sweep")]
     pub ticks: u64,
     /// The mode every run uses.
-    #[arg(long, value_enum, default_value = "tunable")]
+    #[arg(long, value_enum, default_value = "tunable", conflicts_with = "sweep")]
     pub mode: Mode,
     /// Round trips of each wake-up floor measurement.
-    #[arg(long, default_value_t = 20_000, value_parser = clap::value_parser!(u64).range(100..))]
+    #[arg(long, default_value_t = 20_000, value_parser = clap::value_parser!(u64).range(100..), conflicts_with = "sweep")]
     pub round_trips: u64,
     /// Ticks of the real-time run (the scenario as given, `--sync realtime`); 0 for none.
-    #[arg(long, default_value_t = 4000)]
+    #[arg(long, default_value_t = 4000, conflicts_with = "sweep")]
     pub realtime_ticks: u64,
     /// Measure `launch sweep` instead: cases per second on one core and on every core, and the
     /// memory over a longer study (the scenario as given; default paper-64, 10 s).
     #[arg(long)]
     pub sweep: bool,
     /// With --sweep: cases of each timed study.
-    #[arg(long, default_value_t = 24, value_parser = clap::value_parser!(u64).range(1..))]
+    #[arg(long, default_value_t = 24, value_parser = clap::value_parser!(u64).range(1..), requires = "sweep")]
     pub sweep_cases: u64,
     /// Output directory for bench.json and the runs' logs (default runs/bench-<UTC timestamp>).
     #[arg(long)]

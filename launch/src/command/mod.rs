@@ -138,6 +138,30 @@ mod cli_tests {
         assert_eq!(parse(&["--view", "--view-rate", "5"]), Ok(()));
     }
 
+    /// bench's options of the runtime's rows are not --sweep's, and --sweep-cases is only its.
+    #[test]
+    fn bench_takes_the_options_of_what_it_measures() {
+        use clap::{Parser, error::ErrorKind};
+        let parse = |args: &[&str]| {
+            let argv = ["launch", "bench"].iter().chain(args);
+            Cli::try_parse_from(argv).map(|_| ()).map_err(|e| e.kind())
+        };
+        let conflict = Err(ErrorKind::ArgumentConflict);
+        for rows_only in [
+            ["--robots", "16"],
+            ["--ticks", "100"],
+            ["--mode", "nominal"],
+            ["--round-trips", "200"],
+            ["--realtime-ticks", "0"],
+        ] {
+            assert_eq!(parse(&[&rows_only[..], &["--sweep"]].concat()), conflict);
+            assert_eq!(parse(&rows_only), Ok(()), "{rows_only:?}");
+        }
+        let missing = Err(ErrorKind::MissingRequiredArgument);
+        assert_eq!(parse(&["--sweep-cases", "8"]), missing);
+        assert_eq!(parse(&["--sweep", "--sweep-cases", "8"]), Ok(()));
+    }
+
     /// An option of one of replay's ways is refused without that way, and two ways together.
     #[test]
     fn replay_takes_the_options_of_the_way_it_runs() {
