@@ -162,6 +162,27 @@ mod cli_tests {
         assert_eq!(parse(&["--sweep", "--sweep-cases", "8"]), Ok(()));
     }
 
+    /// topics' numbers are refused by clap where they are none the command can use.
+    #[test]
+    fn topics_refuse_numbers_they_cannot_use() {
+        use clap::{Parser, error::ErrorKind};
+        let parse = |args: &[&str]| {
+            let argv = ["launch", "topics"].iter().chain(args);
+            Cli::try_parse_from(argv).map(|_| ()).map_err(|e| e.kind())
+        };
+        let invalid = Err(ErrorKind::ValueValidation);
+        for w in ["-1", "0", "nan", "inf", "1e300"] {
+            assert_eq!(parse(&["list", "--window", w]), invalid, "--window {w}");
+            let hz = ["hz", "world/state", "--duration", w];
+            assert_eq!(parse(&hz), invalid, "--duration {w}");
+        }
+        assert_eq!(parse(&["list", "--window", "0.2"]), Ok(()));
+        assert_eq!(parse(&["hz", "world/state", "--window", "0"]), invalid);
+        assert_eq!(parse(&["echo", "world/state", "--count", "0"]), invalid);
+        let both = ["echo", "world/state", "--once", "--count", "3"];
+        assert_eq!(parse(&both), Err(ErrorKind::ArgumentConflict));
+    }
+
     /// An option of one of replay's ways is refused without that way, and two ways together.
     #[test]
     fn replay_takes_the_options_of_the_way_it_runs() {

@@ -27,8 +27,8 @@ pub enum TopicsVerb {
         #[arg(long)]
         run: Option<String>,
         /// Seconds over which rates are measured.
-        #[arg(long, default_value_t = 0.5)]
-        window: f64,
+        #[arg(long, default_value = "0.5", value_parser = seconds, allow_negative_numbers = true)]
+        window: Duration,
         #[arg(long, value_enum, default_value = "text")]
         format: Format,
     },
@@ -36,31 +36,34 @@ pub enum TopicsVerb {
     Echo {
         /// The service, with or without its run prefix.
         service: String,
+        /// A live run's id (or a unique prefix of it).
         #[arg(long)]
         run: Option<String>,
         /// Only this robot's part of each message.
         #[arg(long)]
         robot: Option<usize>,
         /// Print one message and exit.
-        #[arg(long)]
+        #[arg(long, conflicts_with = "count")]
         once: bool,
         /// Exit after this many messages.
-        #[arg(long)]
-        count: Option<usize>,
+        #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+        count: Option<u64>,
         #[arg(long, value_enum, default_value = "text")]
         format: Format,
     },
     /// The measured rate of a service, with min, max and std dev of the period.
     Hz {
+        /// The service, with or without its run prefix.
         service: String,
+        /// A live run's id (or a unique prefix of it).
         #[arg(long)]
         run: Option<String>,
         /// Number of periods the statistics cover.
-        #[arg(long, default_value_t = 1000)]
-        window: usize,
+        #[arg(long, default_value_t = 1000, value_parser = clap::value_parser!(u64).range(1..))]
+        window: u64,
         /// Stop after this many seconds (default: until Ctrl-C or the run's end).
-        #[arg(long)]
-        duration: Option<f64>,
+        #[arg(long, value_parser = seconds, allow_negative_numbers = true)]
+        duration: Option<Duration>,
     },
 }
 
@@ -90,7 +93,11 @@ impl Executable for Topics {
                 &service,
                 &run,
                 robot,
-                if once { Some(1) } else { count },
+                if once {
+                    Some(1)
+                } else {
+                    count.map(|c| c as usize)
+                },
                 format,
             ),
             TopicsVerb::Hz {
@@ -103,16 +110,22 @@ impl Executable for Topics {
     }
 }
 
+/// A positive number of seconds that a `Duration` holds.
+fn seconds(s: &str) -> Result<Duration, String> {
+    s.parse::<f64>()
+        .ok()
+        .and_then(|v| Duration::try_from_secs_f64(v).ok())
+        .filter(|d| !d.is_zero())
+        .ok_or_else(|| "expected a positive number of seconds, below 2^64".to_string())
+}
+
 /// `topics list`: every service of the selected runs, with its ports and rate.
-fn list(run: Option<String>, window: f64, format: Format) -> anyhow::Result<()> {
+fn list(run: Option<String>, window: Duration, format: Format) -> anyhow::Result<()> {
     let entries = inspect::select_many(run.as_deref())?;
     let mut rows = Vec::new();
     for e in entries {
         let insp = Inspector::attach(e)?;
-        rows.extend(inspect::list_services(
-            &insp,
-            Duration::from_secs_f64(window.max(0.0)),
-        )?);
+        rows.extend(inspect::list_services(&insp, window)?);
     }
     let mut out = crate::output::stdout();
     match format {
@@ -177,8 +190,8 @@ fn echo(
 fn hz(
     service: &str,
     run: &Option<String>,
-    window: usize,
-    duration: Option<f64>,
+    window: u64,
+    duration: Option<Duration>,
 ) -> anyhow::Result<()> {
     let (insp, topic) = pick(service, run)?;
     let tap = Tap::new(&insp, topic, None)?;
@@ -188,7 +201,7 @@ fn hz(
     let mut report = Instant::now();
     let mut out = crate::output::stdout();
     loop {
-        if duration.is_some_and(|d| started.elapsed().as_secs_f64() >= d) {
+        if duration.is_some_and(|d| started.elapsed() >= d) {
             return Ok(());
         }
         match tap.next(Duration::from_millis(200))? {
@@ -203,7 +216,7 @@ fn hz(
                 for _ in msgs {
                     if let Some(l) = last {
                         periods.push_back((now - l).as_secs_f64());
-                        if periods.len() > window.max(1) {
+                        if periods.len() as u64 > window {
                             periods.pop_front();
                         }
                     }
