@@ -29,10 +29,10 @@ pub struct AgentArgs {
     pub scenario: ScenarioArgs,
     /// After this long without a word from the world, check that its process lives; exit if
     /// it does not, seconds.
-    #[arg(long, default_value_t = 2.0)]
+    #[arg(long, default_value_t = 2.0, value_parser = protocol::program::seconds, allow_negative_numbers = true)]
     pub world_timeout: f64,
     /// Exit when no world has appeared after this long, seconds.
-    #[arg(long, default_value_t = 60.0)]
+    #[arg(long, default_value_t = 60.0, value_parser = protocol::program::seconds, allow_negative_numbers = true)]
     pub startup_timeout: f64,
     /// Test only: sleep this long before answering each tick, ms (a deliberately slow robot).
     #[arg(long, default_value_t = 0.0, hide = true)]

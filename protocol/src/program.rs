@@ -27,6 +27,14 @@ pub enum Asked<A> {
 
 /// The command line of program `name` with arguments `A`; `about` is the first line of its
 /// `--help`.
+/// A number of seconds, 0 or more, that a `Duration` holds: a command-line value parser.
+pub fn seconds(s: &str) -> Result<f64, String> {
+    s.parse::<f64>()
+        .ok()
+        .filter(|&v| std::time::Duration::try_from_secs_f64(v).is_ok())
+        .ok_or_else(|| "expected a number of seconds, 0 or more and below 2^64".to_string())
+}
+
 pub fn command<A: Args>(name: &'static str, about: &'static str) -> Command {
     ProgramCli::<A>::command()
         .name(name)

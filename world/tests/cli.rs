@@ -36,6 +36,14 @@ fn bad_input_is_refused_in_one_line() {
             &["--run-id", "ok", "--hold-start", "nan"][..],
             "--hold-start NaN",
         ),
+        (
+            &["--run-id", "ok", "--tick-timeout", "1e300"][..],
+            "--tick-timeout 1e300",
+        ),
+        (
+            &["--run-id", "ok", "--startup-timeout", "-1"][..],
+            "--startup-timeout -1",
+        ),
     ] {
         let o = world(args);
         assert!(!o.status.success(), "{args:?} accepted");

@@ -24,7 +24,7 @@ pub struct Host {
     pub dir: Option<PathBuf>,
     /// Stop a run's agents when the world's host has been silent this long, seconds (it sends
     /// at least every 0.25 s while it lives).
-    #[arg(long, default_value_t = 30.0)]
+    #[arg(long, default_value_t = 30.0, value_parser = protocol::program::seconds, allow_negative_numbers = true)]
     pub world_timeout: f64,
 }
 

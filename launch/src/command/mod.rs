@@ -183,6 +183,55 @@ mod cli_tests {
         assert_eq!(parse(&both), Err(ErrorKind::ArgumentConflict));
     }
 
+    /// Seconds and rates that no `Duration` holds are refused when parsed, not where a
+    /// conversion would panic.
+    #[test]
+    fn durations_and_rates_are_refused_beyond_what_a_duration_holds() {
+        use clap::{Parser, error::ErrorKind};
+        let parse = |args: &[&str]| {
+            let argv = ["launch"].iter().chain(args);
+            Cli::try_parse_from(argv).map(|_| ()).map_err(|e| e.kind())
+        };
+        let invalid = Err(ErrorKind::ValueValidation);
+        for big in ["1e300", "-1", "nan"] {
+            for args in [
+                &["run", "--hold-start", big][..],
+                &["run", "--startup-timeout", big],
+                &["run", "--hosts", "h.toml", "--link-timeout", big],
+                &["resume", "--timeout", big],
+                &[
+                    "host",
+                    "--hosts",
+                    "h.toml",
+                    "--name",
+                    "a",
+                    "--world-timeout",
+                    big,
+                ],
+                &[
+                    "agent",
+                    "--run-id",
+                    "x",
+                    "--robot",
+                    "0",
+                    "--world-timeout",
+                    big,
+                ],
+            ] {
+                assert_eq!(parse(args), invalid, "{args:?}");
+            }
+        }
+        for slow in ["1e-300", "0", "inf"] {
+            assert_eq!(parse(&["run", "--view", "--view-rate", slow]), invalid);
+            assert_eq!(parse(&["run", "--sync", "paced", "--rate", slow]), invalid);
+        }
+        assert_eq!(parse(&["run", "--hold-start", "0"]), Ok(()));
+        assert_eq!(
+            parse(&["run", "--sync", "paced", "--rate", "0.001"]),
+            Ok(())
+        );
+    }
+
     /// An option of one of replay's ways is refused without that way, and two ways together.
     #[test]
     fn replay_takes_the_options_of_the_way_it_runs() {

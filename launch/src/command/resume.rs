@@ -9,7 +9,7 @@ pub struct Resume {
     #[arg(long)]
     pub run: Option<String>,
     /// Fail when the world has not taken the start after this long, seconds.
-    #[arg(long, default_value_t = 10.0)]
+    #[arg(long, default_value_t = 10.0, value_parser = protocol::program::seconds, allow_negative_numbers = true)]
     pub timeout: f64,
 }
 
@@ -26,11 +26,6 @@ impl Executable for Resume {
             !entries.is_empty(),
             "no live run matches '{}'",
             self.run.clone().unwrap_or_default()
-        );
-        anyhow::ensure!(
-            self.timeout.is_finite() && self.timeout >= 0.0,
-            "invalid --timeout {}: must be a non-negative number of seconds",
-            self.timeout
         );
         let timeout = std::time::Duration::from_secs_f64(self.timeout);
         for e in entries {

@@ -85,10 +85,10 @@ pub struct Run {
     #[arg(long)]
     pub run_id: Option<String>,
     /// iceoryx2: seconds the world holds before tick 0 once every agent has connected (default 0).
-    #[arg(long)]
+    #[arg(long, value_parser = protocol::program::seconds, allow_negative_numbers = true)]
     pub hold_start: Option<f64>,
     /// iceoryx2: seconds the world waits for every agent to connect (default 30).
-    #[arg(long)]
+    #[arg(long, value_parser = protocol::program::seconds, allow_negative_numbers = true)]
     pub startup_timeout: Option<f64>,
     /// iceoryx2: wait before tick 0 until resumed (Enter, or `launch resume`), to attach inspectors.
     #[arg(long)]
@@ -115,7 +115,7 @@ pub struct Run {
     #[arg(long, value_name = "FILE")]
     pub hosts: Option<PathBuf>,
     /// With --hosts: a host silent this long has its robots taken down, seconds.
-    #[arg(long, requires = "hosts", default_value_t = 2.0)]
+    #[arg(long, requires = "hosts", default_value_t = 2.0, value_parser = protocol::program::seconds, allow_negative_numbers = true)]
     pub link_timeout: f64,
     /// Test only: ROBOT:MS makes that robot's agent sleep MS ms before answering each tick.
     #[arg(long, hide = true, value_parser = parse_slow_agent)]
@@ -142,9 +142,9 @@ fn parse_slow_agent(s: &str) -> Result<(usize, f64), String> {
     let ms: f64 = ms
         .parse()
         .map_err(|_| format!("'{ms}': the delay must be a number of ms"))?;
-    if !(ms.is_finite() && ms >= 0.0) {
+    if std::time::Duration::try_from_secs_f64(ms / 1e3).is_err() {
         return Err(format!(
-            "'{ms}': the delay must be a non-negative number of ms"
+            "'{ms}': the delay must be a number of ms, 0 or more, that a Duration holds"
         ));
     }
     Ok((robot, ms))

@@ -7,6 +7,7 @@ pub use builder::{ScenarioArgs, ScenarioBuilder, ScenarioOptions};
 use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::str::FromStr;
+pub use validate::num;
 
 /// The coupling potential shape.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]

@@ -230,7 +230,7 @@ fn fail(field: &'static str, value: f64, reason: impl Into<String>) -> ScenarioE
 /// A number as a message gives it: as written for everyday magnitudes (`0.005`, `4`), in
 /// exponent form for very small or large ones (`1e-300`), where the plain form runs to hundreds
 /// of digits.
-fn num(x: f64) -> String {
+pub fn num(x: f64) -> String {
     if x == 0.0 || !x.is_finite() || (1e-6..1e15).contains(&x.abs()) {
         x.to_string()
     } else {

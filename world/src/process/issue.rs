@@ -229,9 +229,10 @@ mod tests {
             "--rate=inf",
             "--rate=NaN",
             "--rate=fast",
+            "--rate=1e-300",
         ] {
             let e = parse(bad).unwrap_err().to_string();
-            assert!(e.contains("a rate must be a positive number"), "{bad}: {e}");
+            assert!(e.contains("a rate must be a finite number"), "{bad}: {e}");
         }
         let m = parse("--rate=250").unwrap();
         let mut args = <WorldArgs as clap::FromArgMatches>::from_arg_matches(&m).unwrap();

@@ -46,13 +46,13 @@ pub struct WorldArgs {
     #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u64).range(1..))]
     pub record_every: u64,
     /// Fail when not every agent has connected after this long, seconds.
-    #[arg(long, default_value_t = 30.0)]
+    #[arg(long, default_value_t = 30.0, allow_negative_numbers = true)]
     pub startup_timeout: f64,
     /// Fail when an agent's input for a tick has not come after this long, seconds.
-    #[arg(long, default_value_t = 30.0)]
+    #[arg(long, default_value_t = 30.0, allow_negative_numbers = true)]
     pub tick_timeout: f64,
     /// Hold this long before tick 0 once every agent has connected, seconds.
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
     pub hold_start: f64,
     /// Wait before tick 0 until notified on `<run>/world/control` (`launch run --pause-at-start`).
     #[arg(long)]
@@ -98,9 +98,12 @@ pub enum ProcessError {
     Ipc(#[from] IpcError),
     #[error(transparent)]
     Wake(#[from] WakeError),
-    #[error("invalid --{field} {value}: must be a non-negative number")]
+    #[error(
+        "invalid --{field} {}: must be a number of seconds, 0 or more and below 2^64",
+        protocol::scenario::num(*.value)
+    )]
     Duration { field: &'static str, value: f64 },
-    #[error("invalid --{field} {value}: must be a positive number")]
+    #[error("invalid --{field} {}: must be a positive number", protocol::scenario::num(*.value))]
     Positive { field: &'static str, value: f64 },
     #[error("after {waited:.1} s, {} of {robots} agents have not connected: robots {}", missing.len(), list(missing))]
     MissingAgents {
@@ -339,22 +342,17 @@ fn port<E: std::error::Error + Send + std::marker::Sync + 'static>(
     move |e| ProcessError::Ipc(shm::port_error(what)(e))
 }
 
-/// A command-line rate (ticks or frames per wall-clock second): a finite number above zero.
+/// A command-line rate (ticks or frames per wall-clock second): finite, and at least one per
+/// 1,000 s, so that the time of any tick of a run is a `Duration`.
 pub fn positive_rate(s: &str) -> Result<f64, String> {
     match s.parse::<f64>() {
-        Ok(r) if r.is_finite() && r > 0.0 => Ok(r),
-        _ => Err(format!(
-            "'{s}': a rate must be a positive number per second"
-        )),
+        Ok(r) if r.is_finite() && r >= 1e-3 => Ok(r),
+        _ => Err("a rate must be a finite number per second, at least 0.001".to_string()),
     }
 }
 
 fn seconds(field: &'static str, value: f64) -> Result<Duration, ProcessError> {
-    if value.is_finite() && value >= 0.0 {
-        Ok(Duration::from_secs_f64(value))
-    } else {
-        Err(ProcessError::Duration { field, value })
-    }
+    Duration::try_from_secs_f64(value).map_err(|_| ProcessError::Duration { field, value })
 }
 
 /// What the phases' tests share: a world's context on a run of its own, and agents played by
