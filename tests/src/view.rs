@@ -113,20 +113,14 @@ pub fn scenes(lines: &[Value], topic: &str) -> Vec<(f64, Vec<Vec<f64>>)> {
         .collect()
 }
 
-/// `launch run ... --view 127.0.0.1:0`, and the address it serves on.
-pub fn viewed_run(out: &Path, id: &str, args: &[&str]) -> (Reaped, String) {
+/// `launch run ... --view 127.0.0.1:0` (under run id `id`, for a run of processes), and the
+/// address it serves on.
+pub fn viewed_run(out: &Path, id: Option<&str>, args: &[&str]) -> (Reaped, String) {
     let mut c = Command::new(crate::bin("launch"));
-    c.args([
-        "run",
-        "-q",
-        "--view",
-        "127.0.0.1:0",
-        "--run-id",
-        id,
-        "--out",
-    ])
-    .arg(out)
-    .args(args);
+    c.args(["run", "-q", "--view", "127.0.0.1:0", "--out"])
+        .arg(out)
+        .args(id.map(|id| ["--run-id", id]).into_iter().flatten())
+        .args(args);
     serving(c)
 }
 

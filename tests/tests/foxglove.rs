@@ -66,7 +66,7 @@ fn a_live_run_is_served_to_foxglove_as_its_run_log_records_it() {
         "--view-rate",
         "20",
     ];
-    let (child, url) = viewed_run(&out, &id, &args);
+    let (child, url) = viewed_run(&out, Some(&id), &args);
     // A first viewer takes a few frames and disconnects mid-run; a second connects later. The
     // run lasts 12 s of wall time, room for both on a loaded machine.
     let first = foxglove_client(&url, &["/tunable/scene", "/guarded/energy"], 3);
@@ -157,7 +157,7 @@ fn a_real_time_run_is_viewed_with_its_timing() {
         "--view-rate",
         "20",
     ];
-    let (child, url) = viewed_run(&out, &id, &args);
+    let (child, url) = viewed_run(&out, Some(&id), &args);
     let got = foxglove_client(&url, &["/tunable/scene", "/tunable/timing"], 3);
     let o = child.wait_with_output().unwrap();
     assert!(o.status.success(), "the viewed run failed");
@@ -185,10 +185,9 @@ fn a_real_time_run_is_viewed_with_its_timing() {
 fn an_in_process_run_is_served_to_foxglove_too() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("viewed");
-    let id = tests::run_id("view-ip");
     let (child, url) = viewed_run(
         &out,
-        &id,
+        None,
         &[
             "--transport",
             "in-process",

@@ -33,7 +33,7 @@ fn a_change_from_foxglove_takes_effect_at_a_tick_the_world_announces_and_replays
         "20",
         "--full-log",
     ];
-    let (child, url) = viewed_run(&out, &id, &run);
+    let (child, url) = viewed_run(&out, Some(&id), &run);
     let got = node(
         "tune-client.mjs",
         &url,
@@ -134,8 +134,9 @@ fn a_change_from_foxglove_takes_effect_at_a_tick_the_world_announces_and_replays
     let again = tests::summary(&out.join("replay"));
     assert_eq!(again["modes"]["tunable"]["trajectory_hash"], hash);
 
-    // And the change made a difference: the same run untuned ends elsewhere.
-    let untuned = tests::in_process(&dir.path().join("untuned"), &run[..8]);
+    // And the change made a difference: the same run untuned ends elsewhere (in process, where
+    // a run has no pacing to set).
+    let untuned = tests::in_process(&dir.path().join("untuned"), &run[..6]);
     assert_ne!(untuned["modes"]["tunable"]["trajectory_hash"], hash);
     tests::assert_clean(&id, &["tunable"]);
 }

@@ -116,6 +116,13 @@ impl Executable for Command {
 #[cfg(test)]
 mod cli_tests {
     use super::*;
+    use clap::{Parser, error::ErrorKind};
+
+    /// How clap takes `launch <verb...> <args...>`: Ok, or the kind of its error.
+    fn parse_after(verb: &[&str], args: &[&str]) -> Result<(), ErrorKind> {
+        let argv = ["launch"].iter().chain(verb).chain(args);
+        Cli::try_parse_from(argv).map(|_| ()).map_err(|e| e.kind())
+    }
 
     /// clap's own check of the definition: names, conflicts, defaults, value parsers.
     #[test]
@@ -126,11 +133,7 @@ mod cli_tests {
     /// run's options of --hosts and of --view need them.
     #[test]
     fn run_takes_the_options_of_hosts_and_view_with_them() {
-        use clap::{Parser, error::ErrorKind};
-        let parse = |args: &[&str]| {
-            let argv = ["launch", "run"].iter().chain(args);
-            Cli::try_parse_from(argv).map(|_| ()).map_err(|e| e.kind())
-        };
+        let parse = |args: &[&str]| parse_after(&["run"], args);
         let missing = Err(ErrorKind::MissingRequiredArgument);
         assert_eq!(parse(&["--link-timeout", "1"]), missing);
         assert_eq!(parse(&["--view-rate", "5"]), missing);
@@ -141,11 +144,7 @@ mod cli_tests {
     /// bench's options of the runtime's rows are not --sweep's, and --sweep-cases is only its.
     #[test]
     fn bench_takes_the_options_of_what_it_measures() {
-        use clap::{Parser, error::ErrorKind};
-        let parse = |args: &[&str]| {
-            let argv = ["launch", "bench"].iter().chain(args);
-            Cli::try_parse_from(argv).map(|_| ()).map_err(|e| e.kind())
-        };
+        let parse = |args: &[&str]| parse_after(&["bench"], args);
         let conflict = Err(ErrorKind::ArgumentConflict);
         for rows_only in [
             ["--robots", "16"],
@@ -165,11 +164,7 @@ mod cli_tests {
     /// topics' numbers are refused by clap where they are none the command can use.
     #[test]
     fn topics_refuse_numbers_they_cannot_use() {
-        use clap::{Parser, error::ErrorKind};
-        let parse = |args: &[&str]| {
-            let argv = ["launch", "topics"].iter().chain(args);
-            Cli::try_parse_from(argv).map(|_| ()).map_err(|e| e.kind())
-        };
+        let parse = |args: &[&str]| parse_after(&["topics"], args);
         let invalid = Err(ErrorKind::ValueValidation);
         for w in ["-1", "0", "nan", "inf", "1e300"] {
             assert_eq!(parse(&["list", "--window", w]), invalid, "--window {w}");
@@ -187,11 +182,7 @@ mod cli_tests {
     /// conversion would panic.
     #[test]
     fn durations_and_rates_are_refused_beyond_what_a_duration_holds() {
-        use clap::{Parser, error::ErrorKind};
-        let parse = |args: &[&str]| {
-            let argv = ["launch"].iter().chain(args);
-            Cli::try_parse_from(argv).map(|_| ()).map_err(|e| e.kind())
-        };
+        let parse = |args: &[&str]| parse_after(&[], args);
         let invalid = Err(ErrorKind::ValueValidation);
         for big in ["1e300", "-1", "nan"] {
             for args in [
@@ -235,11 +226,7 @@ mod cli_tests {
     /// An option of one of replay's ways is refused without that way, and two ways together.
     #[test]
     fn replay_takes_the_options_of_the_way_it_runs() {
-        use clap::{Parser, error::ErrorKind};
-        let parse = |args: &[&str]| {
-            let argv = ["launch", "replay", "runs/x"].iter().chain(args);
-            Cli::try_parse_from(argv).map(|_| ()).map_err(|e| e.kind())
-        };
+        let parse = |args: &[&str]| parse_after(&["replay", "runs/x"], args);
         for ok in [
             &[][..],
             &["--out", "o"],
