@@ -35,6 +35,14 @@ pub fn seconds(s: &str) -> Result<f64, String> {
         .ok_or_else(|| "expected a number of seconds, 0 or more and below 2^64".to_string())
 }
 
+/// As [`seconds`], but more than 0: a command-line value parser.
+pub fn positive_seconds(s: &str) -> Result<f64, String> {
+    seconds(s)
+        .ok()
+        .filter(|&v| v > 0.0)
+        .ok_or_else(|| "expected a positive number of seconds, below 2^64".to_string())
+}
+
 pub fn command<A: Args>(name: &'static str, about: &'static str) -> Command {
     ProgramCli::<A>::command()
         .name(name)

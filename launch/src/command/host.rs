@@ -24,7 +24,7 @@ pub struct Host {
     pub dir: Option<PathBuf>,
     /// Stop a run's agents when the world's host has been silent this long, seconds (it sends
     /// at least every 0.25 s while it lives).
-    #[arg(long, default_value_t = 30.0, value_parser = protocol::program::seconds, allow_negative_numbers = true)]
+    #[arg(long, default_value_t = 30.0, value_parser = protocol::program::positive_seconds, allow_negative_numbers = true)]
     pub world_timeout: f64,
 }
 
@@ -38,11 +38,6 @@ impl Executable for Host {
 #[cfg(feature = "hosts")]
 impl Executable for Host {
     fn execute(self) -> anyhow::Result<()> {
-        anyhow::ensure!(
-            self.world_timeout.is_finite() && self.world_timeout > 0.0,
-            "invalid --world-timeout {}: must be a positive number of seconds",
-            self.world_timeout
-        );
         let file = protocol::hosts::HostsFile::read(&self.hosts)?;
         let me = (file.index_of(&self.name)).with_context(|| self.hosts.display().to_string())?;
         anyhow::ensure!(

@@ -217,6 +217,21 @@ mod cli_tests {
             assert_eq!(parse(&["run", "--sync", "paced", "--rate", slow]), invalid);
         }
         assert_eq!(parse(&["run", "--hold-start", "0"]), Ok(()));
+        // A host's silence is timed by a positive number of seconds.
+        assert_eq!(
+            parse(&["run", "--hosts", "h", "--link-timeout", "0"]),
+            invalid
+        );
+        let host = [
+            "host",
+            "--hosts",
+            "h",
+            "--name",
+            "a",
+            "--world-timeout",
+            "0",
+        ];
+        assert_eq!(parse(&host), invalid);
         assert_eq!(
             parse(&["run", "--sync", "paced", "--rate", "0.001"]),
             Ok(())

@@ -115,7 +115,7 @@ pub struct Run {
     #[arg(long, value_name = "FILE")]
     pub hosts: Option<PathBuf>,
     /// With --hosts: a host silent this long has its robots taken down, seconds.
-    #[arg(long, requires = "hosts", default_value_t = 2.0, value_parser = protocol::program::seconds, allow_negative_numbers = true)]
+    #[arg(long, requires = "hosts", default_value_t = 2.0, value_parser = protocol::program::positive_seconds, allow_negative_numbers = true)]
     pub link_timeout: f64,
     /// Test only: ROBOT:MS makes that robot's agent sleep MS ms before answering each tick.
     #[arg(long, hide = true, value_parser = parse_slow_agent)]
@@ -367,11 +367,6 @@ impl Run {
     fn connect_hosts(&self, robots: usize) -> anyhow::Result<Option<crate::hosts::HostsRun>> {
         Ok(match &self.hosts {
             Some(path) => {
-                anyhow::ensure!(
-                    self.link_timeout.is_finite() && self.link_timeout > 0.0,
-                    "invalid --link-timeout {}: must be a positive number of seconds",
-                    self.link_timeout
-                );
                 let link_timeout = std::time::Duration::from_secs_f64(self.link_timeout);
                 // The file's own errors name it; Zenoh's name the endpoint.
                 Some(crate::hosts::HostsRun::connect(path, robots, link_timeout)?)

@@ -110,13 +110,9 @@ impl Executable for Topics {
     }
 }
 
-/// A positive number of seconds that a `Duration` holds.
+/// A positive number of seconds, as a `Duration`.
 fn seconds(s: &str) -> Result<Duration, String> {
-    s.parse::<f64>()
-        .ok()
-        .and_then(|v| Duration::try_from_secs_f64(v).ok())
-        .filter(|d| !d.is_zero())
-        .ok_or_else(|| "expected a positive number of seconds, below 2^64".to_string())
+    protocol::program::positive_seconds(s).map(Duration::from_secs_f64)
 }
 
 /// `topics list`: every service of the selected runs, with its ports and rate.
