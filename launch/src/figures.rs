@@ -55,8 +55,17 @@ struct ModeData {
     outcome: ModeOutcome,
 }
 
+/// Whether a CSV of a run may hold its header alone.
+#[derive(Clone, Copy, PartialEq)]
+enum Rows {
+    /// Contacts: a run may have none.
+    MayBeNone,
+    /// Trajectory and energy: a run writes its first tick and its last.
+    AtLeastOne,
+}
+
 /// The rows of a CSV the run wrote with header `columns`, each of that many numbers.
-fn read_csv(path: &Path, columns: &str) -> Result<Vec<Vec<f64>>, FigureError> {
+fn read_csv(path: &Path, columns: &str, rows: Rows) -> Result<Vec<Vec<f64>>, FigureError> {
     let bad = |reason: String| FigureError::Input {
         path: path.display().to_string(),
         reason,
@@ -67,7 +76,8 @@ fn read_csv(path: &Path, columns: &str) -> Result<Vec<Vec<f64>>, FigureError> {
         return Err(bad(format!("its columns are not a run's ({columns})")));
     }
     // The reader refuses a row whose length is not the header's.
-    r.records()
+    let read = r
+        .records()
         .map(|rec| {
             let rec = rec.map_err(|e| bad(e.to_string()))?;
             let line = rec.position().map_or(0, |p| p.line());
@@ -76,21 +86,32 @@ fn read_csv(path: &Path, columns: &str) -> Result<Vec<Vec<f64>>, FigureError> {
                 .collect::<Result<Vec<f64>, _>>()
                 .map_err(|e| bad(format!("line {line}: {e}")))
         })
-        .collect()
+        .collect::<Result<Vec<_>, _>>()?;
+    if read.is_empty() && rows == Rows::AtLeastOne {
+        return Err(bad(
+            "no rows below its header: a run writes its first tick and its last".into(),
+        ));
+    }
+    Ok(read)
 }
 
 fn load(dir: &Path, mode: Mode) -> Result<ModeData, FigureError> {
     let d = dir.join(mode.as_str());
-    let contacts = read_csv(&d.join("contacts.csv"), world::CONTACTS_COLUMNS)?
+    let csv = |name: &str, columns: &str, rows: Rows| read_csv(&d.join(name), columns, rows);
+    let contacts = csv("contacts.csv", world::CONTACTS_COLUMNS, Rows::MayBeNone)?
         .into_iter()
         .map(|r| (r[1], r[2] as usize, r[4], r[5]))
         .collect();
-    let energy = read_csv(&d.join("energy.csv"), world::ENERGY_COLUMNS)?
+    let energy = csv("energy.csv", world::ENERGY_COLUMNS, Rows::AtLeastOne)?
         .into_iter()
         .map(|r| [r[1], r[2], r[3], r[4], r[5]])
         .collect();
     let mut paths: BTreeMap<usize, Vec<(f64, f64)>> = BTreeMap::new();
-    for r in read_csv(&d.join("trajectory.csv"), world::TRAJECTORY_COLUMNS)? {
+    for r in csv(
+        "trajectory.csv",
+        world::TRAJECTORY_COLUMNS,
+        Rows::AtLeastOne,
+    )? {
         paths.entry(r[2] as usize).or_default().push((r[3], r[4]));
     }
     let path = d.join("outcome.bin");

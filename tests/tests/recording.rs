@@ -205,6 +205,8 @@ fn report_writes_all_five_figures() {
     refused("trajectory.csv", "2 fields");
     std::fs::write(&trajectory, format!("{columns}\n1,2,3,4,5,6,7,8,9,x,1\n")).unwrap();
     refused("trajectory.csv", "line 2");
+    std::fs::write(&trajectory, format!("{columns}\n")).unwrap();
+    refused("trajectory.csv", "no rows");
     std::fs::write(&trajectory, kept).unwrap();
     let summary = run.join("summary.json");
     let mut s: Value = serde_json::from_str(&std::fs::read_to_string(&summary).unwrap()).unwrap();
