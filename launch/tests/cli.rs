@@ -112,6 +112,25 @@ fn options_a_run_would_not_use_are_refused_naming_them() {
 }
 
 #[test]
+fn a_study_that_cannot_run_is_refused_in_one_line_before_it_starts() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("study");
+    let out = out.to_str().unwrap();
+    let sweep = |extra: &[&'static str], needles: &[&str]| {
+        let mut a = vec!["sweep", "--quiet", "--out", out];
+        a.extend_from_slice(extra);
+        assert_refused(&a, needles);
+    };
+    sweep(
+        &["--seeds", "1-999999", "--set", "alpha_0=10,20"],
+        &["more than 1000000 cases", "seed 999999", "alpha_0 2"],
+    );
+    sweep(&["--set", "alpha_0=10,-20"], &["alpha_0", "-20"]);
+    sweep(&["--robots", "8,1"], &["robots = 1"]);
+    assert!(!std::path::Path::new(out).exists());
+}
+
+#[test]
 fn help_lists_the_options() {
     let (ok, help, _) = launch(&["run", "--help"]);
     assert!(ok);

@@ -55,7 +55,7 @@ fn timed(
         quiet: true,
         stop: &stop,
     };
-    let o = sweep::run(&study, dir, opts)?;
+    let o = sweep::run(sweep::check(&study)?, dir, opts)?;
     Ok(o.run_now as f64 / o.wall_s.max(1e-9))
 }
 

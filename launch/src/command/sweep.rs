@@ -184,8 +184,10 @@ impl Executable for Sweep {
             quiet: a.quiet,
             stop: &STOP,
         };
+        let checked = sweep::check(&study)?;
         eprintln!(
-            "sweep: {} axes, modes {}, {} jobs, into {}",
+            "sweep: {} cases on {} axes, modes {}, {} jobs, into {}",
+            checked.cases(),
             study.axes.len(),
             study
                 .modes
@@ -196,7 +198,7 @@ impl Executable for Sweep {
             jobs,
             dir.display()
         );
-        let o = sweep::run(&study, &dir, opts)?;
+        let o = sweep::run(checked, &dir, opts)?;
         println!(
             "{} cases{}: {} done before, {} run now in {:.1} s ({:.2} cases/s)",
             o.cases,

@@ -160,12 +160,38 @@ pub struct Outcome {
     pub written: Vec<PathBuf>,
 }
 
-/// Runs what `study` still lacks in `dir` (all of it on a fresh directory), then writes
-/// sweep.csv and sweep.json, and, when the whole study is done, its figures and report.md.
-pub fn run(study: &Study, dir: &Path, opts: RunOptions<'_>) -> Result<Outcome, SweepError> {
+/// A study whose every value was checked, with its cases made.
+pub struct Checked<'a> {
+    study: &'a Study,
+    cases: Vec<Case>,
+    base_scenario: protocol::Scenario,
+}
+
+impl Checked<'_> {
+    /// How many cases the study has (each run in every mode).
+    pub fn cases(&self) -> usize {
+        self.cases.len()
+    }
+}
+
+/// Checks each of the study's values and makes its cases, before anything is written.
+pub fn check(study: &Study) -> Result<Checked<'_>, SweepError> {
     study.check_values()?;
-    let cases = study.cases()?;
-    let base_scenario = study.base.scenario()?;
+    Ok(Checked {
+        study,
+        cases: study.cases()?,
+        base_scenario: study.base.scenario()?,
+    })
+}
+
+/// Runs what the study still lacks in `dir` (all of it on a fresh directory), then writes
+/// sweep.csv and sweep.json, and, when the whole study is done, its figures and report.md.
+pub fn run(checked: Checked<'_>, dir: &Path, opts: RunOptions<'_>) -> Result<Outcome, SweepError> {
+    let Checked {
+        study,
+        cases,
+        base_scenario,
+    } = checked;
     std::fs::create_dir_all(dir).map_err(|source| SweepError::Io {
         path: dir.display().to_string(),
         source,
