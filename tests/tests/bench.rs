@@ -277,3 +277,53 @@ fn a_bench_killed_while_it_holds_a_run_leaves_the_run_going_to_its_end() {
             .remove_leftovers();
     }
 }
+
+#[test]
+fn bench_sweep_times_studies_of_the_scenario_as_given() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = tests::ok(tests::launch(&[
+        "bench",
+        "--sweep",
+        "--sweep-cases",
+        "2",
+        "--set",
+        "robots=8",
+        "--duration",
+        "0.2",
+        "--out",
+        dir.path().to_str().unwrap(),
+    ]));
+    for needle in ["cases/s on 1 job", "parallel efficiency", "RSS after 5×"] {
+        assert!(out.contains(needle), "{needle} missing from:\n{out}");
+    }
+    let b: Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.path().join("sweep-bench.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(
+        (b["cases"].as_u64(), b["longer"].as_u64()),
+        (Some(2), Some(5))
+    );
+    let cores = b["cores"].as_f64().unwrap();
+    let (one, all) = (
+        b["cases_per_s_one_job"].as_f64().unwrap(),
+        b["cases_per_s_all_jobs"].as_f64().unwrap(),
+    );
+    assert!(one > 0.0 && all > 0.0 && cores >= 1.0, "{b:#}");
+    let efficiency = b["parallel_efficiency"].as_f64().unwrap();
+    assert!((efficiency - all / one / cores).abs() < 1e-9, "{b:#}");
+    let peak = b["peak_rss"].as_u64().unwrap();
+    assert!(b["rss_after_longer"].as_u64().unwrap() <= peak, "{b:#}");
+    // Each timed study is a study of its own of the scenario as given (N = 8, 0.2 s), every
+    // case run in both modes, its seeds apart from the others'.
+    for (study, cases) in [("one-job", 2), ("all-jobs", 2), ("longer", 10)] {
+        let d = dir.path().join(study);
+        let f: Value =
+            serde_json::from_str(&std::fs::read_to_string(d.join("sweep.json")).unwrap()).unwrap();
+        assert_eq!(f["cases"], cases, "{study}: {f:#}");
+        assert_eq!(f["base_scenario"]["robots"], 8, "{study}");
+        assert_eq!(f["base_scenario"]["duration"], 0.2, "{study}");
+        let rows = std::fs::read_to_string(d.join("sweep.csv")).unwrap();
+        assert_eq!(rows.lines().count(), 1 + 2 * cases, "{study}:\n{rows}");
+    }
+}
