@@ -144,7 +144,7 @@ impl Program {
 
 /// The profile (Cargo.toml) that builds the agent and the world as programs of fat LTO: about
 /// 12 % less CPU per agent-tick and 15-20 % less per world tick at N = 1,024 than the release
-/// build's (docs/performance.md).
+/// build's (docs/performance-log.md).
 pub const ROBOT: &str = "robot";
 
 /// Where `cargo build --profile robot -p <role>` puts the executable for a `launch_exe` of the
