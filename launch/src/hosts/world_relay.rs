@@ -134,8 +134,8 @@ pub(super) enum FromHost {
     Status(u32, Vec<u8>),
 }
 
-/// World's host, upstream: publishes the other hosts' uplinks for the world, and declares the
-/// processes of a silent host, or those its host reports gone, gone.
+/// World's host, upstream: the remote hosts' uplinks go onto the world's input services, and
+/// the robots whose process their host reports gone (or whose host went silent) are told gone.
 pub(super) fn world_up(
     relay: &Relay,
     hash: u64,
@@ -146,108 +146,172 @@ pub(super) fn world_up(
     let (session, run, n) = (&relay.session, &relay.run, relay.n);
     let node = run.quiet_node("bridge-up", false)?;
     let services = Services::open(&node, run, n)?;
-    let publishers = remote_publishers(&services, plan, n)?;
     let bell = Bell::open_or_create(run)?;
     let (tx, rx) = mpsc::channel::<FromHost>();
     let remote = plan.remote_hosts();
     let subscribers = subscribe_hosts(session, run, plan, &remote, &tx)?;
     drop(tx);
+    let mut up = Upstream {
+        publishers: remote_publishers(&services, plan, n)?,
+        plan,
+        run,
+        hash,
+        shared,
+        last_seen: BTreeMap::new(),
+        pid_of: vec![None; n],
+        gone_sent: HashSet::new(),
+        fired: 0,
+    };
     let _ = relay.ready.send(());
-    let robots_of: BTreeMap<u32, Vec<usize>> =
-        remote.iter().map(|&h| (h, plan.robots_of(h))).collect();
-    let mut last_seen: BTreeMap<u32, Instant> = BTreeMap::new();
-    let mut pid_of: Vec<Option<u32>> = vec![None; n];
-    let mut gone_sent: HashSet<(usize, u32)> = HashSet::new();
-    // Uplinks published since the world's bell was last told.
-    let mut fired = 0u32;
     let mut last_check = Instant::now();
     loop {
         match rx.recv_timeout(Duration::from_millis(20)) {
-            Ok(FromHost::Up(h, bytes)) => {
-                let Some(batch) = decode::<UplinkBatch>(&bytes) else {
-                    shared.dropped.fetch_add(1, Ordering::SeqCst);
-                    continue;
-                };
-                last_seen.insert(h, Instant::now());
-                for mut u in batch.uplinks {
-                    let robot = u.robot as usize;
-                    if robot >= n || plan.host_of[robot] != h || u.kind == Uplink::GONE {
-                        shared.dropped.fetch_add(1, Ordering::SeqCst);
-                        continue;
-                    }
-                    u.host = h;
-                    pid_of[robot] = Some(u.pid);
-                    publishers[&robot]
-                        .send_copy(u)
-                        .map_err(ipc("bridge publishing an uplink"))?;
-                    fired += 1;
-                }
-            }
-            Ok(FromHost::Status(h, bytes)) => {
-                let Some(status) = decode::<HostStatus>(&bytes) else {
-                    shared.dropped.fetch_add(1, Ordering::SeqCst);
-                    continue;
-                };
-                if status.host != h || status.run_id != run.as_str() {
-                    shared.dropped.fetch_add(1, Ordering::SeqCst);
-                    continue;
-                }
-                last_seen.insert(h, Instant::now());
-                // The processes its host reports gone (during the run: after it, all are).
-                let over = shared.done.load(Ordering::SeqCst);
-                let ended = status.robots.iter().filter(|r| !r.2).map(|r| (r.0, r.1));
-                for (robot, pid) in status.ended.iter().copied().chain(ended) {
-                    let robot = robot as usize;
-                    if !over && robot < n && plan.host_of[robot] == h {
-                        gone(robot, pid, h, hash, &publishers, &mut gone_sent, &mut fired)?;
-                    }
-                }
-                shared
-                    .statuses
-                    .lock()
-                    .unwrap_or_else(|e| e.into_inner())
-                    .insert(h, (Instant::now(), status));
-            }
+            Ok(FromHost::Up(h, bytes)) => up.uplinks(h, &bytes)?,
+            Ok(FromHost::Status(h, bytes)) => up.status(h, &bytes)?,
             Err(mpsc::RecvTimeoutError::Timeout) => {}
             Err(mpsc::RecvTimeoutError::Disconnected) => break,
         }
         if last_check.elapsed() >= Duration::from_millis(20) && !shared.done.load(Ordering::SeqCst)
         {
             last_check = Instant::now();
-            // A host silent for longer than the link timeout: its robots' processes are gone
-            // for the world (they may rejoin as new processes once it is back).
-            for (&h, robots) in &robots_of {
-                if last_seen
-                    .get(&h)
-                    .is_some_and(|t| t.elapsed() > link_timeout)
-                {
-                    for &robot in robots {
-                        if let Some(pid) = pid_of[robot] {
-                            gone(robot, pid, h, hash, &publishers, &mut gone_sent, &mut fired)?;
-                        }
-                    }
-                }
-            }
+            up.silent_hosts(&remote, link_timeout)?;
         }
-        if fired > 0 {
-            bell.arrived(std::mem::take(&mut fired));
+        if up.fired > 0 {
+            bell.arrived(std::mem::take(&mut up.fired));
         }
-        if shared.stop.load(Ordering::SeqCst) {
+        if shared.stop.load(Ordering::SeqCst) || up.every_host_finished(&remote) {
             break;
-        }
-        // After the last snapshot: once every host has removed its run, this side lets go.
-        if shared.done.load(Ordering::SeqCst) {
-            let statuses = shared.statuses.lock().unwrap_or_else(|e| e.into_inner());
-            if remote
-                .iter()
-                .all(|h| statuses.get(h).is_none_or(|s| s.1.finished))
-            {
-                break;
-            }
         }
     }
     drop(subscribers);
     Ok(())
+}
+
+/// What the upstream relay keeps between messages.
+struct Upstream<'a> {
+    /// One input publisher per remote robot.
+    publishers: BTreeMap<usize, shm::InputPublisher>,
+    plan: &'a HostsPlan,
+    run: &'a RunId,
+    hash: u64,
+    shared: &'a Shared,
+    /// When each host was last heard from.
+    last_seen: BTreeMap<u32, Instant>,
+    /// The process each robot's uplinks came from last.
+    pid_of: Vec<Option<u32>>,
+    /// The (robot, process) pairs already told gone.
+    gone_sent: HashSet<(usize, u32)>,
+    /// Uplinks published since the world's bell was last told.
+    fired: u32,
+}
+
+impl Upstream<'_> {
+    fn dropped(&self) {
+        self.shared.dropped.fetch_add(1, Ordering::SeqCst);
+    }
+
+    /// A host's batch of uplinks, each published as its agent would have on this host; an
+    /// uplink for a robot the host does not run, or a gone, is dropped.
+    fn uplinks(&mut self, h: u32, bytes: &[u8]) -> Result<(), BridgeError> {
+        let Some(batch) = decode::<UplinkBatch>(bytes) else {
+            self.dropped();
+            return Ok(());
+        };
+        self.last_seen.insert(h, Instant::now());
+        let n = self.pid_of.len();
+        for mut u in batch.uplinks {
+            let robot = u.robot as usize;
+            if robot >= n || self.plan.host_of[robot] != h || u.kind == Uplink::GONE {
+                self.dropped();
+                continue;
+            }
+            u.host = h;
+            self.pid_of[robot] = Some(u.pid);
+            self.publishers[&robot]
+                .send_copy(u)
+                .map_err(ipc("bridge publishing an uplink"))?;
+            self.fired += 1;
+        }
+        Ok(())
+    }
+
+    /// A host's status report, kept for the launcher; during the run, the processes it reports
+    /// gone are told gone to the world (after the run, all are).
+    fn status(&mut self, h: u32, bytes: &[u8]) -> Result<(), BridgeError> {
+        let Some(status) = decode::<HostStatus>(bytes) else {
+            self.dropped();
+            return Ok(());
+        };
+        if status.host != h || status.run_id != self.run.as_str() {
+            self.dropped();
+            return Ok(());
+        }
+        self.last_seen.insert(h, Instant::now());
+        let over = self.shared.done.load(Ordering::SeqCst);
+        let ended = status.robots.iter().filter(|r| !r.2).map(|r| (r.0, r.1));
+        for (robot, pid) in status.ended.iter().copied().chain(ended) {
+            let robot = robot as usize;
+            if !over && robot < self.pid_of.len() && self.plan.host_of[robot] == h {
+                self.gone(robot, pid, h)?;
+            }
+        }
+        (self.shared.statuses.lock())
+            .unwrap_or_else(|e| e.into_inner())
+            .insert(h, (Instant::now(), status));
+        Ok(())
+    }
+
+    /// The robots of a host silent for longer than the link timeout are gone for the world
+    /// (they may rejoin as new processes once it is back).
+    fn silent_hosts(&mut self, remote: &[u32], link_timeout: Duration) -> Result<(), BridgeError> {
+        for &h in remote {
+            let silent = (self.last_seen.get(&h)).is_some_and(|t| t.elapsed() > link_timeout);
+            if !silent {
+                continue;
+            }
+            for robot in self.plan.robots_of(h) {
+                if let Some(pid) = self.pid_of[robot] {
+                    self.gone(robot, pid, h)?;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Once the last snapshot went out: whether every host has removed its run.
+    fn every_host_finished(&self, remote: &[u32]) -> bool {
+        if !self.shared.done.load(Ordering::SeqCst) {
+            return false;
+        }
+        let statuses = self
+            .shared
+            .statuses
+            .lock()
+            .unwrap_or_else(|e| e.into_inner());
+        (remote.iter()).all(|h| statuses.get(h).is_none_or(|s| s.1.finished))
+    }
+
+    /// Tells the world, once per process, that robot's process `pid` is gone.
+    fn gone(&mut self, robot: usize, pid: u32, host: u32) -> Result<(), BridgeError> {
+        if !self.gone_sent.insert((robot, pid)) {
+            return Ok(());
+        }
+        tracing::warn!(
+            robot,
+            pid,
+            host,
+            "robot's process gone on its host (or the host went silent)"
+        );
+        let mut u = Uplink::hello(robot as u32, self.hash);
+        u.kind = Uplink::GONE;
+        u.pid = pid;
+        u.host = host;
+        self.publishers[&robot]
+            .send_copy(u)
+            .map_err(ipc("bridge publishing a gone"))?;
+        self.fired += 1;
+        Ok(())
+    }
 }
 
 /// One input publisher per remote robot, as its agent would have on this host: a subscriber

@@ -246,33 +246,3 @@ pub(super) fn request_start(
         ),
     })
 }
-
-/// Declares process `pid` of robot `robot` (on host `host`) gone, once.
-pub(super) fn gone(
-    robot: usize,
-    pid: u32,
-    host: u32,
-    hash: u64,
-    publishers: &BTreeMap<usize, shm::InputPublisher>,
-    sent: &mut HashSet<(usize, u32)>,
-    fired: &mut u32,
-) -> Result<(), BridgeError> {
-    if !sent.insert((robot, pid)) {
-        return Ok(());
-    }
-    tracing::warn!(
-        robot,
-        pid,
-        host,
-        "robot's process gone on its host (or the host went silent)"
-    );
-    let mut u = Uplink::hello(robot as u32, hash);
-    u.kind = Uplink::GONE;
-    u.pid = pid;
-    u.host = host;
-    publishers[&robot]
-        .send_copy(u)
-        .map_err(ipc("bridge publishing a gone"))?;
-    *fired += 1;
-    Ok(())
-}
