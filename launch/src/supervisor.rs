@@ -153,6 +153,16 @@ impl Agents {
             .map(|a| (a.robot, &mut a.child))
     }
 
+    /// Asks every agent that has not exited for good to stop (SIGTERM).
+    pub fn terminate(&mut self) {
+        for (_, c) in self.running() {
+            let _ = nix::sys::signal::kill(
+                nix::unistd::Pid::from_raw(c.id() as i32),
+                nix::sys::signal::Signal::SIGTERM,
+            );
+        }
+    }
+
     /// Every process that may still run: killed, and waited for.
     pub fn kill(&mut self) {
         for a in &mut self.agents {

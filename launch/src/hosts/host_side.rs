@@ -463,18 +463,12 @@ fn supervise(
     spawn: impl Fn(usize) -> Result<Child, BridgeError>,
     watch: Watch,
 ) -> Result<Reports, BridgeError> {
-    let HostContext {
-        name,
-        opts,
-        stop,
-        pids,
-        ..
-    } = ctx;
-    let Watch {
-        done,
-        heard,
-        publisher: status_pub,
-    } = watch;
+    let tell = Tell {
+        name: ctx.name,
+        host: req.host,
+        run,
+        publisher: watch.publisher,
+    };
     let list = |agents: &Agents| {
         agents
             .all()
@@ -486,7 +480,7 @@ fn supervise(
     let mut killed = false;
     let mut ended_at: Option<Instant> = None;
     loop {
-        let over = done.load(Ordering::SeqCst);
+        let over = watch.done.load(Ordering::SeqCst);
         // An exit is the run's end once the world is done or the agents were stopped here; a
         // failure after the world's end is reported as such.
         let ends = |robot: usize, s: &std::process::ExitStatus| {
@@ -496,71 +490,20 @@ fn supervise(
             s.success() || over || killed
         };
         let restarted = agents.poll(ends, &spawn, |seen| {
-            match seen {
-                Seen::Exited {
-                    robot,
-                    pid,
-                    status: s,
-                } => {
-                    tracing::warn!(robot, pid, %s, "agent exited during the run");
-                    r.events.push(HostEvent {
-                        robot: robot as u32,
-                        kind: HostEventKind::Exited,
-                        detail: format!("host {name}, pid {pid}: {s}"),
-                        unix_ms: world::unix_ms(),
-                    });
-                    r.ended.push((robot as u32, pid));
-                    // Reported before a new process starts, so that the world knows the old
-                    // one gone by the time the new one says hello.
-                    let report = HostStatus {
-                        host: req.host,
-                        run_id: run.as_str().to_string(),
-                        robots: Vec::new(),
-                        events: r.events.clone(),
-                        ended: r.ended.clone(),
-                        finished: false,
-                        failed: Vec::new(),
-                    };
-                    let _ = status_pub.put(encode(&report)).wait();
-                }
-                Seen::Restarted {
-                    robot,
-                    pid,
-                    restart,
-                    max,
-                } => r.events.push(HostEvent {
-                    robot: robot as u32,
-                    kind: HostEventKind::Restarted,
-                    detail: format!("host {name}, pid {pid} (restart {restart} of at most {max})"),
-                    unix_ms: world::unix_ms(),
-                }),
-            }
+            tell.seen(seen, &mut r.events, &mut r.ended);
             Ok::<(), BridgeError>(())
         })?;
         if restarted {
-            *pids.lock().unwrap_or_else(|e| e.into_inner()) = list(agents);
+            *ctx.pids.lock().unwrap_or_else(|e| e.into_inner()) = list(agents);
             last_status = Instant::now() - STATUS_EVERY;
         }
         let all_exited = agents.all_exited();
-        let silent = heard.lock().unwrap_or_else(|e| e.into_inner()).elapsed();
-        if done.load(Ordering::SeqCst) {
+        if watch.done.load(Ordering::SeqCst) {
             ended_at.get_or_insert_with(Instant::now);
         }
-        let lingering = ended_at.is_some_and(|t| t.elapsed() > AFTER_END);
-        if !killed && (stop.load(Ordering::SeqCst) || silent > opts.world_timeout || lingering) {
-            if lingering {
-                tracing::warn!(run = %run, "agents still running after the run's end: stopping them");
-            }
-            if silent > opts.world_timeout {
-                tracing::warn!(run = %run, silent_s = silent.as_secs_f64(), "the world's host went silent: stopping the agents");
-            }
+        if !killed && stop_now(&ctx, &watch, ended_at, run) {
             killed = true;
-            for (_, c) in agents.running() {
-                let _ = nix::sys::signal::kill(
-                    nix::unistd::Pid::from_raw(c.id() as i32),
-                    nix::sys::signal::Signal::SIGTERM,
-                );
-            }
+            agents.terminate();
         }
         if last_status.elapsed() >= STATUS_EVERY || all_exited {
             last_status = Instant::now();
@@ -568,12 +511,86 @@ fn supervise(
                 .all()
                 .map(|(r, c, running)| (r as u32, c.id(), running))
                 .collect();
-            let report = r.status(req.host, run, robots, all_exited);
-            let _ = status_pub.put(encode(&report)).wait();
+            tell.put(&r.status(req.host, run, robots, all_exited));
         }
         if all_exited {
             return Ok(r);
         }
         std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// Whether this host's agents are to be stopped now: this host was told to stop, the world's
+/// host went silent, or the agents outlived the run's end.
+fn stop_now(ctx: &HostContext, watch: &Watch, ended_at: Option<Instant>, run: &RunId) -> bool {
+    let silent = watch
+        .heard
+        .lock()
+        .unwrap_or_else(|e| e.into_inner())
+        .elapsed();
+    let lingering = ended_at.is_some_and(|t| t.elapsed() > AFTER_END);
+    if lingering {
+        tracing::warn!(run = %run, "agents still running after the run's end: stopping them");
+    }
+    if silent > ctx.opts.world_timeout {
+        tracing::warn!(run = %run, silent_s = silent.as_secs_f64(), "the world's host went silent: stopping the agents");
+    }
+    ctx.stop.load(Ordering::SeqCst) || silent > ctx.opts.world_timeout || lingering
+}
+
+/// What this host tells the world's host of its agents.
+struct Tell<'a> {
+    name: &'a str,
+    host: u32,
+    run: &'a RunId,
+    publisher: &'a zenoh::pubsub::Publisher<'static>,
+}
+
+impl Tell<'_> {
+    fn put(&self, status: &HostStatus) {
+        let _ = self.publisher.put(encode(status)).wait();
+    }
+
+    /// An agent that exited during the run, or was started again: an event. An exit is
+    /// reported at once, before a new process starts, so that the world knows the old one
+    /// gone by the time the new one says hello.
+    fn seen(&self, seen: Seen, events: &mut Vec<HostEvent>, ended: &mut Vec<(u32, u32)>) {
+        let name = self.name;
+        match seen {
+            Seen::Exited {
+                robot,
+                pid,
+                status: s,
+            } => {
+                tracing::warn!(robot, pid, %s, "agent exited during the run");
+                events.push(HostEvent {
+                    robot: robot as u32,
+                    kind: HostEventKind::Exited,
+                    detail: format!("host {name}, pid {pid}: {s}"),
+                    unix_ms: world::unix_ms(),
+                });
+                ended.push((robot as u32, pid));
+                self.put(&HostStatus {
+                    host: self.host,
+                    run_id: self.run.as_str().to_string(),
+                    robots: Vec::new(),
+                    events: events.clone(),
+                    ended: ended.clone(),
+                    finished: false,
+                    failed: Vec::new(),
+                });
+            }
+            Seen::Restarted {
+                robot,
+                pid,
+                restart,
+                max,
+            } => events.push(HostEvent {
+                robot: robot as u32,
+                kind: HostEventKind::Restarted,
+                detail: format!("host {name}, pid {pid} (restart {restart} of at most {max})"),
+                unix_ms: world::unix_ms(),
+            }),
+        }
     }
 }
