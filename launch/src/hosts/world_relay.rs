@@ -370,3 +370,116 @@ fn subscribe_hosts(
     }
     Ok(subscribers)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const HASH: u64 = 7;
+
+    /// Robots 0–3 on the world's host (0), 4–5 on host 1, 6–7 on host 2.
+    fn plan() -> HostsPlan {
+        HostsPlan {
+            names: vec!["base".into(), "left".into(), "right".into()],
+            endpoints: vec![String::new(); 3],
+            host_of: vec![0, 0, 0, 0, 1, 1, 2, 2],
+        }
+    }
+
+    fn uplink(robot: u32, pid: u32, kind: u32) -> Uplink {
+        Uplink {
+            pid,
+            kind,
+            ..Uplink::hello(robot, HASH)
+        }
+    }
+
+    fn status(host: u32, run: &RunId, ended: Vec<(u32, u32)>) -> Vec<u8> {
+        encode(&HostStatus {
+            host,
+            run_id: run.as_str().to_string(),
+            robots: Vec::new(),
+            events: Vec::new(),
+            ended,
+            finished: false,
+            failed: Vec::new(),
+        })
+    }
+
+    #[test]
+    fn a_host_speaks_only_for_its_own_robots_and_each_process_goes_once() {
+        let run = RunId::new(&format!("unit-upstream-{}", std::process::id())).unwrap();
+        {
+            let node = run.node("probe", true).unwrap();
+            let services = Services::open(&node, &run, 8).unwrap();
+            let group = services.input[0].as_ref().unwrap();
+            let world = group.subscriber_builder().create().unwrap();
+            let received = || {
+                let mut got = Vec::new();
+                while let Some(s) = world.receive().unwrap() {
+                    got.push((s.robot, s.host, s.pid, s.kind));
+                }
+                got
+            };
+            let (plan, shared) = (plan(), Shared::default());
+            let dropped = || shared.dropped.load(Ordering::SeqCst);
+            let mut up = Upstream {
+                publishers: remote_publishers(&services, &plan, 8).unwrap(),
+                plan: &plan,
+                run: &run,
+                hash: HASH,
+                shared: &shared,
+                last_seen: BTreeMap::new(),
+                pid_of: vec![None; 8],
+                gone_sent: HashSet::new(),
+                fired: 0,
+            };
+            let input = Uplink::INPUT;
+            // Host 1 runs robot 4; robot 6 is host 2's, 9 is no robot, and a gone is the
+            // world's host's own word, never a host's.
+            let batch = UplinkBatch {
+                uplinks: vec![
+                    uplink(4, 40, input),
+                    uplink(6, 60, input),
+                    uplink(9, 90, input),
+                    uplink(5, 50, Uplink::GONE),
+                ],
+            };
+            up.uplinks(1, &encode(&batch)).unwrap();
+            assert_eq!(received(), vec![(4, 1, 40, input)]);
+            assert_eq!((dropped(), up.fired), (3, 1));
+            up.uplinks(1, b"not a batch").unwrap();
+            assert_eq!(dropped(), 4);
+
+            // Host 1 reports robot 4's process ended (twice) and robot 6's, which is not its
+            // own: one gone, for robot 4, once.
+            let report = status(1, &run, vec![(4, 40), (6, 60)]);
+            up.status(1, &report).unwrap();
+            up.status(1, &report).unwrap();
+            assert_eq!(received(), vec![(4, 1, 40, Uplink::GONE)]);
+            assert_eq!(up.fired, 2);
+            // A report that names another host, or another run, is dropped.
+            up.status(1, &status(2, &run, vec![(4, 41)])).unwrap();
+            let other = RunId::new("unit-upstream-other").unwrap();
+            up.status(1, &status(1, &other, vec![(4, 42)])).unwrap();
+            assert_eq!((dropped(), received()), (6, vec![]));
+            assert!(shared.statuses.lock().unwrap().contains_key(&1));
+
+            // Host 1 silent past the link timeout: its robots with a known process go (robot 4's
+            // process already went); host 2 was never heard, so nothing of it is judged.
+            up.uplinks(
+                1,
+                &encode(&UplinkBatch {
+                    uplinks: vec![uplink(5, 51, input)],
+                }),
+            )
+            .unwrap();
+            received();
+            up.silent_hosts(&plan.remote_hosts(), Duration::ZERO)
+                .unwrap();
+            assert_eq!(received(), vec![(5, 1, 51, Uplink::GONE)]);
+        }
+        run.remove_leftovers();
+        assert!(run.leftovers().is_empty(), "{:?}", run.leftovers());
+    }
+}
