@@ -406,19 +406,11 @@ mod tests {
         })
     }
 
-    /// Removes the run's shared memory when the test ends, passed or failed.
-    struct Cleanup(RunId);
-
-    impl Drop for Cleanup {
-        fn drop(&mut self) {
-            self.0.remove_leftovers();
-        }
-    }
-
     #[test]
     fn a_host_speaks_only_for_its_own_robots_and_each_process_goes_once() {
-        let run = RunId::new(&format!("unit-upstream-{}", std::process::id())).unwrap();
-        let _cleanup = Cleanup(run.clone());
+        let run = shm::OwnedRun::new(
+            RunId::new(&format!("unit-upstream-{}", std::process::id())).unwrap(),
+        );
         {
             let node = run.node("probe", true).unwrap();
             let services = Services::open(&node, &run, 8).unwrap();
@@ -489,7 +481,5 @@ mod tests {
                 .unwrap();
             assert_eq!(received(), vec![(5, 1, 51, Uplink::GONE)]);
         }
-        run.remove_leftovers();
-        assert!(run.leftovers().is_empty(), "{:?}", run.leftovers());
     }
 }

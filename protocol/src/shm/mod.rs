@@ -118,7 +118,8 @@ mod tests {
 
     #[test]
     fn iceoryx2_errors_are_kept_as_the_source() {
-        let run = RunId::new(&format!("no-such-run-{}", std::process::id())).unwrap();
+        let run =
+            OwnedRun::new(RunId::new(&format!("no-such-run-{}", std::process::id())).unwrap());
         let node = run.node("probe", false).unwrap();
         let Err(e) = Services::open_existing(&node, &run, 2) else {
             panic!("a run that does not exist has services");
@@ -127,7 +128,6 @@ mod tests {
         assert!(!e.to_string().contains(&source.to_string()), "{e}");
         assert!(e.to_string().contains(STATE), "{e}");
         drop(node);
-        run.remove_leftovers();
     }
 
     #[test]
@@ -149,7 +149,7 @@ mod tests {
 
     #[test]
     fn services_open_and_clean_up() {
-        let run = RunId::new(&format!("unit-{}", std::process::id())).unwrap();
+        let run = OwnedRun::new(RunId::new(&format!("unit-{}", std::process::id())).unwrap());
         {
             let node = run.node("probe", true).unwrap();
             let s = Services::open(&node, &run, 3).unwrap();
@@ -179,7 +179,7 @@ mod tests {
     fn an_agent_opens_the_services_it_uses_and_no_others() {
         // Each service an agent opens costs its start-up; the world's lists and its event are
         // for other readers, and of the input services only its own group is its.
-        let run = RunId::new(&format!("unit-agent-{}", std::process::id())).unwrap();
+        let run = OwnedRun::new(RunId::new(&format!("unit-agent-{}", std::process::id())).unwrap());
         {
             let world = run.node("world", true).unwrap();
             let w = Services::open(&world, &run, 64).unwrap();
@@ -198,12 +198,11 @@ mod tests {
                 (1, 2, 2)
             );
         }
-        run.remove_leftovers();
     }
 
     #[test]
     fn lists_too_long_for_the_publisher_go_out_as_everyone_near_everyone() {
-        let run = RunId::new(&format!("unit-near-{}", std::process::id())).unwrap();
+        let run = OwnedRun::new(RunId::new(&format!("unit-near-{}", std::process::id())).unwrap());
         {
             let node = run.node("probe", true).unwrap();
             let s = Services::open(&node, &run, 8).unwrap();
@@ -241,6 +240,20 @@ mod tests {
             assert_eq!(h.entries, 0);
             assert!(crate::NearView::from_words(got.payload(), 8, 0, 0, 3).is_ok());
         }
-        run.remove_leftovers();
+    }
+
+    #[test]
+    fn an_owned_run_leaves_nothing_when_it_is_dropped_by_a_panic() {
+        let id = RunId::new(&format!("unit-owned-{}", std::process::id())).unwrap();
+        let inside = id.clone();
+        let panicked = std::panic::catch_unwind(move || {
+            let run = OwnedRun::new(inside);
+            let node = run.node("probe", true).unwrap();
+            let _s = Services::open(&node, &run, 2).unwrap();
+            assert!(!run.leftovers().is_empty());
+            panic!("a failing test");
+        });
+        assert!(panicked.is_err());
+        assert_eq!(id.leftovers(), Vec::<PathBuf>::new());
     }
 }

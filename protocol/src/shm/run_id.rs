@@ -343,6 +343,32 @@ impl RunId {
     }
 }
 
+/// A run's namespace that is this program's own (a test's, say): what the run left in /dev/shm
+/// and its root are removed when this is dropped, a panic's unwinding included. Drop it only
+/// once every process of the run is gone.
+#[derive(Debug)]
+pub struct OwnedRun(RunId);
+
+impl OwnedRun {
+    pub fn new(run: RunId) -> Self {
+        Self(run)
+    }
+}
+
+impl std::ops::Deref for OwnedRun {
+    type Target = RunId;
+
+    fn deref(&self) -> &RunId {
+        &self.0
+    }
+}
+
+impl Drop for OwnedRun {
+    fn drop(&mut self) {
+        self.0.remove_leftovers();
+    }
+}
+
 /// What [`RunId::sweep_nodes`] found.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct NodeSweep {

@@ -381,18 +381,18 @@ mod fixture {
     }
 
     /// The run's id, unregistered and its files removed when dropped.
-    pub(super) struct TestRun(pub(super) RunId);
+    pub(super) struct TestRun(pub(super) protocol::shm::OwnedRun);
 
     impl TestRun {
         pub(super) fn new(name: &str) -> Self {
-            Self(RunId::new(&format!("unit-{name}-{}", std::process::id())).unwrap())
+            let id = RunId::new(&format!("unit-{name}-{}", std::process::id())).unwrap();
+            Self(protocol::shm::OwnedRun::new(id))
         }
     }
 
     impl Drop for TestRun {
         fn drop(&mut self) {
             RunEntry::unregister(self.0.as_str());
-            self.0.remove_leftovers();
         }
     }
 
