@@ -3,23 +3,17 @@ use std::sync::Arc;
 
 /// A bell of a run of its own, removed at the end.
 struct TestBell {
-    run: RunId,
+    run: crate::shm::OwnedRun,
 }
 
 impl TestBell {
     fn new() -> Self {
         Self {
-            run: RunId::generate(),
+            run: crate::shm::OwnedRun::new(RunId::generate()),
         }
     }
     fn open(&self) -> Bell {
         Bell::open_or_create(&self.run).unwrap()
-    }
-}
-
-impl Drop for TestBell {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_file(Bell::path(&self.run));
     }
 }
 
