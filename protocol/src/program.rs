@@ -25,8 +25,6 @@ pub enum Asked<A> {
     Run(A),
 }
 
-/// The command line of program `name` with arguments `A`; `about` is the first line of its
-/// `--help`.
 /// A number of seconds, 0 or more, that a `Duration` holds: a command-line value parser.
 pub fn seconds(s: &str) -> Result<f64, String> {
     s.parse::<f64>()
@@ -43,6 +41,8 @@ pub fn positive_seconds(s: &str) -> Result<f64, String> {
         .ok_or_else(|| "expected a positive number of seconds, below 2^64".to_string())
 }
 
+/// The command line of program `name` with arguments `A`; `about` is the first line of its
+/// `--help`.
 pub fn command<A: Args>(name: &'static str, about: &'static str) -> Command {
     ProgramCli::<A>::command()
         .name(name)
