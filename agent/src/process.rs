@@ -1,5 +1,5 @@
 //! One robot as its own OS process: it reads the world's snapshot from shared memory, computes
-//! its input with [`Agent::step`], and publishes it with its α broadcast. It sleeps on the run's
+//! its input with [`crate::Agent::step`], and publishes it with its α broadcast. It sleeps on the run's
 //! bell until the world rings it, so a waiting agent uses no CPU.
 
 use protocol::shm::{self, IpcError, RunId, Services, Uplink};
@@ -37,7 +37,7 @@ pub struct AgentArgs {
     /// Test only: sleep this long before answering each tick, ms (a deliberately slow robot).
     #[arg(long, default_value_t = 0.0, hide = true)]
     pub delay_ms: f64,
-    /// `launch bench` only: carry the run's traffic and do no work ([`floor`]).
+    /// `launch bench` only: carry the run's traffic and do no work (`floor`).
     #[arg(long, hide = true)]
     pub transport_floor: bool,
 }

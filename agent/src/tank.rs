@@ -243,7 +243,7 @@ impl Tank {
     /// The scale closest to `wanted` whose bills the tank can cover, and whether it was limited.
     ///
     /// Publishing α for the next tick commits robot i to the next settlement's bill: its share of
-    /// the crossings of R at the scales in effect now ([`Reserve::crossing`]), and at most
+    /// the crossings of R at the scales in effect now (`Reserve::crossing`), and at most
     /// (α − ᾱ)⁺ V for every pair within R then. A weakened edge may leave R at any later tick,
     /// and a robot within [`ENTRY_MARGIN`] beyond R may enter: the tank holds (α_0 − α)⁺ V(R) in
     /// reserve for every pair within R and (α − α_0)⁺ V(R) for every one about to enter. Where it

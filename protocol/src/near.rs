@@ -33,7 +33,7 @@ pub fn distance<T: Member>(states: &[T], i: usize, j: usize) -> f64 {
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Near {
     reach: f64,
-    /// offsets[i]..offsets[i + 1] is robot i's list in `indices`.
+    /// `offsets[i]..offsets[i + 1]` is robot i's list in `indices`.
     offsets: Vec<u32>,
     indices: Vec<u32>,
     down: Vec<u32>,

@@ -1,5 +1,5 @@
 //! Simulated hosts on one machine: each in its own network, IPC and mount namespaces (its own
-//! /dev/shm and run records under /tmp/swp-<uid>), host k joined to the world's host 0 by a veth pair on 10.77.k.0/24. What
+//! /dev/shm and run records under `/tmp/swp-<uid>`), host k joined to the world's host 0 by a veth pair on 10.77.k.0/24. What
 //! a [`Sim`] creates, it removes when dropped. Needs root (CAP_SYS_ADMIN and CAP_NET_ADMIN).
 
 use std::io::Write;
@@ -47,7 +47,7 @@ pub fn endpoint(k: usize) -> String {
 
 impl Sim {
     /// The world's host and one host per entry of `robots` (the robots it runs, "4-5"), with
-    /// their files under `base` (not under /tmp/swp-<uid>: each host mounts its own). Err with
+    /// their files under `base` (not under `/tmp/swp-<uid>`: each host mounts its own). Err with
     /// the reason when namespaces cannot be made here.
     pub fn new(name: &str, robots: &[&str], base: &Path) -> Result<Self, String> {
         let dir = tempfile::tempdir_in(base).map_err(|e| format!("temp dir: {e}"))?;
@@ -105,7 +105,7 @@ impl Sim {
         Ok(sim)
     }
 
-    /// `launch ARGS` in host k's namespaces, with a private /dev/shm and /tmp/swp-<uid>.
+    /// `launch ARGS` in host k's namespaces, with a private /dev/shm and `/tmp/swp-<uid>`.
     pub fn launch(&self, k: usize, args: &[&str]) -> Command {
         let mut c = Command::new("ip");
         c.args(["netns", "exec", &self.ns[k]])
@@ -113,7 +113,7 @@ impl Sim {
             .args([
                 "sh",
                 "-c",
-                // /dev/shm and this user's run records (/tmp/swp-<uid>) are the host's own; the
+                // /dev/shm and this user's run records (`/tmp/swp-<uid>`) are the host's own; the
                 // rest of /tmp stays shared, where a checkout (and the binary) may live.
                 "d=/tmp/swp-$(id -u) && mkdir -p $d && mount -t tmpfs tmpfs /dev/shm \
                  && mount -t tmpfs -o mode=0700 tmpfs $d && exec \"$@\"",

@@ -45,7 +45,7 @@ pub struct World {
     tanks: Option<TankSummary>,
     /// Since when each robot out of contact still publishes a scale (guarded mode).
     returning: Vec<Option<u64>>,
-    /// up[i] is false while robot i's controller is gone.
+    /// `up[i]` is false while robot i's controller is gone.
     up: Vec<bool>,
     /// The pid of each robot's accepted agent process (0 in process).
     owner: Vec<u32>,

@@ -544,7 +544,7 @@ fn percent(share: Option<f64>) -> String {
     share.map_or_else(|| "-".into(), |s| format!("{:.0}%", 100.0 * s))
 }
 
-/// Where `launch bench` writes by default: runs/bench-<UTC timestamp>.
+/// Where `launch bench` writes by default: `runs/bench-<UTC timestamp>`.
 pub fn default_dir() -> PathBuf {
     let stamp = time::OffsetDateTime::now_utc()
         .format(time::macros::format_description!(

@@ -39,7 +39,7 @@ pub struct BenchCmd {
     /// With --sweep: cases of each timed study.
     #[arg(long, default_value_t = 24, value_parser = clap::value_parser!(u64).range(1..), requires = "sweep")]
     pub sweep_cases: u64,
-    /// Output directory for bench.json and the runs' logs (default runs/bench-<UTC timestamp>).
+    /// Output directory for bench.json and the runs' logs (default `runs/bench-<UTC timestamp>`).
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// The scenario: the physics of every row, and the real-time run and --sweep as given.

@@ -8,12 +8,12 @@ use std::path::PathBuf;
 #[group(skip)]
 #[command(group(clap::ArgGroup::new("into").required(true).multiple(true).args(["mcap", "csv"])))]
 pub struct Export {
-    /// A run directory, holding <mode>/run.log.
+    /// A run directory, holding `<mode>/run.log`.
     pub dir: PathBuf,
     /// The MCAP file to write.
     #[arg(long)]
     pub mcap: Option<PathBuf>,
-    /// A directory to write <mode>/trajectory.csv, contacts.csv and energy.csv into, as the run
+    /// A directory to write `<mode>/trajectory.csv`, contacts.csv and energy.csv into, as the run
     /// writes them with `--record-every` = `--every` (not the run's own directory).
     #[arg(long)]
     pub csv: Option<PathBuf>,

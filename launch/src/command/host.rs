@@ -19,7 +19,7 @@ pub struct Host {
     /// Which host of the file this machine is.
     #[arg(long)]
     pub name: String,
-    /// Where the host keeps each run's scenario and agents.log (default /tmp/swp-<uid>/hosts).
+    /// Where the host keeps each run's scenario and agents.log (default `/tmp/swp-<uid>/hosts`).
     #[arg(long)]
     pub dir: Option<PathBuf>,
     /// Stop a run's agents when the world's host has been silent this long, seconds (it sends

@@ -80,7 +80,7 @@ pub enum Command {
     Report(Report),
     /// Export a run's recordings: an MCAP file for Foxglove, or the run's CSVs at another resolution.
     Export(Export),
-    /// Re-derive a run's summary from its recordings (<mode>/run.log) alone.
+    /// Re-derive a run's summary from its recordings (`<mode>/run.log`) alone.
     Replay(Replay),
     /// Run a parameter study (axes of values, seeds, sizes) in process on every core.
     Sweep(Sweep),

@@ -9,7 +9,7 @@ use world::ModeOutcome;
 
 #[derive(Debug, Clone, clap::Args)]
 pub struct Replay {
-    /// A run directory, holding <mode>/run.log.
+    /// A run directory, holding `<mode>/run.log`.
     pub dir: PathBuf,
     /// Where to write the re-derived summary.json (default DIR/replay).
     #[arg(long, conflicts_with_all = ["publish", "view"])]
@@ -23,7 +23,7 @@ pub struct Replay {
     /// With --publish: the mode to re-publish.
     #[arg(long, requires = "publish", value_enum, default_value = "tunable")]
     pub mode: Mode,
-    /// With --publish: the run id to publish under (default replay-<generated>).
+    /// With --publish: the run id to publish under (default `replay-<generated>`).
     #[arg(long, requires = "publish")]
     pub run_id: Option<String>,
     /// Instead: serve the recording to Foxglove on ADDR, with its playback control (play,

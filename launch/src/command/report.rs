@@ -7,7 +7,7 @@ use std::path::PathBuf;
 
 #[derive(Debug, Clone, clap::Args)]
 pub struct Report {
-    /// A run directory, holding summary.json and <mode>/ outputs.
+    /// A run directory, holding summary.json and `<mode>/` outputs.
     pub dir: PathBuf,
 }
 

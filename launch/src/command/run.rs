@@ -78,7 +78,7 @@ pub struct Run {
     /// hash per tick, a state every 1,000 ticks, what the control law does not reproduce).
     #[arg(long)]
     pub full_log: bool,
-    /// Output directory (default runs/<preset>-<UTC timestamp>).
+    /// Output directory (default `runs/<preset>-<UTC timestamp>`).
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Namespace of the run's shared memory (iceoryx2); generated when absent.

@@ -37,7 +37,7 @@ pub struct Merge {
 /// A study: its axes (each a list of values; the cases are their Cartesian product), its base.
 #[derive(Debug, Args)]
 pub struct StudyArgs {
-    /// A study file (TOML: preset, scenario, duration, modes, set, [axes]); options add to it.
+    /// A study file (TOML: preset, scenario, duration, modes, set, `[axes]`); options add to it.
     #[arg(long, value_name = "FILE")]
     pub study: Option<PathBuf>,
     /// Embedded preset every case starts from (default paper-64).
@@ -68,7 +68,7 @@ pub struct StudyArgs {
     /// Run every N-th case from the K-th (1-based), as one array job of a batch system.
     #[arg(long, value_name = "K/N")]
     pub shard: Option<Shard>,
-    /// The study's directory (default runs/sweep-<preset>-<the study's hash>): run again, it
+    /// The study's directory (default `runs/sweep-<preset>-<the study's hash>`): run again, it
     /// runs only the cases not yet done.
     #[arg(long)]
     pub out: Option<PathBuf>,

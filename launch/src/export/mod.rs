@@ -1,5 +1,5 @@
-//! `launch export`: a run's recordings as an MCAP file for Foxglove ([`mcap`]) or as the run's
-//! CSVs again at another resolution ([`csv`]). Either replays each mode's run.log through the
+//! `launch export`: a run's recordings as an MCAP file for Foxglove (`mcap`) or as the run's
+//! CSVs again at another resolution (`csv`). Either replays each mode's run.log through the
 //! world, so every figure is the run's own.
 
 mod csv;

@@ -184,7 +184,7 @@ impl Study {
         Ok(cases)
     }
 
-    /// The number of cases, the product of the axes' lengths, if it is at most [`MAX_CASES`].
+    /// The number of cases, the product of the axes' lengths, if it is at most `MAX_CASES`.
     pub fn size(&self) -> Result<usize, SweepError> {
         let total = self.axes.iter().try_fold(1usize, |n, a| {
             n.checked_mul(a.values.len()).filter(|&n| n <= MAX_CASES)

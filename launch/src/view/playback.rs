@@ -29,7 +29,7 @@ pub struct Track {
 
 impl Track {
     /// The frames of a recording: every `every`-th tick (more apart when it has more than
-    /// [`MAX_FRAMES`] of them) and the last.
+    /// `MAX_FRAMES` of them) and the last.
     pub fn load(mode: Mode, log: &Path, every: u64) -> Result<Self, world::runlog::RunLogError> {
         let mut frames = Vec::new();
         let mut setting = None;

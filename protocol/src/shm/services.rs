@@ -54,10 +54,10 @@ pub const NEAR: &str = "world/near";
 
 pub const ALPHA: &str = "swarm/alpha";
 
-/// What a viewer sees of a tick (only with the world's `--view-rate`; see [`super::view`]).
+/// What a viewer sees of a tick (only with the world's `--view-rate`; see [`ViewHeader`] and [`ViewEntry`]).
 pub const VIEW: &str = "world/view";
 
-/// Live parameter changes asked of a paced or real-time run (see [`super::tune`]).
+/// Live parameter changes asked of a paced or real-time run (see [`TuneRequest`]).
 pub const TUNE: &str = "world/tune";
 
 /// The prefix of the input services, `agent/input/<g>`.

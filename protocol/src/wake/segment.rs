@@ -39,7 +39,7 @@ const _: () = assert!(size_of::<Words>() <= SIZE);
 pub struct Mapping {
     words: NonNull<Words>,
     /// Kept open for as long as the mapping lives (not needed by mmap, but it names the file
-    /// in /proc/<pid>/fd for whoever inspects a stuck process).
+    /// in `/proc/<pid>/fd` for whoever inspects a stuck process).
     _file: File,
 }
 

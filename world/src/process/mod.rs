@@ -3,9 +3,9 @@
 //! rings the run's bell, sleeps until every agent's input of that tick is in, and advances.
 //!
 //! The tick loop is a small state machine; each phase lives in its own file:
-//! [`startup`] (every agent's hello, then the hold or the pause), [`issue`] (pace and publish a
-//! tick), [`collect`] (every live agent's input of it), [`hold`] (hold a late robot's input or
-//! take it down, then advance), [`shutdown`] (the outcome, and the run's shared memory once
+//! `startup` (every agent's hello, then the hold or the pause), `issue` (pace and publish a
+//! tick), `collect` (every live agent's input of it), `hold` (hold a late robot's input or
+//! take it down, then advance), `shutdown` (the outcome, and the run's shared memory once
 //! every agent has let go).
 
 mod collect;

@@ -1,6 +1,6 @@
 //! The recording of a run, `<mode>/run.log`, and its replay.
 //!
-//! A recording comes in one of two formats, both made of checksummed frames ([`framing`]):
+//! A recording comes in one of two formats, both made of checksummed frames (`framing`):
 //! - **full** (format 3, magic `SWPRLOG3`), written by the world while a run goes: a [`Header`],
 //!   then one [`TickFrame`] per tick (the state the agents saw, their inputs, their broadcasts);
 //! - **sealed** (format 4, magic `SWPRLOG4`), made from a full one when the run ends
@@ -11,7 +11,7 @@
 //! In both, a live change of the tuning is a frame of its own ([`protocol::Retuned`]) before
 //! the tick it takes effect at; replay puts it in effect at that tick.
 //!
-//! [`replay`] reads either: it drives the world again from the recorded inputs (a sealed
+//! [`replay()`] reads either: it drives the world again from the recorded inputs (a sealed
 //! recording's are re-derived by the control law and corrected by its exceptions), and checks
 //! every tick (a full recording's every state bit for bit; a sealed one's hash at every tick and
 //! its key states bit for bit).
