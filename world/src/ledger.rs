@@ -286,6 +286,19 @@ impl Ledger {
         self.injected
     }
 
+    /// The first of H_s, supplied, dissipated and injected that is not a finite number, with
+    /// its value: a ledger past the range of f64 measures nothing.
+    pub fn not_finite(&self) -> Option<(&'static str, f64)> {
+        [
+            ("H_s", self.h),
+            ("supplied", self.supplied),
+            ("dissipated", self.dissipated),
+            ("injected", self.injected),
+        ]
+        .into_iter()
+        .find(|(_, v)| !v.is_finite())
+    }
+
     pub fn summary(&self) -> EnergySummary {
         EnergySummary {
             h0: self.h0,

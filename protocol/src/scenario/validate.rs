@@ -8,7 +8,8 @@ impl Scenario {
     pub fn validate(&self) -> Result<(), ScenarioError> {
         self.check_numbers()?;
         self.check_signs()?;
-        self.check_orders()
+        self.check_orders()?;
+        self.check_steps()
     }
 
     /// Every number finite, the spacing and obstacle well-formed, a sensible number of robots.
@@ -218,6 +219,71 @@ impl Scenario {
     }
 }
 
+impl Scenario {
+    /// The damping and the environment's spring against dt: one step of semi-implicit Euler
+    /// multiplies a velocity damped by c by 1 − dt c / m, so beyond dt c / m = 2 every step
+    /// amplifies what it should damp (and an undamped spring k beyond dt √(k / m) = 2). A
+    /// coupled pair's relative velocity is damped by b + 2 γ β, γ up to γ_M when it is tuned.
+    fn check_steps(&self) -> Result<(), ScenarioError> {
+        let per_mass = self.dt / self.mass;
+        let gamma_top = if self.gamma_tuning {
+            self.gamma_max.max(1.0)
+        } else {
+            1.0
+        };
+        let pair = if self.gamma_tuning {
+            "a coupled pair's relative velocity by c = b + 2 γ_M β"
+        } else {
+            "a coupled pair's relative velocity by c = b + 2 β"
+        };
+        let held = match self.environment {
+            super::Environment::Damper => self.c_e,
+            _ => 0.0,
+        };
+        let dampings = [
+            ("b", self.b, self.b, "a robot's velocity by c = b"),
+            (
+                "beta",
+                self.beta,
+                self.b + 2.0 * gamma_top * self.beta,
+                pair,
+            ),
+            (
+                "c_e",
+                self.c_e,
+                self.b + held,
+                "the held robot's velocity by c = b + c_e",
+            ),
+        ];
+        for (field, value, c, what) in dampings {
+            if per_mass * c > 2.0 {
+                return Err(fail(
+                    field,
+                    value,
+                    format!(
+                        "damps {what}, and dt c / mass = {} is above 2: each step of dt = {} would amplify it",
+                        num(per_mass * c),
+                        num(self.dt)
+                    ),
+                ));
+            }
+        }
+        let spring = self.dt * (self.k_e / self.mass).sqrt();
+        if self.environment == super::Environment::Spring && spring >= 2.0 {
+            return Err(fail(
+                "k_e",
+                self.k_e,
+                format!(
+                    "makes dt √(k_e / mass) = {}, at least 2: each step of dt = {} would amplify the held robot's oscillation",
+                    num(spring),
+                    num(self.dt)
+                ),
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// An out-of-range field, with its value and the rule it breaks.
 fn fail(field: &'static str, value: f64, reason: impl Into<String>) -> ScenarioError {
     ScenarioError::OutOfRange {
@@ -260,7 +326,47 @@ mod tests {
             "duration = 150 gives more than 2^32 ticks at dt = 1e-300"
         );
         assert_eq!(num(0.005), "0.005");
+        assert_eq!(
+            refusal("beta=1e100"),
+            "beta = 1e100 damps a coupled pair's relative velocity by c = b + 2 β, and dt c / mass = 1e98 is above 2: each step of dt = 0.005 would amplify it"
+        );
         assert_eq!(num(-2.5e20), "-2.5e20");
         assert_eq!(num(f64::NAN), "NaN");
+    }
+
+    /// Each damping is allowed up to dt c / mass = 2 and refused beyond, naming its field; the
+    /// spring up to dt √(k_e / mass) < 2. paper-64: dt = 0.005, mass = 1, b = 0.5, β = 0.5.
+    #[test]
+    fn a_damping_that_a_step_would_amplify_is_refused() {
+        let at = |sets: &[&str]| {
+            let mut b = crate::ScenarioBuilder::from_preset("paper-64").unwrap();
+            for set in sets {
+                b = b.set(set).unwrap();
+            }
+            b.build().map(|_| ()).map_err(|e| e.to_string())
+        };
+        let field = |sets: &[&str]| at(sets).unwrap_err().split(' ').next().unwrap().to_string();
+        assert_eq!(at(&["b=400", "beta=0"]), Ok(()));
+        assert_eq!(field(&["b=400.001", "beta=0"]), "b");
+        // b + 2 β = 400 with b = 0.5.
+        assert_eq!(at(&["beta=199.75"]), Ok(()));
+        assert_eq!(field(&["beta=199.76"]), "beta");
+        // Tuned, γ up to γ_M = 10: b + 20 β = 400.
+        assert_eq!(
+            at(&["gamma_tuning=true", "gamma_min=0.1", "beta=19.975"]),
+            Ok(())
+        );
+        assert_eq!(
+            field(&["gamma_tuning=true", "gamma_min=0.1", "beta=19.98"]),
+            "beta"
+        );
+        // c_e counts only where a damper holds robot 0.
+        assert_eq!(at(&["c_e=1000"]), Ok(()));
+        assert_eq!(at(&["environment=\"damper\"", "c_e=399.5"]), Ok(()));
+        assert_eq!(field(&["environment=\"damper\"", "c_e=399.6"]), "c_e");
+        // dt √(k_e / mass) = 2 at k_e = 160,000.
+        assert_eq!(at(&["environment=\"spring\"", "k_e=159999"]), Ok(()));
+        assert_eq!(field(&["environment=\"spring\"", "k_e=160000"]), "k_e");
+        assert_eq!(at(&["k_e=1e9"]), Ok(()));
     }
 }

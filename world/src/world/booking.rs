@@ -19,7 +19,8 @@ pub(super) struct Booking {
 
 impl World {
     /// Books the last step, if it is not yet: nothing to do after [`World::advance`]. A step
-    /// whose pairs crossed the coupling barrier (r ≤ δ_s) is refused here.
+    /// whose pairs crossed the coupling barrier (r ≤ δ_s), or whose energy left the range of
+    /// f64, is refused here.
     pub fn book(&mut self) -> Result<(), WorldError> {
         if let Some(e) = self.failed.take() {
             return Err(e);
@@ -47,6 +48,14 @@ impl World {
             (&self.edges, &self.scales),
             (&next_edges, &b.next_scales),
         );
+        if let Some((quantity, value)) = self.ledger.not_finite() {
+            return Err(WorldError::LedgerDiverged {
+                tick: self.tick,
+                quantity,
+                value,
+                dt: self.scenario.dt,
+            });
+        }
         self.edges = next_edges;
         self.scales = b.next_scales;
         self.measure_state();
@@ -179,5 +188,42 @@ mod tests {
             matches!(crossed, Some(WorldError::BarrierCrossed { .. })),
             "{crossed:?}"
         );
+    }
+
+    #[test]
+    fn a_step_whose_energy_leaves_f64_is_refused_by_its_booking() {
+        // The paper's group in tunable mode with α_M = 1e308, where every robot raises α to
+        // α_M at once: the states stay finite, but the springs' storage Σ α V does not, and the
+        // ledger would go on measuring inf and NaN.
+        let s = Scenario {
+            alpha_max: 1e308,
+            duration: 1.0,
+            ..Scenario::preset("paper-64").unwrap()
+        };
+        let mut w = World::new(&s, Mode::Tunable).unwrap();
+        let raise: Vec<ScaleBroadcast> = (0..s.robots as u32)
+            .map(|sender| ScaleBroadcast {
+                effective_tick: 1,
+                sender,
+                reserved: 0,
+                alpha: 1e308,
+                gamma: 1.0,
+            })
+            .collect();
+        let failed = (0..20).find_map(|k| {
+            let broadcasts = if k == 0 { &raise[..] } else { &[] };
+            if let Err(e) = w.advance_state(&inputs(&w), broadcasts) {
+                return Some(e);
+            }
+            w.book().err()
+        });
+        let Some(WorldError::LedgerDiverged {
+            quantity, value, ..
+        }) = failed
+        else {
+            panic!("{failed:?}");
+        };
+        assert!(!value.is_finite(), "{quantity} = {value}");
+        assert!(w.states().iter().all(|r| r.x.iter().all(|c| c.is_finite())));
     }
 }
