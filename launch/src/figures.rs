@@ -1,6 +1,7 @@
 //! `launch report`: the paper's figures (PNG and SVG, plotters with pure-Rust text and the shipped
 //! DejaVu Sans) and `report.md`, from a run directory's CSVs, outcomes and summary.
 
+pub(crate) mod axis;
 mod top_view;
 
 use crate::report::{RunSummary, barycenter_deviation_series};
@@ -81,10 +82,15 @@ fn read_csv(path: &Path, columns: &str, rows: Rows) -> Result<Vec<Vec<f64>>, Fig
         .map(|rec| {
             let rec = rec.map_err(|e| bad(e.to_string()))?;
             let line = rec.position().map_or(0, |p| p.line());
-            rec.iter()
-                .map(|c| c.parse::<f64>())
+            (rec.iter().zip(columns.split(',')))
+                .map(|(c, column)| match c.parse::<f64>() {
+                    Ok(v) if v.is_finite() => Ok(v),
+                    Ok(v) => Err(bad(format!(
+                        "line {line}, {column}: {v} is not a finite number, which no run writes"
+                    ))),
+                    Err(e) => Err(bad(format!("line {line}, {column}: {e}"))),
+                })
                 .collect::<Result<Vec<f64>, _>>()
-                .map_err(|e| bad(format!("line {line}: {e}")))
         })
         .collect::<Result<Vec<_>, _>>()?;
     if read.is_empty() && rows == Rows::AtLeastOne {
@@ -190,14 +196,13 @@ fn cost<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, s: &Scenario, data: &
         (t0, t1, lo, hi) = (0.0, s.duration, 1e-6, 1.0);
     }
     let floor = lo.max(1e-12) / 2.0;
+    let ts = axis::linear("time", t0, t1.max(t0 + s.dt))?;
+    let costs = axis::log("cost", floor, hi.max(floor * 10.0) * 2.0)?;
     let mut chart = frame(
         root,
         title(s, "cost f(α) during contact", &modes_label(data)),
     )
-    .build_cartesian_2d(
-        t0..t1.max(t0 + s.dt),
-        (floor..hi.max(floor * 10.0) * 2.0).log_scale(),
-    )
+    .build_cartesian_2d(ts, costs.log_scale())
     .map_err(draw_err)?;
     chart
         .configure_mesh()
@@ -287,11 +292,13 @@ fn deviation<DB: DrawingBackend>(
             .map(|(k, pct)| (k as f64 * s.dt, pct))
             .collect();
     let peak = series.iter().map(|p| p.1.abs()).fold(1e-9, f64::max);
+    let ts = axis::linear("time", 0.0, s.duration)?;
+    let deviations = axis::linear("deviation", -1.1 * peak, 1.1 * peak)?;
     let mut chart = frame(
         root,
         title(s, "barycentre deviation along x", "tunable vs nominal"),
     )
-    .build_cartesian_2d(0.0..s.duration, -1.1 * peak..1.1 * peak)
+    .build_cartesian_2d(ts, deviations)
     .map_err(draw_err)?;
     chart
         .configure_mesh()
@@ -338,14 +345,13 @@ fn alpha<DB: DrawingBackend>(
     data: &[ModeData],
 ) -> Res {
     root.fill(&WHITE).map_err(draw_err)?;
+    let ts = axis::linear("time", 0.0, s.duration)?;
+    let alphas = axis::log("α", s.alpha_min / 2.0, s.alpha_max * 2.0)?;
     let mut chart = frame(
         root,
         title(s, "α in effect on contact robots", &modes_label(data)),
     )
-    .build_cartesian_2d(
-        0.0..s.duration,
-        (s.alpha_min / 2.0..s.alpha_max * 2.0).log_scale(),
-    )
+    .build_cartesian_2d(ts, alphas.log_scale())
     .map_err(draw_err)?;
     chart
         .configure_mesh()
@@ -432,11 +438,11 @@ fn energy<DB: DrawingBackend>(
         .iter()
         .flat_map(|(_, c)| c.iter().flatten())
         .fold((0.0f64, 1.0f64), |(lo, hi), p| (lo.min(p.1), hi.max(p.1)));
+    let (lo, hi) = axis::padded(lo, hi, 0.05);
+    let ts = axis::linear("time", 0.0, s.duration)?;
+    let energies = axis::linear("energy", lo, hi)?;
     let mut chart = frame(root, title(s, "energy ledger", &modes_label(data)))
-        .build_cartesian_2d(
-            0.0..s.duration,
-            lo - 0.05 * (hi - lo)..hi + 0.05 * (hi - lo),
-        )
+        .build_cartesian_2d(ts, energies)
         .map_err(draw_err)?;
     chart
         .configure_mesh()

@@ -207,7 +207,20 @@ fn report_writes_all_five_figures() {
     refused("trajectory.csv", "line 2");
     std::fs::write(&trajectory, format!("{columns}\n")).unwrap();
     refused("trajectory.csv", "no rows");
+    std::fs::write(&trajectory, format!("{columns}\n0,0,0,inf,0,0,0,0,0,1,0\n")).unwrap();
+    refused("trajectory.csv", "line 2, x: inf is not a finite number");
     std::fs::write(&trajectory, kept).unwrap();
+    // Energies a figure's axis cannot span (plotters would look for its key points for ever).
+    let energy = run.join("tunable/energy.csv");
+    let kept = std::fs::read(&energy).unwrap();
+    let columns = "tick,t,h_s,supplied,dissipated,injected";
+    std::fs::write(
+        &energy,
+        format!("{columns}\n0,0,-1e308,0,0,0\n1,1,1e308,0,0,0\n"),
+    )
+    .unwrap();
+    refused("4-energy", "its energy axis would run from -1e308 to 1e308");
+    std::fs::write(&energy, kept).unwrap();
     let summary = run.join("summary.json");
     let mut s: Value = serde_json::from_str(&std::fs::read_to_string(&summary).unwrap()).unwrap();
     s["modes"] = serde_json::json!({});

@@ -43,7 +43,7 @@ pub(super) fn top_view<DB: DrawingBackend>(
     }
     let mut chart = frame(root, title(s, "trajectories, top view", d.mode.as_str()))
         .y_label_area_size(70)
-        .build_cartesian_2d(x0..x1, y0..y1)
+        .build_cartesian_2d(axis::linear("x", x0, x1)?, axis::linear("y", y0, y1)?)
         .map_err(draw_err)?;
     chart
         .configure_mesh()

@@ -30,6 +30,16 @@ fn row(name: &'static str, shown: Shown, cell: Cell) -> Row {
     Row { name, shown, cell }
 }
 
+/// A number with four decimals, in scientific notation beyond a billion (a diverging run's
+/// energies would otherwise print hundreds of digits and break the columns).
+fn fixed(x: f64) -> String {
+    if x.abs() < 1e9 {
+        format!("{x:.4}")
+    } else {
+        format!("{x:.4e}")
+    }
+}
+
 /// A number in scientific notation, or "-".
 fn opt(v: Option<f64>) -> String {
     v.map_or("-".to_string(), |x| format!("{x:.4e}"))
@@ -125,20 +135,17 @@ fn outcome_rows() -> Vec<Row> {
         row(
             "min pair distance",
             Shown::Always,
-            Box::new(|m| format!("{:.4}", m.min_pair_distance)),
+            Box::new(|m| fixed(m.min_pair_distance)),
         ),
         row(
             "min obstacle distance",
             Shown::Always,
-            Box::new(|m| format!("{:.4}", m.min_obstacle_distance)),
+            Box::new(|m| fixed(m.min_obstacle_distance)),
         ),
         row(
             "barycentre dev max %",
             Shown::Always,
-            Box::new(|m| {
-                m.barycenter_dev_pct_max
-                    .map_or("-".into(), |x| format!("{x:.4}"))
-            }),
+            Box::new(|m| m.barycenter_dev_pct_max.map_or("-".into(), fixed)),
         ),
     ]
 }
@@ -146,30 +153,26 @@ fn outcome_rows() -> Vec<Row> {
 /// The energy ledger and the passivity figures.
 fn energy_rows() -> Vec<Row> {
     vec![
-        row(
-            "H_s(0)",
-            Shown::Always,
-            Box::new(|m| format!("{:.4}", m.energy.h0)),
-        ),
+        row("H_s(0)", Shown::Always, Box::new(|m| fixed(m.energy.h0))),
         row(
             "H_s(end)",
             Shown::Always,
-            Box::new(|m| format!("{:.4}", m.energy.h_final)),
+            Box::new(|m| fixed(m.energy.h_final)),
         ),
         row(
             "supplied",
             Shown::Always,
-            Box::new(|m| format!("{:.4}", m.energy.supplied)),
+            Box::new(|m| fixed(m.energy.supplied)),
         ),
         row(
             "dissipated",
             Shown::Always,
-            Box::new(|m| format!("{:.4}", m.energy.dissipated)),
+            Box::new(|m| fixed(m.energy.dissipated)),
         ),
         row(
             "injected",
             Shown::Always,
-            Box::new(|m| format!("{:.4}", m.energy.injected)),
+            Box::new(|m| fixed(m.energy.injected)),
         ),
         row(
             "ledger residual max",
@@ -184,7 +187,7 @@ fn energy_rows() -> Vec<Row> {
         row(
             "passivity margin min (from H_s(0))",
             Shown::Always,
-            Box::new(|m| format!("{:.4}", m.energy.passivity_margin_min)),
+            Box::new(|m| fixed(m.energy.passivity_margin_min)),
         ),
     ]
 }
@@ -205,12 +208,12 @@ fn tanks_rows() -> Vec<Row> {
         row(
             "tanks: paid",
             Shown::WithTanks,
-            Box::new(|m| tank(m, |t| format!("{:.4}", t.paid))),
+            Box::new(|m| tank(m, |t| fixed(t.paid))),
         ),
         row(
             "tanks: refused",
             Shown::WithTanks,
-            Box::new(|m| tank(m, |t| format!("{:.4}", t.refused))),
+            Box::new(|m| tank(m, |t| fixed(t.refused))),
         ),
         row(
             "tanks: α limited (robot-ticks)",
@@ -338,8 +341,8 @@ fn run_rows() -> Vec<Row> {
 mod tests {
     use super::*;
 
-    /// The table of one in-process tunable run of two robots, with its faults changed by `f`.
-    fn table_with(f: impl Fn(&mut FaultSummary)) -> String {
+    /// The table of one in-process tunable run of two robots, its summary changed by `f`.
+    fn table_of(f: impl Fn(&mut ModeSummary)) -> String {
         let s = protocol::Scenario {
             robots: 2,
             duration: 0.05,
@@ -347,10 +350,29 @@ mod tests {
         };
         let outcome = crate::inprocess::run_mode(&s, Mode::Tunable, None, 1).unwrap();
         let mut summary = outcome.summary;
-        f(&mut summary.faults);
+        f(&mut summary);
         let mut out = String::new();
         write_rows(&mut out, &[(&Mode::Tunable, &summary)]);
         out
+    }
+
+    /// The same, with its faults changed by `f`.
+    fn table_with(f: impl Fn(&mut FaultSummary)) -> String {
+        table_of(|m| f(&mut m.faults))
+    }
+
+    #[test]
+    fn energies_past_a_billion_keep_to_their_column() {
+        let t = table_of(|m| {
+            m.energy.supplied = -9.661e80;
+            m.energy.h_final = 3.9164e128;
+            m.energy.dissipated = 5046.29094;
+        });
+        let line = |name: &str| t.lines().find(|l| l.starts_with(name)).unwrap().to_string();
+        assert!(line("supplied").ends_with(" -9.6610e80"), "{t}");
+        assert!(line("H_s(end)").ends_with(" 3.9164e128"), "{t}");
+        assert!(line("dissipated").ends_with(" 5046.2909"), "{t}");
+        assert!(t.lines().all(|l| l.chars().count() < 80), "{t}");
     }
 
     #[test]

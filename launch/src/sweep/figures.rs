@@ -4,7 +4,7 @@
 
 use super::aggregate::{DEVIATION_MAX_PCT, RATIO_MIN, Spread, ratio_of};
 use super::{Row, SweepError, SweepFile};
-use crate::figures::{FigureError, SIZE, draw_err, frame, mode_color, register_font, render};
+use crate::figures::{FigureError, SIZE, axis, draw_err, frame, mode_color, register_font, render};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use protocol::Mode;
@@ -196,7 +196,7 @@ fn boxes<DB: DrawingBackend>(
     }
     match m {
         Measure::Ratio => {
-            let ys = (lo.max(1e-12) / 2.0)..(hi * 2.0);
+            let ys = axis::log(m.label(), lo.max(1e-12) / 2.0, hi * 2.0)?;
             body!(
                 frame(root, caption)
                     .build_cartesian_2d(xs, ys.log_scale())
@@ -204,7 +204,7 @@ fn boxes<DB: DrawingBackend>(
             )
         }
         Measure::Deviation => {
-            let ys = 0.0..(hi * 1.1).max(1e-9);
+            let ys = axis::linear(m.label(), 0.0, (hi * 1.1).max(1e-9))?;
             body!(
                 frame(root, caption)
                     .build_cartesian_2d(xs, ys)
