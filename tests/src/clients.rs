@@ -3,6 +3,7 @@
 //! published schemas). A test that needs one and cannot set it up fails, saying why: it never
 //! passes without having run.
 
+use crate::bounded::Bounded;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::Mutex;
@@ -47,8 +48,7 @@ pub fn python(name: &str, packages: &[&str]) -> PathBuf {
             "--disable-pip-version-check",
         ])
         .args(packages)
-        .output()
-        .unwrap();
+        .bounded_output();
     assert!(
         pip.status.success(),
         "cannot run here: PyPI could not be reached to install {packages:?}: {}",

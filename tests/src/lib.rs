@@ -1,9 +1,11 @@
 //! Helpers for the integration tests: the workspace's binaries, and in-process runs shared by tests.
 
+pub mod bounded;
 pub mod clients;
 pub mod sim;
 pub mod view;
 
+use crate::bounded::Bounded;
 use agent::AgentStep;
 use protocol::{Mode, Scenario};
 use std::path::PathBuf;
@@ -214,8 +216,7 @@ pub fn in_process(out: &std::path::Path, args: &[&str]) -> serde_json::Value {
         .args(["run", "--transport", "in-process", "-q", "--out"])
         .arg(out)
         .args(args)
-        .output()
-        .expect("launch runs");
+        .bounded_output();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     summary(out)
 }
@@ -250,8 +251,7 @@ pub fn recorded_frame(log: &std::path::Path, tick: u64) -> world::runlog::TickFr
 pub fn launch(args: &[&str]) -> std::process::Output {
     std::process::Command::new(bin("launch"))
         .args(args)
-        .output()
-        .expect("launch runs")
+        .bounded_output()
 }
 
 /// The standard output of a run that succeeded (else a failure showing its standard error).

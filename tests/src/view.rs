@@ -1,6 +1,7 @@
 //! What the Foxglove tests share: the node clients of `tests/js`, decoded scenes, and their
 //! check against a run's recording.
 
+use crate::bounded::Bounded;
 use serde_json::Value;
 use std::collections::BTreeSet;
 use std::io::{BufRead, BufReader};
@@ -60,8 +61,7 @@ pub fn node_in(mut command: Command, script: &str, url: &str, args: &[&str]) -> 
         .arg(js.join(script))
         .arg(url)
         .args(args)
-        .output()
-        .expect("node runs (Node.js is needed for this test)");
+        .bounded_output();
     assert!(
         o.status.success(),
         "{script} failed: {}",

@@ -4,6 +4,7 @@
 use serde_json::Value;
 use std::process::Command;
 use std::time::{Duration, Instant};
+use tests::bounded::Bounded;
 
 #[test]
 fn bench_prints_its_table_and_writes_bench_json() {
@@ -23,8 +24,7 @@ fn bench_prints_its_table_and_writes_bench_json() {
         ])
         .arg("--out")
         .arg(dir.path())
-        .output()
-        .unwrap();
+        .bounded_output();
     let stat_after = proc_stat();
     let children_cpu = children_cpu_s();
     let out = String::from_utf8_lossy(&o.stdout);

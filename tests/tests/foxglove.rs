@@ -8,6 +8,7 @@ use serde_json::Value;
 use std::collections::BTreeSet;
 use std::path::Path;
 use std::process::Command;
+use tests::bounded::Bounded;
 use tests::view::{check_scenes, foxglove_client, node, scene_of, scenes, serving, viewed_run};
 use tests::{floats, launch, ok};
 
@@ -231,8 +232,7 @@ fn an_exported_mcap_reads_back_with_foxglove_published_schemas() {
         .arg(reader)
         .arg(&file)
         .arg("/guarded/scene")
-        .output()
-        .unwrap();
+        .bounded_output();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let read: Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(topic_set(&read["channels"]), every_topic());

@@ -6,6 +6,7 @@ use proptest::prelude::*;
 use protocol::{Mode, ScenarioBuilder};
 use serde_json::Value;
 use std::process::Command;
+use tests::bounded::Bounded;
 
 /// One guarded case as the `--set` assignments over the `pump` preset that reproduce it.
 #[derive(Clone)]
@@ -155,8 +156,7 @@ fn run(extra: &[&str]) -> Value {
         .args(["run", "--transport", "in-process", "-q", "--out"])
         .arg(dir.path())
         .args(extra)
-        .output()
-        .unwrap();
+        .bounded_output();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     serde_json::from_str(&std::fs::read_to_string(dir.path().join("summary.json")).unwrap())
         .unwrap()

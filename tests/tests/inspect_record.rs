@@ -5,6 +5,7 @@ use serde_json::Value;
 use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
+use tests::bounded::Bounded;
 use tests::{floats, launch, ok};
 
 /// A paced run that stays live for a few seconds.
@@ -226,8 +227,7 @@ fn the_python_example_attaches_to_a_live_run() {
         .arg(&script)
         .arg(dir.path())
         .args(["--ticks", "3"])
-        .output()
-        .unwrap();
+        .bounded_output();
     assert!(
         text.status.success(),
         "{}",
@@ -239,8 +239,7 @@ fn the_python_example_attaches_to_a_live_run() {
         .arg(&script)
         .arg(dir.path())
         .args(["--ticks", "1000000", "--json"])
-        .output()
-        .unwrap();
+        .bounded_output();
     assert!(
         json.status.success(),
         "{}",
@@ -289,12 +288,13 @@ fn an_inspector_whose_reader_left_exits_quietly() {
     ] {
         let (reader, writer) = std::io::pipe().unwrap();
         drop(reader);
-        let o = Command::new(tests::bin("launch"))
-            .args(args)
+        let mut c = Command::new(tests::bin("launch"));
+        c.args(args)
             .stdin(Stdio::null())
             .stdout(Stdio::from(writer))
-            .output()
-            .unwrap();
+            .stderr(Stdio::piped());
+        let child = c.spawn().expect("launch runs");
+        let o = tests::bounded::wait_within(child, &format!("{c:?}"), tests::bounded::LIMIT);
         let err = String::from_utf8_lossy(&o.stderr);
         assert!(o.status.success(), "{args:?}: {:?}: {err}", o.status);
         assert!(err.is_empty(), "{args:?}: {err}");

@@ -5,6 +5,7 @@ use serde_json::Value;
 use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
+use tests::bounded::Bounded;
 
 /// A short scenario in which the group meets the obstacle within a few seconds.
 const SHORT: &[&str] = &["--duration", "10", "--set", "obstacle_offset=16"];
@@ -22,7 +23,7 @@ fn launch(out: &Path, run_id: Option<&str>, args: &[&str]) -> Command {
 }
 
 fn run_ok(out: &Path, run_id: Option<&str>, args: &[&str]) -> Value {
-    let o = launch(out, run_id, args).output().expect("launch runs");
+    let o = launch(out, run_id, args).bounded_output();
     assert!(
         o.status.success(),
         "launch {args:?} failed: {}",
@@ -305,9 +306,7 @@ fn a_run_id_in_use_is_refused_without_touching_the_live_run() {
         std::thread::sleep(Duration::from_millis(20));
     }
     std::thread::sleep(Duration::from_millis(300));
-    let second = launch(&dir.path().join("second"), Some(&id), &args)
-        .output()
-        .unwrap();
+    let second = launch(&dir.path().join("second"), Some(&id), &args).bounded_output();
     assert!(!second.status.success());
     let err = String::from_utf8_lossy(&second.stderr);
     assert!(err.contains("is in use by") && err.contains(&id), "{err}");
@@ -427,8 +426,7 @@ fn executables_of_another_build_are_named_and_not_run() {
         .arg(&out)
         .stdin(Stdio::null())
         .stdout(Stdio::null())
-        .output()
-        .expect("launch runs");
+        .bounded_output();
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(o.status.success(), "{err}");
     for role in ["agent", "world"] {

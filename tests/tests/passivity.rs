@@ -5,6 +5,7 @@
 use serde_json::Value;
 use std::path::Path;
 use std::process::Command;
+use tests::bounded::Bounded;
 
 fn run(dir: &Path, extra: &[&str]) -> Value {
     run_preset("pump", dir, extra)
@@ -17,8 +18,7 @@ fn run_preset(preset: &str, dir: &Path, extra: &[&str]) -> Value {
         .args(["-q", "--out"])
         .arg(dir)
         .args(extra)
-        .output()
-        .unwrap();
+        .bounded_output();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap()
 }
@@ -71,8 +71,7 @@ fn the_adversarial_schedule_breaks_passivity_and_a_fixed_alpha_does_not() {
     let o = Command::new(tests::bin("launch"))
         .arg("report")
         .arg(dir.path())
-        .output()
-        .unwrap();
+        .bounded_output();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
 }
 

@@ -3,6 +3,7 @@
 use serde_json::Value;
 use std::path::Path;
 use std::process::Command;
+use tests::bounded::Bounded;
 
 fn run(out: &Path, extra: &[&str]) -> Value {
     let status = Command::new(tests::bin("launch"))
@@ -18,8 +19,7 @@ fn run(out: &Path, extra: &[&str]) -> Value {
         .args(["--record-every", "50", "--out"])
         .arg(out)
         .args(extra)
-        .output()
-        .expect("launch runs");
+        .bounded_output();
     assert!(
         status.status.success(),
         "launch failed: {}",

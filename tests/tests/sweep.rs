@@ -6,6 +6,7 @@ use launch::sweep::{Row, SweepFile, read_csv};
 use std::path::Path;
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
+use tests::bounded::Bounded;
 
 /// A 3 × 2 grid over 2 seeds, 8 robots, 10 s, nominal and tunable: 12 cases.
 const GRID: &[&str] = &[
@@ -33,7 +34,7 @@ fn sweep(out: &Path, args: &[&str]) -> Command {
 }
 
 fn ok(mut c: Command) -> Output {
-    let o = c.output().expect("launch runs");
+    let o = c.bounded_output();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     o
 }
@@ -203,7 +204,7 @@ fn two_shards_of_a_study_file_merge_into_the_unsharded_study() {
         .arg(&a)
         .arg("--out")
         .arg(dir.path().join("half"));
-    let o = c.output().unwrap();
+    let o = c.bounded_output();
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("6 of 12 cases are in no shard"));
 }
@@ -223,17 +224,13 @@ fn a_bad_value_anywhere_is_refused_before_anything_runs() {
         ),
     ] {
         let out = dir.path().join("bad");
-        let o = sweep(&out, &["--set", "kappa_d=1,2", "--set", bad, "-q"])
-            .output()
-            .unwrap();
+        let o = sweep(&out, &["--set", "kappa_d=1,2", "--set", bad, "-q"]).bounded_output();
         let err = String::from_utf8_lossy(&o.stderr);
         assert!(!o.status.success(), "{bad} was taken");
         let last = err.lines().last().unwrap_or("");
         assert!(last.contains(says), "{bad}: {err}");
         assert!(!out.join("sweep.csv").exists(), "{bad}: something ran");
     }
-    let o = sweep(&dir.path().join("s"), &["--shard", "3/2"])
-        .output()
-        .unwrap();
+    let o = sweep(&dir.path().join("s"), &["--shard", "3/2"]).bounded_output();
     assert!(String::from_utf8_lossy(&o.stderr).contains("invalid --shard 3/2"));
 }

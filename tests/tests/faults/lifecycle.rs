@@ -2,6 +2,7 @@
 //! up front, a stopped and continued run.
 
 use super::*;
+use tests::bounded::Bounded;
 
 /// SIGINT on `launch run`: every process stops, summary.json says incomplete, the recording
 /// reads up to its last whole frame, and no shared memory remains.
@@ -78,8 +79,7 @@ fn clean_removes_crashed_runs_only() {
     std::thread::sleep(Duration::from_millis(2100));
     let o = Command::new(tests::bin("launch"))
         .args(["clean", "--dry-run"])
-        .output()
-        .unwrap();
+        .bounded_output();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let listed = String::from_utf8_lossy(&o.stdout);
     assert!(listed.contains(&crashed_run.tag()), "{listed}");
@@ -101,8 +101,7 @@ fn clean_removes_crashed_runs_only() {
         ])
         .arg("--out")
         .arg(dir.path().join("c"))
-        .output()
-        .unwrap();
+        .bounded_output();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert!(
         crashed_run.leftovers().is_empty(),
@@ -111,8 +110,7 @@ fn clean_removes_crashed_runs_only() {
     );
     let o = Command::new(tests::bin("launch"))
         .arg("clean")
-        .output()
-        .unwrap();
+        .bounded_output();
     let said = String::from_utf8_lossy(&o.stdout);
     assert!(
         o.status.success() && said.contains("0 stale file(s) removed"),
@@ -137,8 +135,7 @@ fn machine_limits_and_a_bad_output_directory_are_reported_up_front() {
             tests::bin("launch").display(),
             tempfile::tempdir().unwrap().path().display()
         ))
-        .output()
-        .unwrap();
+        .bounded_output();
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success());
     assert!(
@@ -148,8 +145,7 @@ fn machine_limits_and_a_bad_output_directory_are_reported_up_front() {
     assert!(tests::processes_with(&["--robot 63 "]).is_empty());
     let o = Command::new(tests::bin("launch"))
         .args(["run", "-q", "-n", "4", "--out", "/proc/version/out"])
-        .output()
-        .unwrap();
+        .bounded_output();
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success());
     assert!(err.contains("output directory /proc/version/out"), "{err}");

@@ -10,6 +10,7 @@ mod real_time;
 mod trust;
 
 use protocol::shm::{RunEntry, RunId};
+use tests::bounded::Bounded;
 
 use serde_json::Value;
 use std::path::Path;
@@ -112,8 +113,7 @@ fn finish(mut launched: Launched, limit: Duration) -> (std::process::ExitStatus,
 fn resume(run: &str) {
     let o = Command::new(tests::bin("launch"))
         .args(["resume", "--run", run])
-        .output()
-        .unwrap();
+        .bounded_output();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
 }
 

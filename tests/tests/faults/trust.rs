@@ -2,6 +2,7 @@
 //! alone.
 
 use super::*;
+use tests::bounded::Bounded;
 
 /// A rogue process on a run's input service sends NaN forces, ids out of range, inputs for a
 /// robot it does not run, another scenario, a hello for a live robot and another protocol
@@ -270,8 +271,7 @@ fn runs_are_private_and_strangers_are_refused() {
     let lost = Command::new(tests::bin("launch"))
         .args(["agent", "--run-id", "nobody-runs-this", "--mode", "tunable"])
         .args(["--robot", "0", "-n", "4", "--startup-timeout", "0.5"])
-        .output()
-        .unwrap();
+        .bounded_output();
     let err = String::from_utf8_lossy(&lost.stderr);
     assert!(!lost.status.success());
     assert!(err.contains("nobody-runs-this"), "{err}");
