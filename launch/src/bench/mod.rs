@@ -19,6 +19,7 @@ mod floors;
 mod memory;
 mod segments;
 mod sweep;
+mod table;
 
 pub use cpu::CpuShare;
 pub use floors::*;
@@ -27,6 +28,7 @@ use segments::Watch;
 pub use segments::{SEGMENTS, Segment, median_ratio};
 use std::sync::atomic::{AtomicBool, Ordering::Relaxed};
 pub use sweep::{SweepBench, sweep_bench, sweep_table};
+pub use table::table;
 
 /// What the figures were measured on.
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -173,16 +175,6 @@ impl FloorsBeforeAfter {
     pub fn drift(&self) -> f64 {
         let better = |i: usize| self.fanout[i].max(self.futex[i]);
         better(1) / better(0) - 1.0
-    }
-}
-
-/// What the header says of a program that runs in the bench, by whether it is the `robot`
-/// profile's build.
-fn built(robot_build: bool) -> &'static str {
-    if robot_build {
-        " (the robot build)"
-    } else {
-        " (not the robot build, whose ticks cost less: `cargo build --profile robot -p agent -p world`)"
     }
 }
 
@@ -422,126 +414,6 @@ pub fn row(setup: &Setup, robots: usize) -> anyhow::Result<Row> {
         pss_per_agent_mib: pss_mib,
         world_peak_rss_mib: world_mib,
     })
-}
-
-/// The table `launch bench` prints.
-pub fn table(b: &Bench) -> String {
-    use std::fmt::Write as _;
-    let mut out = String::new();
-    let m = &b.machine;
-    let _ = writeln!(
-        out,
-        "machine: {} ({} cores, {:.0} GiB, Linux {}), {}",
-        m.cpu, m.cores, m.memory_gib, m.kernel, m.date_utc
-    );
-    let _ = writeln!(
-        out,
-        "wake-up floor ({} round trips): pipe {:.1} µs, iceoryx2 event {:.1} µs per round trip",
-        b.floor.round_trips, b.floor.pipe_round_trip_us, b.floor.iceoryx2_event_round_trip_us
-    );
-    let _ = writeln!(
-        out,
-        "mode {}, lock-step, paper-64 physics; robots run as {}{}; the world as {}{}",
-        b.mode.as_str(),
-        b.agent_exe,
-        built(b.agent_robot_build),
-        b.world_exe,
-        built(b.world_robot_build),
-    );
-    let _ = writeln!(
-        out,
-        "fan-out floors: ticks/s of N idle processes woken over pipes / over one shared futex word (the run's bell), answering, no work, measured before the run, between its {SEGMENTS} segments (the run held) and after it (drift: the better floor after the run against before); /floor: the median over the segments of each one's ticks/s against the better floor on both sides of it (range: the lowest and highest); transport: ticks/s of N robot processes that only carry a tick's traffic over the run's own iceoryx2 services (receive the snapshot, send an input) and a parent that only publishes, rings and receives, no model, the mean of its measurements before and after the run; /transport: the run's ticks/s against it; idle, steal: the machine's CPU time over the segments left idle and taken by the hypervisor for other guests (/proc/stat); world cpu, agent cpu: µs of CPU per tick the world spent, and one agent (every thread's /proc/<pid>/task/<tid>/schedstat, over the segments)"
-    );
-    let _ = writeln!(
-        out,
-        "{:>6} {:>7} {:>12} {:>12} {:>10} {:>11} {:>9} {:>7} {:>10} {:>12} {:>9} {:>9} {:>7} {:>10} {:>10} {:>5} {:>5} {:>9} {:>10} {:>11} {:>10}",
-        "N",
-        "ticks",
-        "ticks/s mp",
-        "ticks/s ip",
-        "pipe floor",
-        "futex floor",
-        "transport",
-        "drift",
-        "µs/tick",
-        "µs/agent-tick",
-        "world cpu",
-        "agent cpu",
-        "/floor",
-        "range",
-        "/transport",
-        "idle",
-        "steal",
-        "start s",
-        "shutdown s",
-        "PSS/agent",
-        "world RSS"
-    );
-    for r in &b.rows {
-        let _ = writeln!(
-            out,
-            "{:>6} {:>7} {:>12.0} {:>12.0} {:>10.0} {:>11.0} {:>9} {:>7} {:>10.1} {:>12.2} {:>9} {:>9} {:>7.2} {:>10} {:>10} {:>5} {:>5} {:>9.2} {:>10.2} {:>7.2} MiB {:>6.1} MiB",
-            r.robots,
-            r.ticks,
-            r.ticks_per_s_multi_process,
-            r.ticks_per_s_in_process,
-            r.fanout_floor_ticks_per_s,
-            r.futex_floor_ticks_per_s,
-            (r.transport_floor_ticks_per_s)
-                .map_or_else(|| "-".into(), |t| format!("{:.0}", (t[0] + t[1]) / 2.0)),
-            r.floors_before_after
-                .map_or_else(|| "-".into(), |f| format!("{:+.0}%", 100.0 * f.drift())),
-            r.us_per_tick,
-            r.us_per_agent_tick,
-            micros(r.world_cpu_us_per_tick),
-            micros(r.agent_cpu_us_per_tick),
-            r.floor_ratio,
-            ratio_range(&r.segments),
-            (r.transport_ratio).map_or_else(|| "-".into(), |t| format!("{t:.2}")),
-            percent(r.cpu.map(|c| c.idle)),
-            percent(r.cpu.map(|c| c.steal)),
-            r.startup_s,
-            r.shutdown_s,
-            r.pss_per_agent_mib,
-            r.world_peak_rss_mib
-        );
-    }
-    if let Some(r) = &b.realtime {
-        let _ = writeln!(
-            out,
-            "real time: N = {}, {} ticks at {:.0} ticks/s asked: {:.1} ticks/s, {} world overruns, {} deadline misses, input latency p50 {:.0} µs, p99 {:.0} µs ({:.2} of the {:.0} µs period)",
-            r.robots,
-            r.ticks,
-            r.rate_hz,
-            r.ticks_per_s,
-            r.world_overruns,
-            r.deadline_misses,
-            r.input_latency_p50_us,
-            r.input_latency_p99_us,
-            r.input_latency_p99_us / r.period_us,
-            r.period_us
-        );
-    }
-    out
-}
-
-/// The lowest and highest of the segments' floor ratios, as "0.41-0.55" ("-" with none).
-fn ratio_range(segments: &[Segment]) -> String {
-    let r = segments.iter().map(|s| s.floor_ratio);
-    match (r.clone().reduce(f64::min), r.reduce(f64::max)) {
-        (Some(lo), Some(hi)) => format!("{lo:.2}-{hi:.2}"),
-        _ => "-".into(),
-    }
-}
-
-/// A time in µs as "3012.4" ("-" with none).
-fn micros(us: Option<f64>) -> String {
-    us.map_or_else(|| "-".into(), |us| format!("{us:.1}"))
-}
-
-/// A share as "13%" ("-" with none).
-fn percent(share: Option<f64>) -> String {
-    share.map_or_else(|| "-".into(), |s| format!("{:.0}%", 100.0 * s))
 }
 
 /// Where `launch bench` writes by default: `runs/bench-<UTC timestamp>`.
