@@ -203,3 +203,32 @@ fn halving_dt_roughly_halves_the_ledger_residual() {
         "residual {rc} at dt 0.01, {rf} at dt 0.005"
     );
 }
+
+/// The README shows what `cargo run --release -p launch` prints. The same run in one process
+/// prints every figure of the model again, to the digit: only the rows of the transport itself
+/// (its wake-ups, latencies and speed) and the header's transport may differ.
+#[test]
+fn the_readme_shows_the_table_the_paper_run_prints() {
+    let (_, summary) = paper();
+    let readme = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../README.md"))
+        .expect("README.md");
+    let transport_rows = [
+        "wake-ups: waits, hinted",
+        "wake-ups: found by timeout",
+        "input latency p50 / p99 µs",
+        "wall s",
+        "ticks per s",
+    ];
+    let model_lines = |text: &str| -> Vec<String> {
+        text.lines()
+            .skip_while(|l| !l.starts_with("paper-64: 64 robots"))
+            .take_while(|l| !l.starts_with("figure"))
+            .filter(|l| !transport_rows.iter().any(|r| l.starts_with(r)))
+            .map(|l| l.replace("transport in-process", "transport iceoryx2"))
+            .collect()
+    };
+    let shown = model_lines(&readme);
+    let printed = model_lines(&summary.table());
+    assert!(shown.len() > 30, "the README's table: {shown:#?}");
+    assert_eq!(shown, printed);
+}
