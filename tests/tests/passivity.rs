@@ -285,3 +285,99 @@ fn a_wall_puts_many_robots_in_contact_and_guarded_mode_still_pays_for_every_chan
     assert!(f(&g["energy"]["tanks"]["min_level"]) >= 0.0);
     assert!(f(&g["energy"]["tanks"]["unpaid_max"]) < 1e-9);
 }
+
+/// The number a table cell opens with ("−2.9e−4 (passive, …)", "1.1294 + tanks 2.0", "0"), and
+/// half a unit of its last written digit: what it may differ by from the value it rounds.
+fn shown(cell: &str) -> Option<(f64, f64)> {
+    let cell = cell.trim().replace('−', "-");
+    let end = cell
+        .char_indices()
+        .find(|&(i, c)| {
+            !(c.is_ascii_digit()
+                || c == '.'
+                || c == 'e'
+                || (c == '-' && (i == 0 || cell[..i].ends_with('e'))))
+        })
+        .map_or(cell.len(), |(i, _)| i);
+    let text = &cell[..end];
+    let value: f64 = text.parse().ok()?;
+    let (mantissa, exponent) = text.split_once('e').unwrap_or((text, "0"));
+    let decimals = mantissa.split_once('.').map_or(0, |(_, d)| d.len()) as i32;
+    Some((
+        value,
+        0.5 * 10f64.powi(exponent.parse::<i32>().ok()? - decimals),
+    ))
+}
+
+/// Each row of `page`'s table of the pump runs against `s`, the summary of those runs: every
+/// cell the figure of `columns` (in the table's order after the mode) to the digits it shows.
+fn check_pump_table(page: &str, columns: &[&str], s: &Value) {
+    let text = std::fs::read_to_string(format!("{}/../{page}", env!("CARGO_MANIFEST_DIR")))
+        .expect("the page");
+    let mut rows = 0;
+    let is_row = |l: &&str| {
+        ["| nominal", "| tunable", "| guarded"]
+            .iter()
+            .any(|m| l.starts_with(m))
+    };
+    for line in text.lines().filter(is_row) {
+        let cells: Vec<&str> = line.trim_matches('|').split('|').collect();
+        let mode = cells[0]
+            .split_whitespace()
+            .next()
+            .unwrap()
+            .trim_end_matches(',');
+        let e = &s["modes"][mode]["energy"];
+        assert_eq!(cells.len(), 1 + columns.len(), "{page}: {line}");
+        for (cell, &what) in cells[1..].iter().zip(columns) {
+            let value = match what {
+                "paid by tanks" => e["tanks"]["paid"].as_f64(),
+                "H_s(0)" => e["h0"].as_f64(),
+                "injected" => e["injected"].as_f64(),
+                "supplied" => e["supplied"].as_f64(),
+                "passivity slack" => e["passivity_slack_min"].as_f64(),
+                "margin from H_s(0)" => e["passivity_margin_min"].as_f64(),
+                _ => panic!("no figure is named {what}"),
+            };
+            match (shown(cell), value) {
+                (Some((v, tolerance)), Some(value)) => assert!(
+                    (v - value).abs() <= tolerance * (1.0 + 1e-9),
+                    "{page}, {mode} {what}: the page shows {cell}, the run gives {value}"
+                ),
+                (None, None) => assert_eq!(cell.trim(), "—", "{page}, {mode} {what}"),
+                (shown, value) => {
+                    panic!(
+                        "{page}, {mode} {what}: the page shows {cell} ({shown:?}), the run {value:?}"
+                    )
+                }
+            }
+        }
+        rows += 1;
+    }
+    assert_eq!(rows, 3, "{page}'s table of the pump runs");
+}
+
+/// The tables of the pump runs that the README and docs/passivity.md show are what `launch run
+/// --preset pump --mode all` gives today, to the digits they show.
+#[test]
+fn the_pages_tables_of_the_pump_are_what_the_pump_gives() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = run(dir.path(), &["--mode", "all"]);
+    check_pump_table(
+        "docs/passivity.md",
+        &[
+            "H_s(0)",
+            "injected",
+            "paid by tanks",
+            "supplied",
+            "passivity slack",
+            "margin from H_s(0)",
+        ],
+        &s,
+    );
+    check_pump_table(
+        "README.md",
+        &["injected", "paid by tanks", "passivity slack"],
+        &s,
+    );
+}
