@@ -17,6 +17,7 @@ use std::time::{Duration, Instant};
 mod cpu;
 mod floors;
 mod memory;
+mod row;
 mod segments;
 mod sweep;
 mod table;
@@ -24,9 +25,8 @@ mod table;
 pub use cpu::CpuShare;
 pub use floors::*;
 use memory::*;
-use segments::Watch;
+pub use row::row;
 pub use segments::{SEGMENTS, Segment, median_ratio};
-use std::sync::atomic::{AtomicBool, Ordering::Relaxed};
 pub use sweep::{SweepBench, sweep_bench, sweep_table};
 pub use table::table;
 
@@ -302,118 +302,6 @@ pub fn scenario_at(
     s.obstacle = None;
     s.validate()?;
     Ok(s)
-}
-
-pub fn row(setup: &Setup, robots: usize) -> anyhow::Result<Row> {
-    let Setup {
-        exe,
-        base,
-        mode,
-        ticks,
-        dir,
-    } = *setup;
-    // This machine's speed drifts within a minute: the floors are measured before the run,
-    // between its segments (the world held) and after it, and each segment meets the floors
-    // on both sides of it.
-    let floor_ticks = (ticks / SEGMENTS).clamp(1, 500);
-    let floors_before = FloorsBeforeAfter::measure(exe, robots, floor_ticks)?;
-    let s = scenario_at(base, robots, ticks)?;
-    let inproc = crate::inprocess::run_mode(&s, mode, None, 1)?;
-    let ticks_per_s_in_process = inproc.summary.ticks_per_s;
-
-    let out = dir.join(format!("n{robots}"));
-    std::fs::create_dir_all(&out)?;
-    let file = out.join("scenario.toml");
-    std::fs::write(&file, toml::to_string(&s)?)?;
-    let agent = crate::program::Program::find(crate::program::Role::Agent, exe);
-    let transport = || -> anyhow::Result<f64> {
-        let us = fanout_transport(&agent, (&file, &s), floor_ticks);
-        Ok(1e6 / us.map_err(|e| e.context("the transport floor"))?)
-    };
-    let transport_before = transport()?;
-    let run_id = RunId::new(&format!("bench{robots}-{}", std::process::id()))?;
-    let opts = options(
-        exe,
-        run_id.clone(),
-        ticks.max(1),
-        vec!["--no-run-log".into()],
-    );
-    let (stop, resting) = (AtomicBool::new(false), AtomicBool::new(false));
-    let world_run = run_id.child(mode.as_str())?;
-    let run_name = world_run.to_string();
-    let watch = Watch {
-        exe,
-        robots,
-        floor_ticks,
-        run: &world_run,
-        // A tail after the last segment: the segments end before the run does.
-        ticks: (ticks / (SEGMENTS + 1)).max(1),
-        done: &stop,
-        resting: &resting,
-    };
-    let began = Instant::now();
-    let (outcome, watched, (pss_mib, world_mib)) = std::thread::scope(|scope| {
-        let sampler = scope.spawn(|| sample_memory(run_name, &stop, &resting));
-        let run = scope.spawn(|| {
-            let o = multiprocess::run_mode(&file, robots, mode, &out, &opts);
-            stop.store(true, Relaxed);
-            o
-        });
-        let watched = watch.run();
-        let o = run.join().expect("run");
-        (o, watched, sampler.join().expect("sampler"))
-    });
-    let total = began.elapsed().as_secs_f64();
-    let outcome = outcome?;
-    let watched = watched?;
-    let m = &outcome.summary;
-    anyhow::ensure!(
-        m.trajectory_hash == inproc.summary.trajectory_hash,
-        "N = {robots}: the multi-process trajectory differs from the in-process one"
-    );
-    let floors_after = FloorsBeforeAfter::measure(exe, robots, floor_ticks)?;
-    let transport_floor = [transport_before, transport()?];
-    let floors: Vec<[f64; 2]> = std::iter::once(floors_before)
-        .chain(watched.floors_between.iter().copied())
-        .chain(std::iter::once(floors_after))
-        .collect();
-    let mut segments: Vec<Segment> = (watched.segments.iter().enumerate())
-        .map(|(k, &(t, secs))| Segment::new(t, secs, floors[k], floors[k + 1]))
-        .collect();
-    if segments.is_empty() {
-        // A run too short to be seen in segments: the whole of it, between the floors
-        // measured before and after it.
-        let seconds = m.ticks as f64 / m.ticks_per_s;
-        segments.push(Segment::new(m.ticks, seconds, floors_before, floors_after));
-    }
-    let ticks_per_s = segments.iter().map(|s| s.ticks).sum::<u64>() as f64
-        / (segments.iter().map(|s| s.ticks as f64 / s.ticks_per_s)).sum::<f64>();
-    let mean = |i: usize| floors.iter().map(|f| f[i]).sum::<f64>() / floors.len() as f64;
-    let startup_s = m.startup_s.unwrap_or(0.0);
-    let us_per_tick = 1e6 / ticks_per_s;
-    Ok(Row {
-        robots,
-        ticks,
-        ticks_per_s_multi_process: ticks_per_s,
-        ticks_per_s_in_process,
-        us_per_tick,
-        us_per_agent_tick: us_per_tick / robots as f64,
-        floor_ratio: median_ratio(&segments),
-        fanout_floor_ticks_per_s: mean(0),
-        futex_floor_ticks_per_s: mean(1),
-        transport_floor_ticks_per_s: Some(transport_floor),
-        transport_ratio: Some(2.0 * ticks_per_s / (transport_floor[0] + transport_floor[1])),
-        floors_before_after: Some(FloorsBeforeAfter::new(floors_before, floors_after)),
-        segments,
-        found_by_timeout: m.faults.wakeups.found_by_timeout,
-        cpu: watched.cpu.and_then(|c| c.share()),
-        world_cpu_us_per_tick: watched.run_cpu.world_us_per_tick(),
-        agent_cpu_us_per_tick: watched.run_cpu.agent_us_per_tick(robots),
-        startup_s,
-        shutdown_s: (total - startup_s - m.wall_s).max(0.0),
-        pss_per_agent_mib: pss_mib,
-        world_peak_rss_mib: world_mib,
-    })
 }
 
 /// Where `launch bench` writes by default: `runs/bench-<UTC timestamp>`.
