@@ -75,13 +75,12 @@ pub enum WorldError {
     #[error("tick {tick}: robot {robot}'s state is not finite")]
     Diverged { tick: u64, robot: usize },
     #[error(
-        "tick {tick}: the energy ledger's {quantity} is {value}, past the range of f64: dt = {dt} is too large for this scenario's gains"
+        "tick {tick}: the energy ledger's {quantity} is {value}, past the range of f64 numbers: the run has diverged and can no longer be measured"
     )]
     LedgerDiverged {
         tick: u64,
         quantity: &'static str,
         value: f64,
-        dt: f64,
     },
     #[error("the run is over: all {0} ticks are done")]
     Finished(u64),

@@ -217,24 +217,19 @@ impl Scenario {
         }
         Ok(())
     }
-}
 
-impl Scenario {
     /// The damping and the environment's spring against dt: one step of semi-implicit Euler
     /// multiplies a velocity damped by c by 1 − dt c / m, so beyond dt c / m = 2 every step
     /// amplifies what it should damp (and an undamped spring k beyond dt √(k / m) = 2). A
     /// coupled pair's relative velocity is damped by b + 2 γ β, γ up to γ_M when it is tuned.
     fn check_steps(&self) -> Result<(), ScenarioError> {
         let per_mass = self.dt / self.mass;
-        let gamma_top = if self.gamma_tuning {
-            self.gamma_max.max(1.0)
+        // γ is 1 until a robot tunes it, then within [γ_m, γ_M].
+        let (gamma_top, pair) = if self.gamma_tuning {
+            let pair = "a coupled pair's relative velocity by c = b + 2 γ_M β";
+            (self.gamma_max.max(1.0), pair)
         } else {
-            1.0
-        };
-        let pair = if self.gamma_tuning {
-            "a coupled pair's relative velocity by c = b + 2 γ_M β"
-        } else {
-            "a coupled pair's relative velocity by c = b + 2 β"
+            (1.0, "a coupled pair's relative velocity by c = b + 2 β")
         };
         let held = match self.environment {
             super::Environment::Damper => self.c_e,

@@ -53,7 +53,6 @@ impl World {
                 tick: self.tick,
                 quantity,
                 value,
-                dt: self.scenario.dt,
             });
         }
         self.edges = next_edges;
