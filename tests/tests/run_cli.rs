@@ -289,6 +289,17 @@ fn a_refused_command_leaves_no_directory() {
         err.trim(),
         "error: --robots 0: robots = 0 must be at least 2"
     );
+    let o = tests::launch(&[
+        "bench",
+        "--robots",
+        "16,64,16",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(
+        String::from_utf8_lossy(&o.stderr).trim(),
+        "error: --robots: 16 is given twice (each N is one row, measured once)"
+    );
     assert!(!out.exists(), "bench left {}", out.display());
 }
 

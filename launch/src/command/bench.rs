@@ -54,7 +54,10 @@ impl Executable for BenchCmd {
         }
         let exe = std::env::current_exe().context("locating the launch executable")?;
         let base = self.scenario.build()?;
-        for &n in &self.robots {
+        for (i, &n) in self.robots.iter().enumerate() {
+            if self.robots[..i].contains(&n) {
+                anyhow::bail!("--robots: {n} is given twice (each N is one row, measured once)");
+            }
             bench::scenario_at(&base, n, self.ticks).with_context(|| format!("--robots {n}"))?;
         }
         let out = self.out.clone().unwrap_or_else(bench::default_dir);
