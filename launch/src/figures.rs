@@ -346,7 +346,9 @@ fn alpha<DB: DrawingBackend>(
 ) -> Res {
     root.fill(&WHITE).map_err(draw_err)?;
     let ts = axis::linear("time", 0.0, s.duration)?;
-    let alphas = axis::log("α", s.alpha_min / 2.0, s.alpha_max * 2.0)?;
+    let taken = data.iter().flat_map(|d| d.contacts.iter().map(|c| c.2));
+    let alphas = alpha_axis(s, taken)?;
+    let top = alphas.end;
     let mut chart = frame(
         root,
         title(s, "α in effect on contact robots", &modes_label(data)),
@@ -366,6 +368,17 @@ fn alpha<DB: DrawingBackend>(
         (s.alpha_max, "α_M", BLACK),
         (s.alpha_0, "α_0", RGBColor(120, 120, 120)),
     ] {
+        if value >= top {
+            // α_M too far above the α the run took to share an axis with it.
+            chart
+                .draw_series(std::iter::once(Text::new(
+                    format!("{name} = {value:e}, above the axis"),
+                    (s.duration * 0.01, top / 2.0),
+                    ("sans-serif", 16),
+                )))
+                .map_err(draw_err)?;
+            continue;
+        }
         chart
             .draw_series(DashedLineSeries::new(
                 vec![(0.0, value), (s.duration, value)],
@@ -395,6 +408,19 @@ fn alpha<DB: DrawingBackend>(
             .legend(move |(x, y)| Circle::new((x + 12, y), 4, color.filled()));
     }
     legend(&mut chart)
+}
+
+/// The α axis: from α_m / 2 to 2 α_M, or, where that many decades cannot be drawn, to a
+/// decade above the largest α the run took (α_0 among them), room for α_M's note.
+fn alpha_axis(
+    s: &Scenario,
+    taken: impl Iterator<Item = f64>,
+) -> Result<std::ops::Range<f64>, String> {
+    let lo = s.alpha_min / 2.0;
+    axis::log("α", lo, s.alpha_max * 2.0).or_else(|bounds| {
+        let top = taken.fold(s.alpha_0.max(s.alpha_min), f64::max);
+        axis::log("α", lo, top * 10.0).map_err(|_| bounds)
+    })
 }
 
 /// The energy ledger over time.
@@ -565,4 +591,27 @@ fn report_md(summary: &RunSummary, figures: &[PathBuf], dir: &Path) -> String {
         }
     }
     md
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_alpha_bound_too_far_to_draw_leaves_the_axis_to_the_alpha_taken() {
+        let mut s = Scenario::default();
+        assert_eq!(
+            alpha_axis(&s, [3.0].into_iter()),
+            Ok(s.alpha_min / 2.0..s.alpha_max * 2.0)
+        );
+        s.alpha_max = 1e305;
+        let taken = [s.alpha_0, 7.0, 40.0];
+        assert_eq!(
+            alpha_axis(&s, taken.into_iter()),
+            Ok(s.alpha_min / 2.0..400.0)
+        );
+        // An α taken past what can be drawn is still refused, naming the bounds' axis.
+        let e = alpha_axis(&s, [1e306].into_iter()).unwrap_err();
+        assert!(e.contains("to 2e305"), "{e}");
+    }
 }
