@@ -21,8 +21,11 @@ const GRACE: Duration = Duration::from_secs(10);
 /// [`Command::output`] within a time limit.
 pub trait Bounded {
     /// Runs the command to its end as `output` does (standard input closed, standard output
-    /// and error captured); panics, naming the command and showing its standard error, if it
-    /// ran past `limit`.
+    /// and error captured), Err if it cannot start; panics, naming the command and showing its
+    /// standard error, if it ran past `limit`.
+    fn try_output_within(&mut self, limit: Duration) -> std::io::Result<Output>;
+
+    /// [`Bounded::try_output_within`], panicking if the command cannot start.
     fn output_within(&mut self, limit: Duration) -> Output;
 
     /// [`Bounded::output_within`] [`LIMIT`].
@@ -32,15 +35,20 @@ pub trait Bounded {
 }
 
 impl Bounded for Command {
-    fn output_within(&mut self, limit: Duration) -> Output {
+    fn try_output_within(&mut self, limit: Duration) -> std::io::Result<Output> {
         let what = format!("{self:?}");
         let child = self
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
-            .spawn()
-            .unwrap_or_else(|e| panic!("{what} does not start: {e}"));
-        wait_within(child, &what, limit)
+            .spawn()?;
+        Ok(wait_within(child, &what, limit))
+    }
+
+    fn output_within(&mut self, limit: Duration) -> Output {
+        let what = format!("{self:?}");
+        self.try_output_within(limit)
+            .unwrap_or_else(|e| panic!("{what} does not start: {e}"))
     }
 }
 

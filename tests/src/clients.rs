@@ -33,9 +33,9 @@ pub fn python(name: &str, packages: &[&str]) -> PathBuf {
         let made = Command::new("python3")
             .args(["-m", "venv"])
             .arg(&venv)
-            .status();
+            .try_output_within(crate::bounded::LIMIT);
         assert!(
-            made.is_ok_and(|s| s.success()),
+            made.is_ok_and(|o| o.status.success()),
             "cannot run here: python3 -m venv is not available"
         );
     }
@@ -71,7 +71,7 @@ pub fn node_packages() -> PathBuf {
         let npm = Command::new("npm")
             .args(["ci", "--no-audit", "--no-fund", "--loglevel", "error"])
             .current_dir(&dir)
-            .output();
+            .try_output_within(crate::bounded::LIMIT);
         let npm = npm.unwrap_or_else(|e| panic!("cannot run here: npm is not available: {e}"));
         assert!(
             npm.status.success(),

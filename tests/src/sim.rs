@@ -2,6 +2,7 @@
 //! /dev/shm and run records under `/tmp/swp-<uid>`), host k joined to the world's host 0 by a veth pair on 10.77.k.0/24. What
 //! a [`Sim`] creates, it removes when dropped. Needs root (CAP_SYS_ADMIN and CAP_NET_ADMIN).
 
+use crate::bounded::Bounded;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -12,10 +13,13 @@ pub fn say(line: &str) {
     let _ = writeln!(std::io::stderr(), "{line}");
 }
 
+/// How long one `ip` command may take (each takes milliseconds).
+const IP_LIMIT: Duration = Duration::from_secs(60);
+
 fn ip(args: &[&str]) -> Result<(), String> {
     let o = Command::new("ip")
         .args(args)
-        .output()
+        .try_output_within(IP_LIMIT)
         .map_err(|e| format!("running ip: {e}"))?;
     if o.status.success() {
         Ok(())
@@ -255,7 +259,7 @@ pub fn leftover_namespaces() -> Vec<String> {
     let prefix = format!("swp{}", std::process::id() % 100_000);
     let out = Command::new("ip")
         .args(["netns", "list"])
-        .output()
+        .try_output_within(IP_LIMIT)
         .map(|o| String::from_utf8_lossy(&o.stdout).to_string())
         .unwrap_or_default();
     out.lines()

@@ -15,6 +15,7 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
+use tests::bounded::Bounded;
 
 /// Removes the bell's files whatever happens to the test.
 struct Cleanup(RunId);
@@ -172,11 +173,9 @@ fn inspectors_attaching_every_second_neither_change_nor_stall_a_run() {
                     .unwrap();
                 let echo = Command::new(tests::bin("launch"))
                     .args(["topics", "echo", "agent/input", "--run", &run, "--once"])
-                    .stdout(Stdio::null())
-                    .stderr(Stdio::null())
-                    .status();
+                    .output_within(Duration::from_secs(60));
                 let _ = hz.wait_with_output();
-                if echo.is_ok_and(|s| s.success()) {
+                if echo.status.success() {
                     attached.fetch_add(1, Ordering::Relaxed);
                 }
                 std::thread::sleep(Duration::from_millis(500));
