@@ -6,6 +6,8 @@ use super::aggregate::{DEVIATION_MAX_PCT, RATIO_MIN, Spread, ratio_of};
 use super::{Row, SweepError, SweepFile};
 use crate::figures::{FigureError, SIZE, axis, draw_err, frame, mode_color, register_font, render};
 use plotters::coord::Shift;
+use plotters::coord::ranged1d::ValueFormatter;
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use protocol::Mode;
 use std::path::{Path, PathBuf};
@@ -102,6 +104,119 @@ fn rows_at<'a>(
 
 type Category<'a> = (String, Option<(&'a str, &'a str)>);
 
+/// What a box plot shows: one spread per category (outer) and mode (inner).
+struct Boxes<'a> {
+    m: Measure,
+    /// The swept axis, "" for all cases together.
+    axis: &'a str,
+    labels: Vec<String>,
+    modes: &'a [Mode],
+    spreads: Vec<Vec<Option<Spread>>>,
+}
+
+impl<'a> Boxes<'a> {
+    fn new(
+        f: &SweepFile,
+        m: Measure,
+        axis: &'a str,
+        cats: &[Category<'_>],
+        modes: &'a [Mode],
+    ) -> Self {
+        let spreads = cats
+            .iter()
+            .map(|(_, at)| {
+                modes
+                    .iter()
+                    .map(|&mode| Spread::of(rows_at(f, mode, *at).filter_map(|r| m.of(r))))
+                    .collect()
+            })
+            .collect();
+        let labels = cats.iter().map(|(l, _)| l.clone()).collect();
+        Boxes {
+            m,
+            axis,
+            labels,
+            modes,
+            spreads,
+        }
+    }
+
+    /// The lowest and highest value shown, the claim's line among them.
+    fn span(&self) -> (f64, f64) {
+        let claim = self.m.claim();
+        (self.spreads.iter().flatten().flatten())
+            .fold((claim, claim), |(lo, hi), s| (lo.min(s.min), hi.max(s.max)))
+    }
+
+    /// The x range: one unit per category.
+    fn xs(&self) -> std::ops::Range<f64> {
+        -0.5..self.labels.len() as f64 - 0.5
+    }
+
+    /// The mesh, the claim's line, a box per category and mode, and the legend.
+    fn draw<'c, DB, Y>(
+        &self,
+        chart: &mut ChartContext<'c, DB, Cartesian2d<RangedCoordf64, Y>>,
+    ) -> Res
+    where
+        DB: DrawingBackend + 'c,
+        Y: Ranged<ValueType = f64> + ValueFormatter<f64>,
+    {
+        let m = self.m;
+        let x_fmt = |x: &f64| label_at(&self.labels, *x);
+        chart
+            .configure_mesh()
+            .x_labels(self.labels.len() + 1)
+            .x_label_formatter(&x_fmt)
+            .y_label_formatter(&|v: &f64| match m {
+                Measure::Ratio => format!("{v:.0e}"),
+                Measure::Deviation => format!("{v}"),
+            })
+            .x_desc(if self.axis.is_empty() {
+                "all cases"
+            } else {
+                self.axis
+            })
+            .y_desc(m.label())
+            .label_style(("sans-serif", 16))
+            .draw()
+            .map_err(draw_err)?;
+        let xs = self.xs();
+        chart
+            .draw_series(std::iter::once(PathElement::new(
+                vec![(xs.start, m.claim()), (xs.end, m.claim())],
+                BLACK.stroke_width(1),
+            )))
+            .map_err(draw_err)?
+            .label(format!("claim: {}", m.claim()))
+            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK));
+        let width = 0.7 / self.modes.len().max(1) as f64;
+        let place = |ci: usize, mi: usize| ci as f64 - 0.35 + width * (mi as f64 + 0.5);
+        for (mi, &mode) in self.modes.iter().enumerate() {
+            let color = mode_color(mode);
+            let mut shapes = Vec::new();
+            for (ci, s) in self.spreads.iter().enumerate() {
+                let Some(s) = s[mi] else { continue };
+                shapes.extend(box_shapes(s, place(ci, mi), width * 0.4, color));
+            }
+            chart
+                .draw_series(shapes)
+                .map_err(draw_err)?
+                .label(mode.as_str())
+                .legend(move |(x, y)| {
+                    Rectangle::new([(x, y - 5), (x + 20, y + 5)], color.filled())
+                });
+        }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 14))
+            .draw()
+            .map_err(draw_err)
+    }
+}
+
 /// One box (quartiles, median, whiskers to min and max) per category and mode.
 fn boxes<DB: DrawingBackend>(
     root: &DrawingArea<DB, Shift>,
@@ -112,107 +227,28 @@ fn boxes<DB: DrawingBackend>(
     modes: &[Mode],
 ) -> Res {
     root.fill(&WHITE).map_err(draw_err)?;
-    let spreads: Vec<Vec<Option<Spread>>> = cats
-        .iter()
-        .map(|(_, at)| {
-            modes
-                .iter()
-                .map(|&mode| Spread::of(rows_at(f, mode, *at).filter_map(|r| m.of(r))))
-                .collect()
-        })
-        .collect();
-    let all = spreads.iter().flatten().flatten();
-    let (mut lo, mut hi) = (m.claim(), m.claim());
-    for s in all {
-        lo = lo.min(s.min);
-        hi = hi.max(s.max);
-    }
-    let n = cats.len() as f64;
+    let b = Boxes::new(f, m, axis, cats, modes);
+    let (lo, hi) = b.span();
     let caption = format!(
         "{} — {} by {} over seeds",
         f.base_scenario.name,
         m.label(),
         if axis.is_empty() { "mode" } else { axis }
     );
-    let labels: Vec<String> = cats.iter().map(|(l, _)| l.clone()).collect();
-    let x_fmt = |x: &f64| {
-        let i = x.round();
-        if (x - i).abs() < 1e-6 && i >= 0.0 && (i as usize) < labels.len() {
-            labels[i as usize].clone()
-        } else {
-            String::new()
-        }
-    };
-    let xs = -0.5..n - 0.5;
-    let width = 0.7 / modes.len().max(1) as f64;
-    let place = |ci: usize, mi: usize| ci as f64 - 0.35 + width * (mi as f64 + 0.5);
-    macro_rules! body {
-        ($chart:expr) => {{
-            let mut chart = $chart;
-            chart
-                .configure_mesh()
-                .x_labels(cats.len() + 1)
-                .x_label_formatter(&x_fmt)
-                .y_label_formatter(&|v: &f64| match m {
-                    Measure::Ratio => format!("{v:.0e}"),
-                    Measure::Deviation => format!("{v}"),
-                })
-                .x_desc(if axis.is_empty() { "all cases" } else { axis })
-                .y_desc(m.label())
-                .label_style(("sans-serif", 16))
-                .draw()
-                .map_err(draw_err)?;
-            chart
-                .draw_series(std::iter::once(PathElement::new(
-                    vec![(-0.5, m.claim()), (n - 0.5, m.claim())],
-                    BLACK.stroke_width(1),
-                )))
-                .map_err(draw_err)?
-                .label(format!("claim: {}", m.claim()))
-                .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK));
-            for (mi, &mode) in modes.iter().enumerate() {
-                let color = mode_color(mode);
-                let mut shapes = Vec::new();
-                for (ci, s) in spreads.iter().enumerate() {
-                    let Some(s) = s[mi] else { continue };
-                    shapes.extend(box_shapes(s, place(ci, mi), width * 0.4, color));
-                }
-                chart
-                    .draw_series(shapes)
-                    .map_err(draw_err)?
-                    .label(mode.as_str())
-                    .legend(move |(x, y)| {
-                        Rectangle::new([(x, y - 5), (x + 20, y + 5)], color.filled())
-                    });
-            }
-            chart
-                .configure_series_labels()
-                .background_style(WHITE.mix(0.8))
-                .border_style(BLACK)
-                .label_font(("sans-serif", 14))
-                .draw()
-                .map_err(draw_err)?;
-        }};
-    }
     match m {
         Measure::Ratio => {
             let ys = axis::log(m.label(), lo.max(1e-12) / 2.0, hi * 2.0)?;
-            body!(
-                frame(root, caption)
-                    .build_cartesian_2d(xs, ys.log_scale())
-                    .map_err(draw_err)?
-            )
+            let mut chart = (frame(root, caption).build_cartesian_2d(b.xs(), ys.log_scale()))
+                .map_err(draw_err)?;
+            b.draw(&mut chart)
         }
         Measure::Deviation => {
             let ys = axis::linear(m.label(), 0.0, (hi * 1.1).max(1e-9))?;
-            body!(
-                frame(root, caption)
-                    .build_cartesian_2d(xs, ys)
-                    .map_err(draw_err)?
-            )
+            let mut chart =
+                (frame(root, caption).build_cartesian_2d(b.xs(), ys)).map_err(draw_err)?;
+            b.draw(&mut chart)
         }
     }
-    Ok(())
 }
 
 /// A box of half-width `half` at `x`: the quartiles filled and outlined, the median, and the
@@ -228,6 +264,74 @@ fn box_shapes(s: Spread, x: f64, half: f64, color: RGBColor) -> [Rectangle<(f64,
     ]
 }
 
+/// The median over seeds of mode `mode`'s rows at each pair of values of two axes (outer: x).
+fn medians(
+    f: &SweepFile,
+    m: Measure,
+    (x, y): (&super::Axis, &super::Axis),
+    mode: Mode,
+) -> Vec<Vec<Option<f64>>> {
+    let at =
+        |r: &Row, field: &str, value: &str| r.axes.iter().any(|(a, b)| a == field && b == value);
+    let cell = |xv: &str, yv: &str| {
+        Spread::of(
+            (f.rows.iter())
+                .filter(|r| r.mode == mode && at(r, &x.field, xv) && at(r, &y.field, yv))
+                .filter_map(|r| m.of(r)),
+        )
+        .map(|s| s.median)
+    };
+    (x.values.iter())
+        .map(|xv| y.values.iter().map(|yv| cell(xv, yv)).collect())
+        .collect()
+}
+
+/// A heat map's colour scale: the ratio's in decades, the deviation's linear.
+struct Shades {
+    m: Measure,
+    lo: f64,
+    hi: f64,
+}
+
+impl Shades {
+    fn over(m: Measure, grid: &[Vec<Option<f64>>]) -> Self {
+        let mut s = Shades {
+            m,
+            lo: f64::INFINITY,
+            hi: f64::NEG_INFINITY,
+        };
+        for v in grid.iter().flatten().flatten() {
+            let v = s.scale(*v);
+            (s.lo, s.hi) = (s.lo.min(v), s.hi.max(v));
+        }
+        s
+    }
+
+    fn scale(&self, v: f64) -> f64 {
+        match self.m {
+            Measure::Ratio => v.max(1e-12).log10(),
+            Measure::Deviation => v,
+        }
+    }
+
+    /// A cell's fill, its text and the text's colour (grey and "-" for a cell with no case).
+    fn cell(&self, v: Option<f64>) -> (RGBColor, String, RGBColor) {
+        let Some(v) = v else {
+            return (RGBColor(220, 220, 220), "-".into(), BLACK);
+        };
+        let t = if self.hi > self.lo {
+            (self.scale(v) - self.lo) / (self.hi - self.lo)
+        } else {
+            0.5
+        };
+        let shown = match self.m {
+            Measure::Ratio => format!("{v:.1e}"),
+            Measure::Deviation => format!("{v:.2} %"),
+        };
+        (ramp(t), shown, if t < 0.5 { WHITE } else { BLACK })
+    }
+}
+
 /// The median over seeds of each pair of values of two axes, as coloured cells with the value.
 fn heatmap<DB: DrawingBackend>(
     root: &DrawingArea<DB, Shift>,
@@ -237,27 +341,8 @@ fn heatmap<DB: DrawingBackend>(
     mode: Mode,
 ) -> Res {
     root.fill(&WHITE).map_err(draw_err)?;
-    let cell = |xv: &str, yv: &str| {
-        Spread::of(
-            f.rows
-                .iter()
-                .filter(|r| r.mode == mode)
-                .filter(|r| r.axes.iter().any(|(a, b)| *a == x.field && b == xv))
-                .filter(|r| r.axes.iter().any(|(a, b)| *a == y.field && b == yv))
-                .filter_map(|r| m.of(r)),
-        )
-        .map(|s| s.median)
-    };
-    let grid: Vec<Vec<Option<f64>>> = (x.values.iter())
-        .map(|xv| y.values.iter().map(|yv| cell(xv, yv)).collect())
-        .collect();
-    let scale = |v: f64| match m {
-        Measure::Ratio => v.max(1e-12).log10(),
-        Measure::Deviation => v,
-    };
-    let known: Vec<f64> = grid.iter().flatten().flatten().map(|&v| scale(v)).collect();
-    let lo = known.iter().copied().fold(f64::INFINITY, f64::min);
-    let hi = known.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let grid = medians(f, m, (x, y), mode);
+    let shades = Shades::over(m, &grid);
     let caption = format!(
         "{} — {} ({mode}), median over seeds",
         f.base_scenario.name,
@@ -284,21 +369,7 @@ fn heatmap<DB: DrawingBackend>(
     for (i, col) in grid.iter().enumerate() {
         for (j, v) in col.iter().enumerate() {
             let (cx, cy) = (i as f64, j as f64);
-            let (fill, text, ink) = match v {
-                Some(v) => {
-                    let t = if hi > lo {
-                        (scale(*v) - lo) / (hi - lo)
-                    } else {
-                        0.5
-                    };
-                    let shown = match m {
-                        Measure::Ratio => format!("{v:.1e}"),
-                        Measure::Deviation => format!("{v:.2} %"),
-                    };
-                    (ramp(t), shown, if t < 0.5 { WHITE } else { BLACK })
-                }
-                None => (RGBColor(220, 220, 220), "-".into(), BLACK),
-            };
+            let (fill, text, ink) = shades.cell(*v);
             chart
                 .draw_series([Rectangle::new(
                     [(cx - 0.5, cy - 0.5), (cx + 0.5, cy + 0.5)],
