@@ -82,6 +82,18 @@ pub enum WorldError {
         quantity: &'static str,
         value: f64,
     },
+    #[error(
+        "tick {tick}: robot {robot}'s cost f_i = (κ_d Δ - α |S_i|)^2 is {value}, with α = {} and |S_i| = {} as it reported, past the range of f64 numbers: the run has diverged and can no longer be measured",
+        protocol::scenario::num(*alpha),
+        protocol::scenario::num(*s_norm)
+    )]
+    CostDiverged {
+        tick: u64,
+        robot: usize,
+        value: f64,
+        alpha: f64,
+        s_norm: f64,
+    },
     #[error("the run is over: all {0} ticks are done")]
     Finished(u64),
     #[error("writing results")]

@@ -538,6 +538,15 @@ impl World {
             let alpha = self.scales.own(i).map_or(p.alpha_0, |s| s.alpha);
             let e = p.kappa_d * p.delta - alpha * inp.s_norm;
             let f = e * e;
+            if !f.is_finite() {
+                return Err(WorldError::CostDiverged {
+                    tick: self.tick,
+                    robot: i,
+                    value: f,
+                    alpha,
+                    s_norm: inp.s_norm,
+                });
+            }
             self.costs.push(f);
             self.costs_by_robot.entry(i).or_default().push(f);
             if let Some(rec) = &mut self.recorder {

@@ -263,6 +263,18 @@ impl Scenario {
                 ));
             }
         }
+        // f_i = (κ_d Δ - α |S_i|)^2 is at least (κ_d Δ)^2 for a robot presenting no coupling.
+        if !(self.kappa_d * self.delta).powi(2).is_finite() {
+            return Err(fail(
+                "kappa_d",
+                self.kappa_d,
+                format!(
+                    "makes κ_d Δ = {} with delta = {}, whose square, the cost f_i of a robot in contact presenting no coupling, is past the range of f64 numbers",
+                    num(self.kappa_d * self.delta),
+                    num(self.delta)
+                ),
+            ));
+        }
         let spring = self.dt * (self.k_e / self.mass).sqrt();
         if self.environment == super::Environment::Spring && spring >= 2.0 {
             return Err(fail(
@@ -363,5 +375,27 @@ mod tests {
         assert_eq!(at(&["environment=\"spring\"", "k_e=159999"]), Ok(()));
         assert_eq!(field(&["environment=\"spring\"", "k_e=160000"]), "k_e");
         assert_eq!(at(&["k_e=1e9"]), Ok(()));
+    }
+
+    /// κ_d Δ up to √f64::MAX (about 1.34e154) is allowed: the cost of a robot presenting no
+    /// coupling, (κ_d Δ)², stays finite. paper-64: Δ = 1.
+    #[test]
+    fn a_desired_stiffness_whose_cost_leaves_f64_is_refused() {
+        let at = |sets: &[&str]| {
+            let mut b = crate::ScenarioBuilder::from_preset("paper-64").unwrap();
+            for set in sets {
+                b = b.set(set).unwrap();
+            }
+            b.build().map(|_| ()).map_err(|e| e.to_string())
+        };
+        assert_eq!(at(&["kappa_d=1.3e154"]), Ok(()));
+        let e = at(&["kappa_d=1.4e154"]).unwrap_err();
+        assert!(
+            e.starts_with("kappa_d = 1.4e154 makes κ_d Δ = 1.4e154"),
+            "{e}"
+        );
+        assert_eq!(at(&["kappa_d=1e150", "delta=100"]), Ok(()));
+        let e = at(&["kappa_d=1e150", "delta=1e5"]).unwrap_err();
+        assert!(e.contains("with delta = 100000"), "{e}");
     }
 }

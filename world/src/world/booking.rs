@@ -225,4 +225,26 @@ mod tests {
         assert!(!value.is_finite(), "{quantity} = {value}");
         assert!(w.states().iter().all(|r| r.x.iter().all(|c| c.is_finite())));
     }
+
+    #[test]
+    fn a_cost_past_f64_stops_the_run_naming_the_robot() {
+        // The pump's robot 0 is held by the damper, in contact from the start; it reports a
+        // coupling sum |S_0| = 1e200, finite, whose cost (κ_d Δ - α |S_0|)^2 is not.
+        let s = Scenario::preset("pump").unwrap();
+        let mut w = World::new(&s, Mode::Nominal).unwrap();
+        let failed = (0..5).find_map(|_| {
+            let mut ins = inputs(&w);
+            ins[0].s_norm = 1e200;
+            w.advance_state(&ins, &[]).err()
+        });
+        let Some(WorldError::CostDiverged {
+            robot: 0, value, ..
+        }) = failed
+        else {
+            panic!("{failed:?}");
+        };
+        assert!(!value.is_finite());
+        let text = failed.unwrap().to_string();
+        assert!(text.contains("|S_i| = 1e200 as it reported"), "{text}");
+    }
 }
