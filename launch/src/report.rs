@@ -265,7 +265,10 @@ fn tuning_line(c: &world::TuningChange) -> String {
     let changes: Vec<String> = c
         .changes
         .iter()
-        .map(|p| format!("{} {} -> {}", p.parameter, p.from, p.to))
+        .map(|p| {
+            let num = protocol::scenario::num;
+            format!("{} {} -> {}", p.parameter, num(p.from), num(p.to))
+        })
         .collect();
     format!(
         "from tick {} (t = {} s): {}",
