@@ -118,7 +118,7 @@ impl FromStr for Tunable {
 /// A change an operator asked for that cannot be made.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum TuningError {
-    #[error("'{0}' cannot be changed while a run goes (live: {names})", names = names())]
+    #[error("'{}' cannot be changed while a run goes (live: {names})", shown(.0), names = names())]
     NotTunable(String),
     #[error("{name} = {value} is not a number")]
     NotANumber { name: Tunable, value: String },
@@ -129,6 +129,19 @@ pub enum TuningError {
 fn names() -> String {
     Tunable::ALL.map(Tunable::name).join(", ")
 }
+
+/// Text a client sent, as an error line shows it: control characters escaped (none reaches
+/// the operator's terminal), at most [`SHOWN`] characters of it.
+pub fn shown(text: &str) -> String {
+    let escaped: String = text.escape_debug().collect();
+    match escaped.char_indices().nth(SHOWN) {
+        Some((end, _)) => format!("{}… ({} characters)", &escaped[..end], text.chars().count()),
+        None => escaped,
+    }
+}
+
+/// How much of a client's text an error line shows.
+pub const SHOWN: usize = 40;
 
 impl Tuning {
     /// The tunable parameters of a scenario.
@@ -232,6 +245,17 @@ mod tests {
         // Both bounds at once are checked together, as several --set are.
         let t = retune(&s, &[(Tunable::AlphaMax, 200.0), (Tunable::Alpha0, 150.0)]).unwrap();
         assert_eq!((t.alpha_0, t.alpha_max), (150.0, 200.0));
+        let e = "\u{1b}[2J".parse::<Tunable>().unwrap_err().to_string();
+        assert!(e.starts_with("'\\u{1b}[2J' cannot be changed"), "{e}");
+        let e = "a"
+            .repeat(100_000)
+            .parse::<Tunable>()
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.starts_with(&format!("'{}… (100000 characters)' cannot", "a".repeat(40))),
+            "{e}"
+        );
         let e = "robots".parse::<Tunable>().unwrap_err().to_string();
         assert!(
             e.starts_with("'robots' cannot be changed while a run goes (live: kappa_d"),
