@@ -168,78 +168,45 @@ impl RunSummary {
 
     /// The comparison table printed after a run.
     pub fn table(&self) -> String {
-        let s = &self.scenario;
         let modes: Vec<(&Mode, &ModeSummary)> = self.modes.iter().collect();
-        let mut out = String::new();
-        let _ = writeln!(
-            out,
-            "{}: {} robots, {} ticks ({} s at dt = {} s), {} potential, transport {}",
-            s.name,
-            s.robots,
-            s.ticks(),
-            s.duration,
-            s.dt,
-            serde_json::to_value(s.potential)
-                .map_or_else(|_| "?".into(), |v| v.as_str().unwrap_or("?").to_string()),
-            self.transport.as_str()
-        );
+        let mut out = self.heading();
         let _ = write!(out, "{:<31}", "");
         for (m, _) in &modes {
             let _ = write!(out, "{:>18}", m.as_str());
         }
         out.push('\n');
         table::write_rows(&mut out, &modes);
-        let incomplete = modes.iter().any(|(_, m)| !m.complete);
-        if incomplete {
-            let _ = writeln!(
-                out,
-                "INCOMPLETE: stopped before the last tick ({})",
-                modes
-                    .iter()
-                    .filter(|(_, m)| !m.complete)
-                    .map(|(mode, m)| format!("{} at tick {}", mode.as_str(), m.ticks))
-                    .collect::<Vec<_>>()
-                    .join(", ")
-            );
-        }
+        incomplete(&mut out, &modes);
         if let Some(hosts) = &self.hosts {
-            let robots = |h: &HostSummary| ranges(&h.robots);
-            let _ = writeln!(
-                out,
-                "hosts: {}",
-                hosts
-                    .iter()
-                    .map(|h| format!("{} ({}) robots {}", h.name, h.endpoint, robots(h)))
-                    .collect::<Vec<_>>()
-                    .join("; ")
-            );
-            for (mode, m) in &modes {
-                let by_host = &m.faults.input_latency_by_host;
-                if by_host.is_empty() {
-                    continue;
-                }
-                let _ = writeln!(
-                    out,
-                    "input latency p50 / p99 µs by host, {}: {}",
-                    mode.as_str(),
-                    by_host
-                        .iter()
-                        .map(|(&h, l)| format!(
-                            "{} {:.0} / {:.0}",
-                            hosts.get(h as usize).map_or("?", |h| h.name.as_str()),
-                            l.p50_us,
-                            l.p99_us
-                        ))
-                        .collect::<Vec<_>>()
-                        .join(", ")
-                );
-            }
+            hosts_lines(&mut out, hosts, &modes);
         }
         for (mode, m) in &modes {
             for c in &m.tuning {
                 let _ = writeln!(out, "tuned live, {mode}: {}", tuning_line(c));
             }
         }
+        self.comparison_lines(&mut out);
+        out
+    }
+
+    /// The run's first line: the scenario, its size and the transport.
+    fn heading(&self) -> String {
+        let s = &self.scenario;
+        let potential = serde_json::to_value(s.potential)
+            .map_or_else(|_| "?".into(), |v| v.as_str().unwrap_or("?").to_string());
+        format!(
+            "{}: {} robots, {} ticks ({} s at dt = {} s), {potential} potential, transport {}\n",
+            s.name,
+            s.robots,
+            s.ticks(),
+            s.duration,
+            s.dt,
+            self.transport.as_str()
+        )
+    }
+
+    /// The cost ratio and the barycentre's deviation, where the run has them.
+    fn comparison_lines(&self, out: &mut String) {
         if let Some(r) = self.comparison.cost_median_ratio {
             let _ = writeln!(out, "cost median nominal / tunable: {r:.4e}");
         }
@@ -248,7 +215,7 @@ impl RunSummary {
                 out,
                 "barycentre deviation peaks at {:.4} % at t = {} s ({} contact)",
                 d.pct_max,
-                d.tick as f64 * s.dt,
+                d.tick as f64 * self.scenario.dt,
                 if d.in_contact {
                     "during a"
                 } else {
@@ -256,11 +223,54 @@ impl RunSummary {
                 }
             );
         }
-        out
     }
 }
 
-/// "from tick 1200 (t = 6 s): kappa_d 1 -> 2, f_c 0.5 -> 1".
+/// "INCOMPLETE: …" when a mode stopped before its last tick, naming where.
+fn incomplete(out: &mut String, modes: &[(&Mode, &ModeSummary)]) {
+    let stopped: Vec<String> = (modes.iter())
+        .filter(|(_, m)| !m.complete)
+        .map(|(mode, m)| format!("{} at tick {}", mode.as_str(), m.ticks))
+        .collect();
+    if !stopped.is_empty() {
+        let _ = writeln!(
+            out,
+            "INCOMPLETE: stopped before the last tick ({})",
+            stopped.join(", ")
+        );
+    }
+}
+
+/// The hosts and their robots, and each mode's input latency by host.
+fn hosts_lines(out: &mut String, hosts: &[HostSummary], modes: &[(&Mode, &ModeSummary)]) {
+    let robots = |h: &HostSummary| ranges(&h.robots);
+    let _ = writeln!(
+        out,
+        "hosts: {}",
+        hosts
+            .iter()
+            .map(|h| format!("{} ({}) robots {}", h.name, h.endpoint, robots(h)))
+            .collect::<Vec<_>>()
+            .join("; ")
+    );
+    for (mode, m) in modes {
+        let by_host = &m.faults.input_latency_by_host;
+        if by_host.is_empty() {
+            continue;
+        }
+        let latency = |(&h, l): (&u32, &world::LatencySummary)| {
+            let name = hosts.get(h as usize).map_or("?", |h| h.name.as_str());
+            format!("{name} {:.0} / {:.0}", l.p50_us, l.p99_us)
+        };
+        let _ = writeln!(
+            out,
+            "input latency p50 / p99 µs by host, {}: {}",
+            mode.as_str(),
+            by_host.iter().map(latency).collect::<Vec<_>>().join(", ")
+        );
+    }
+}
+
 fn tuning_line(c: &world::TuningChange) -> String {
     let changes: Vec<String> = c
         .changes
