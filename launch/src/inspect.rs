@@ -382,7 +382,69 @@ pub struct ServiceRow {
 
 /// Every service of a live run, with its rate measured over `window`.
 pub fn list_services(insp: &Inspector, window: Duration) -> Result<Vec<ServiceRow>, InspectError> {
+    let [state, alpha, input] = rates(insp, window)?;
     let s = &insp.services;
+    // (publishers, subscribers) of a publish-subscribe service, less `ours`: this inspector's
+    // own subscribers are not the run's.
+    macro_rules! ports {
+        ($d:expr, $ours:expr) => {{
+            let d = $d;
+            let subscribers = d.number_of_subscribers().saturating_sub($ours);
+            (d.number_of_publishers(), subscribers)
+        }};
+    }
+    let mut rows = vec![
+        insp.row(
+            shm::STATE,
+            STATE_TYPE,
+            ports!(s.state.dynamic_config(), 1),
+            Some(state),
+        ),
+        insp.row(
+            shm::ALPHA,
+            ALPHA_TYPE,
+            ports!(s.alpha.dynamic_config(), 1),
+            Some(alpha),
+        ),
+        insp.row(
+            shm::NEAR,
+            NEAR_TYPE,
+            ports!(s.near()?.dynamic_config(), 0),
+            None,
+        ),
+    ];
+    // The input groups agent/input/<g> as one row; this inspector subscribes to each.
+    let inputs = s.inputs().fold((0, 0), |(p, q), (_, g)| {
+        let (gp, gq) = ports!(g.dynamic_config(), 1);
+        (p + gp, q + gq)
+    });
+    rows.push(insp.row(shm::INPUT, "swarm::Uplink", inputs, Some(input)));
+    // world/view exists only while the run is viewed (`--view`).
+    if let Ok(view) = shm::view_service(&insp.node, &insp.run, false) {
+        rows.push(insp.row(shm::VIEW, VIEW_TYPE, ports!(view.dynamic_config(), 0), None));
+    }
+    let d = s.state_event()?.dynamic_config();
+    rows.push(ServiceRow {
+        pattern: "event",
+        message_type: "-".into(),
+        ..insp.row(
+            shm::STATE,
+            "",
+            (d.number_of_notifiers(), d.number_of_listeners()),
+            None,
+        )
+    });
+    Ok(rows)
+}
+
+const STATE_TYPE: &str = "swarm::SnapshotHeader + [swarm::SnapshotEntry]";
+const ALPHA_TYPE: &str = "swarm::AlphaHeader + [swarm::ScaleBroadcast]";
+const NEAR_TYPE: &str = "swarm::NearHeader + [u32]";
+const VIEW_TYPE: &str = "swarm::ViewHeader + [swarm::ViewEntry]";
+
+/// Samples per second of the snapshot, the α relay and the inputs, counted over `window`
+/// (or until the run ends).
+fn rates(insp: &Inspector, window: Duration) -> Result<[f64; 3], InspectError> {
     let taps: Vec<Tap> = [Topic::State, Topic::Alpha, Topic::Input]
         .into_iter()
         .map(|t| Tap::new(insp, t, None))
@@ -399,78 +461,29 @@ pub fn list_services(insp: &Inspector, window: Duration) -> Result<Vec<ServiceRo
         }
     }
     let secs = started.elapsed().as_secs_f64();
-    // Our own subscribers and listeners are not the run's.
-    let ours = 1;
-    let mut rows = Vec::new();
-    let pubsub = |svc: &str, ty: &str, p: usize, sub: usize, n: usize| ServiceRow {
-        run: insp.entry.run_id.clone(),
-        service: format!("{}/{svc}", insp.entry.run_id),
-        pattern: "publish-subscribe",
-        message_type: ty.to_string(),
-        publishers: p,
-        subscribers: sub.saturating_sub(ours),
-        rate_hz: Some(n as f64 / secs),
-    };
-    let inputs = s.inputs().fold((0, 0), |(p, q), (_, g)| {
-        let d = g.dynamic_config();
-        (p + d.number_of_publishers(), q + d.number_of_subscribers())
-    });
-    let dc = (s.state.dynamic_config(), s.alpha.dynamic_config());
-    rows.push(pubsub(
-        shm::STATE,
-        "swarm::SnapshotHeader + [swarm::SnapshotEntry]",
-        dc.0.number_of_publishers(),
-        dc.0.number_of_subscribers(),
-        counts[0],
-    ));
-    rows.push(pubsub(
-        shm::ALPHA,
-        "swarm::AlphaHeader + [swarm::ScaleBroadcast]",
-        dc.1.number_of_publishers(),
-        dc.1.number_of_subscribers(),
-        counts[1],
-    ));
-    let near = s.near()?.dynamic_config();
-    rows.push(ServiceRow {
-        rate_hz: None,
-        ..pubsub(
-            shm::NEAR,
-            "swarm::NearHeader + [u32]",
-            near.number_of_publishers(),
-            near.number_of_subscribers() + ours,
-            0,
-        )
-    });
-    // The input groups agent/input/<g> as one row; this inspector subscribes to each.
-    rows.push(ServiceRow {
-        subscribers: inputs.1.saturating_sub(s.inputs().count()),
-        ..pubsub(shm::INPUT, "swarm::Uplink", inputs.0, 0, counts[2])
-    });
-    // world/view exists only while the run is viewed (`--view`).
-    if let Ok(view) = shm::view_service(&insp.node, &insp.run, false) {
-        let d = view.dynamic_config();
-        rows.push(ServiceRow {
-            rate_hz: None,
-            ..pubsub(
-                shm::VIEW,
-                "swarm::ViewHeader + [swarm::ViewEntry]",
-                d.number_of_publishers(),
-                d.number_of_subscribers() + ours,
-                0,
-            )
-        });
+    Ok(counts.map(|n| n as f64 / secs))
+}
+
+impl Inspector {
+    /// A publish-subscribe row of this run's service `svc`: (publishers, subscribers) and
+    /// its rate, where measured.
+    fn row(
+        &self,
+        svc: &str,
+        ty: &str,
+        (publishers, subscribers): (usize, usize),
+        rate_hz: Option<f64>,
+    ) -> ServiceRow {
+        ServiceRow {
+            run: self.entry.run_id.clone(),
+            service: format!("{}/{svc}", self.entry.run_id),
+            pattern: "publish-subscribe",
+            message_type: ty.to_string(),
+            publishers,
+            subscribers,
+            rate_hz,
+        }
     }
-    let d = s.state_event()?.dynamic_config();
-    rows.push(ServiceRow {
-        run: insp.entry.run_id.clone(),
-        service: format!("{}/{}", insp.entry.run_id, shm::STATE),
-        pattern: "event",
-        message_type: "-".into(),
-        publishers: d.number_of_notifiers(),
-        subscribers: d.number_of_listeners(),
-        rate_hz: None,
-    });
-    Ok(rows)
 }
 
 /// One node of a run.
