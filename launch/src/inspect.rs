@@ -384,44 +384,43 @@ pub struct ServiceRow {
 pub fn list_services(insp: &Inspector, window: Duration) -> Result<Vec<ServiceRow>, InspectError> {
     let [state, alpha, input] = rates(insp, window)?;
     let s = &insp.services;
-    // (publishers, subscribers) of a publish-subscribe service, less `ours`: this inspector's
-    // own subscribers are not the run's.
+    // (publishers, subscribers) of a publish-subscribe service, read once the taps that
+    // measured the rates are gone: every port counted is the run's.
     macro_rules! ports {
-        ($d:expr, $ours:expr) => {{
+        ($d:expr) => {{
             let d = $d;
-            let subscribers = d.number_of_subscribers().saturating_sub($ours);
-            (d.number_of_publishers(), subscribers)
+            (d.number_of_publishers(), d.number_of_subscribers())
         }};
     }
     let mut rows = vec![
         insp.row(
             shm::STATE,
             STATE_TYPE,
-            ports!(s.state.dynamic_config(), 1),
+            ports!(s.state.dynamic_config()),
             Some(state),
         ),
         insp.row(
             shm::ALPHA,
             ALPHA_TYPE,
-            ports!(s.alpha.dynamic_config(), 1),
+            ports!(s.alpha.dynamic_config()),
             Some(alpha),
         ),
         insp.row(
             shm::NEAR,
             NEAR_TYPE,
-            ports!(s.near()?.dynamic_config(), 0),
+            ports!(s.near()?.dynamic_config()),
             None,
         ),
     ];
-    // The input groups agent/input/<g> as one row; this inspector subscribes to each.
+    // The input groups agent/input/<g> as one row.
     let inputs = s.inputs().fold((0, 0), |(p, q), (_, g)| {
-        let (gp, gq) = ports!(g.dynamic_config(), 1);
+        let (gp, gq) = ports!(g.dynamic_config());
         (p + gp, q + gq)
     });
     rows.push(insp.row(shm::INPUT, "swarm::Uplink", inputs, Some(input)));
     // world/view exists only while the run is viewed (`--view`).
     if let Ok(view) = shm::view_service(&insp.node, &insp.run, false) {
-        rows.push(insp.row(shm::VIEW, VIEW_TYPE, ports!(view.dynamic_config(), 0), None));
+        rows.push(insp.row(shm::VIEW, VIEW_TYPE, ports!(view.dynamic_config()), None));
     }
     let d = s.state_event()?.dynamic_config();
     rows.push(ServiceRow {
@@ -443,7 +442,7 @@ const NEAR_TYPE: &str = "swarm::NearHeader + [u32]";
 const VIEW_TYPE: &str = "swarm::ViewHeader + [swarm::ViewEntry]";
 
 /// Samples per second of the snapshot, the α relay and the inputs, counted over `window`
-/// (or until the run ends).
+/// (or until the run ends) by subscribers of this inspector's that are gone once it returns.
 fn rates(insp: &Inspector, window: Duration) -> Result<[f64; 3], InspectError> {
     let taps: Vec<Tap> = [Topic::State, Topic::Alpha, Topic::Input]
         .into_iter()

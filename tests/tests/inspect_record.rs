@@ -55,6 +55,30 @@ fn topics_and_nodes_of_a_live_run_show_what_was_recorded() {
     ] {
         assert!(list.contains(&needle), "{needle} missing from:\n{list}");
     }
+    // Who publishes and who subscribes, the inspector's own subscribers left out: the world
+    // publishes the snapshot and the relay to the 4 agents, and takes their inputs (one group).
+    let rows: Value = serde_json::from_str(&ok(launch(&[
+        "topics", "list", "--run", &run, "--format", "json",
+    ])))
+    .unwrap();
+    let ports = |service: &str, pattern: &str| {
+        let row = (rows.as_array().unwrap().iter())
+            .find(|r| r["service"] == format!("{run}/{service}") && r["pattern"] == pattern)
+            .unwrap_or_else(|| panic!("{service} missing from {rows}"));
+        (row["publishers"].as_u64(), row["subscribers"].as_u64())
+    };
+    assert_eq!(
+        ports("world/state", "publish-subscribe"),
+        (Some(1), Some(4))
+    );
+    assert_eq!(
+        ports("swarm/alpha", "publish-subscribe"),
+        (Some(1), Some(4))
+    );
+    assert_eq!(
+        ports("agent/input", "publish-subscribe"),
+        (Some(4), Some(1))
+    );
     let nodes = ok(launch(&["nodes", "list", "--run", &run]));
     for n in ["world", "agent-0", "agent-3"] {
         assert!(
