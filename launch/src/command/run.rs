@@ -200,6 +200,15 @@ impl Executable for Run {
     }
 }
 
+/// What each way of running the modes is given.
+struct Running<'a> {
+    scenario: &'a Scenario,
+    modes: &'a [Mode],
+    out: &'a Path,
+    progress: &'a crate::progress::Progress,
+    view: Option<&'a crate::view::ViewServer>,
+}
+
 impl Run {
     /// Runs the modes into `out`, then writes the summary, the report and the figures.
     fn run_into(
@@ -224,41 +233,16 @@ impl Run {
         let plan = hosts.as_ref().map(|h| h.plan.clone());
         let view = self.start_view(&scenario)?;
         let progress = crate::progress::Progress::new(&scenario, modes, self.quiet);
+        let running = Running {
+            scenario: &scenario,
+            modes,
+            out,
+            progress: &progress,
+            view: view.as_ref(),
+        };
         let outcomes = match self.transport {
-            RunTransport::InProcess => inprocess::run_modes_with_progress(
-                &scenario,
-                modes,
-                Some(out),
-                self.record_every,
-                if self.full_log {
-                    inprocess::RunLog::Full
-                } else {
-                    inprocess::RunLog::Sealed
-                },
-                inprocess::Watchers {
-                    progress: Some(&progress),
-                    view: view.as_ref(),
-                },
-            )?,
-            RunTransport::Iceoryx2 => {
-                multiprocess::install_signal_forwarding();
-                for (run, files) in super::stale() {
-                    tracing::info!(namespace = %run.tag(), files = files.len(), "removing the shared memory of a crashed run");
-                    run.remove_leftovers();
-                }
-                let opts = self.process_options(run_id, hosts)?;
-                let follower = progress.follow(opts.run_id.to_string());
-                let viewers = view
-                    .as_ref()
-                    .map(|v| crate::view::Followers::start(v, &scenario, &opts.run_id, modes));
-                let result = multiprocess::run_modes(&scenario, modes, out, &opts);
-                drop(viewers);
-                progress.finish();
-                if let Some(f) = follower {
-                    let _ = f.join();
-                }
-                result?
-            }
+            RunTransport::InProcess => self.in_process(running)?,
+            RunTransport::Iceoryx2 => self.over_processes(running, run_id, hosts)?,
         };
         progress.finish();
         if let Some(v) = view {
@@ -271,8 +255,65 @@ impl Run {
         if let Some(plan) = &plan {
             summary = summary.with_hosts(plan);
         }
+        self.write_results(&summary, &outcomes, out)
+    }
+
+    /// Every mode in this process, a thread each.
+    fn in_process(&self, r: Running<'_>) -> anyhow::Result<Vec<world::ModeOutcome>> {
+        let log = if self.full_log {
+            inprocess::RunLog::Full
+        } else {
+            inprocess::RunLog::Sealed
+        };
+        Ok(inprocess::run_modes_with_progress(
+            r.scenario,
+            r.modes,
+            Some(r.out),
+            self.record_every,
+            log,
+            inprocess::Watchers {
+                progress: Some(r.progress),
+                view: r.view,
+            },
+        )?)
+    }
+
+    /// Every mode as a world process and one agent process per robot (on the hosts, if any),
+    /// followed by the progress bars and the view.
+    fn over_processes(
+        &self,
+        r: Running<'_>,
+        run_id: RunId,
+        hosts: Option<crate::hosts::HostsRun>,
+    ) -> anyhow::Result<Vec<world::ModeOutcome>> {
+        multiprocess::install_signal_forwarding();
+        for (run, files) in super::stale() {
+            tracing::info!(namespace = %run.tag(), files = files.len(), "removing the shared memory of a crashed run");
+            run.remove_leftovers();
+        }
+        let opts = self.process_options(run_id, hosts)?;
+        let follower = r.progress.follow(opts.run_id.to_string());
+        let viewers =
+            (r.view).map(|v| crate::view::Followers::start(v, r.scenario, &opts.run_id, r.modes));
+        let result = multiprocess::run_modes(r.scenario, r.modes, r.out, &opts);
+        drop(viewers);
+        r.progress.finish();
+        if let Some(f) = follower {
+            let _ = f.join();
+        }
+        Ok(result?)
+    }
+
+    /// summary.json, the table, then (for a run that went to its end) the figures and the
+    /// report.
+    fn write_results(
+        &self,
+        summary: &RunSummary,
+        outcomes: &[world::ModeOutcome],
+        out: &Path,
+    ) -> anyhow::Result<()> {
         let path = out.join("summary.json");
-        let json = serde_json::to_string_pretty(&summary)?;
+        let json = serde_json::to_string_pretty(summary)?;
         std::fs::write(&path, json + "\n")
             .with_context(|| format!("writing {}", path.display()))?;
         print!("{}", summary.table());
@@ -288,7 +329,7 @@ impl Run {
                 path.display()
             );
         }
-        let figures = crate::figures::write_report(out, &summary)?;
+        let figures = crate::figures::write_report(out, summary)?;
         for f in &figures {
             println!("figure  {}", f.display());
         }
