@@ -121,6 +121,14 @@ impl Scenario {
     /// The orderings between fields: δ_s < δ_d < R, α_m ≤ α_0 ≤ α_M, the tanks, dt against
     /// T̄ and the duration.
     fn check_orders(&self) -> Result<(), ScenarioError> {
+        self.check_distances()?;
+        self.check_scales()?;
+        self.check_tanks()?;
+        self.check_times()
+    }
+
+    /// δ_s < δ_d < R, and the lattice: jitter below its spacing, at most 1e6 m.
+    fn check_distances(&self) -> Result<(), ScenarioError> {
         if self.delta_d <= self.delta_s {
             return Err(fail(
                 "delta_d",
@@ -152,6 +160,11 @@ impl Scenario {
                 "must be at most 1e6 m",
             ));
         }
+        Ok(())
+    }
+
+    /// α_m < α_M, α_0 in [α_m, α_M]; γ_m < γ_M, and γ_m > 0 when γ is tuned.
+    fn check_scales(&self) -> Result<(), ScenarioError> {
         if self.alpha_max <= self.alpha_min {
             return Err(fail(
                 "alpha_max",
@@ -184,6 +197,11 @@ impl Scenario {
                 format!("must be greater than gamma_min = {}", num(self.gamma_min)),
             ));
         }
+        Ok(())
+    }
+
+    /// The tank's fill share in [0, 1], its initial energy at most its capacity.
+    fn check_tanks(&self) -> Result<(), ScenarioError> {
         if !(0.0..=1.0).contains(&self.tank_fill) {
             return Err(fail("tank_fill", self.tank_fill, "must be between 0 and 1"));
         }
@@ -194,6 +212,11 @@ impl Scenario {
                 format!("must not exceed tank_max = {}", num(self.tank_max)),
             ));
         }
+        Ok(())
+    }
+
+    /// T̄ and the duration at least dt, and at most 2^32 ticks.
+    fn check_times(&self) -> Result<(), ScenarioError> {
         if self.t_bar < self.dt {
             return Err(fail(
                 "t_bar",
