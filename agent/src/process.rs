@@ -3,9 +3,8 @@
 //! bell until the world rings it, so a waiting agent uses no CPU.
 
 use protocol::shm::{self, IpcError, RunId, Services, Uplink};
-use protocol::wake::{Bell, WakeCounts, WakeError, Woke};
+use protocol::wake::{Bell, WakeError, Woke};
 use protocol::{Mode, ScenarioArgs, ScenarioError};
-use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
 mod floor;
@@ -147,7 +146,7 @@ fn attach(
     if args.transport_floor {
         return floor::run((run, &node), &ports, args, hash);
     }
-    let (state, alpha, input) = (&ports.state, &ports.alpha, &ports.input);
+    let input = &ports.input;
     let bell = Bell::open_or_create(run)?;
     // The world may not be listening yet: the hello is repeated until its first snapshot comes.
     let hello = || -> Result<(), AgentError> {
@@ -160,26 +159,8 @@ fn attach(
     hello()?;
     tracing::debug!(robot = i, run = %run, "agent announced");
 
-    let mut handle = Handler {
-        states: None,
-        scenario,
-        mode: args.mode,
-        id: i,
-        robots: n,
-        hash,
-        answered: None,
-        pid: shm::own_pid(),
-        relay: BTreeMap::new(),
-        delay: Duration::from_secs_f64(args.delay_ms.max(0.0) / 1e3),
-        world: None,
-        lists: Default::default(),
-        refused: Default::default(),
-        state,
-        alpha,
-        input,
-        bell: &bell,
-        wakeups: WakeCounts::default(),
-    };
+    let delay = Duration::from_secs_f64(args.delay_ms.max(0.0) / 1e3);
+    let mut handle = Handler::new(scenario, (args.mode, i), delay, &ports, &bell);
     // How long the world has been silent: the naps that ended without a word, added up (no
     // clock is read on the way of a tick).
     let mut silent = Duration::ZERO;

@@ -123,7 +123,37 @@ pub(super) struct Handler<'a> {
     pub(super) wakeups: WakeCounts,
 }
 
-impl Handler<'_> {
+impl<'a> Handler<'a> {
+    /// Robot `id`'s handler in mode `mode`, on its ports, before the world's first snapshot.
+    pub(super) fn new(
+        scenario: &'a protocol::Scenario,
+        (mode, id): (Mode, usize),
+        delay: Duration,
+        ports: &'a super::Ports,
+        bell: &'a Bell,
+    ) -> Self {
+        Handler {
+            states: None,
+            scenario,
+            mode,
+            id,
+            robots: scenario.robots,
+            hash: scenario.hash(),
+            answered: None,
+            pid: shm::own_pid(),
+            relay: BTreeMap::new(),
+            delay,
+            world: None,
+            lists: Default::default(),
+            refused: Default::default(),
+            state: &ports.state,
+            alpha: &ports.alpha,
+            input: &ports.input,
+            bell,
+            wakeups: WakeCounts::default(),
+        }
+    }
+
     /// Whether the world has sent a snapshot in which this robot takes part.
     pub(super) fn started(&self) -> bool {
         self.states.is_some()
