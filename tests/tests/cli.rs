@@ -151,82 +151,84 @@ mod launch {
     }
 }
 
+/// `program` (a program of this build) run with `args`, within the tests' time limit.
+fn run(program: &str, args: &[&str]) -> std::process::Output {
+    use tests::bounded::Bounded;
+    std::process::Command::new(tests::bin(program))
+        .args(args)
+        .bounded_output()
+}
+
+/// `program --help` succeeds and names each of `options`.
+fn help_names(program: &str, options: &[&str]) {
+    let o = run(program, &["--help"]);
+    assert!(o.status.success());
+    let help = String::from_utf8_lossy(&o.stdout);
+    for opt in options {
+        assert!(help.contains(opt), "{opt} missing from {program} --help");
+    }
+}
+
+/// Each case's arguments are refused by `program` in one line holding the case's needle, with
+/// no panic.
+fn refused_in_one_line(program: &str, cases: &[(&[&str], &str)]) {
+    for (args, needle) in cases {
+        let o = run(program, args);
+        assert!(!o.status.success(), "{args:?} accepted");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            err.contains(needle) && !err.contains("panicked"),
+            "{args:?}: {err}"
+        );
+        assert_eq!(err.trim().lines().count(), 1, "{args:?}: {err}");
+    }
+}
+
 mod agent {
     //! `agent` on its own: help, and bad input refused in one line.
 
-    use std::process::Command;
-    use tests::bounded::Bounded;
-
-    fn agent(args: &[&str]) -> std::process::Output {
-        Command::new(tests::bin("agent"))
-            .args(args)
-            .bounded_output()
-    }
-
     #[test]
     fn help_lists_the_run_options() {
-        let o = agent(&["--help"]);
-        assert!(o.status.success());
-        let help = String::from_utf8_lossy(&o.stdout);
-        for opt in [
+        let options = [
             "--run-id",
             "--robot",
             "--mode",
             "--scenario",
             "--set",
             "--world-timeout",
-        ] {
-            assert!(help.contains(opt), "{opt} missing from agent --help");
-        }
+        ];
+        super::help_names("agent", &options);
     }
 
     #[test]
     fn bad_input_is_refused_in_one_line() {
-        for (args, needle) in [
-            (
-                &["--run-id", "ok", "--robot", "8", "-n", "8"][..],
-                "robot 8 does not exist in a run of 8 robots",
-            ),
-            (&["--run-id", "a/b", "--robot", "0"][..], "a/b"),
-            (
-                &["--run-id", "ok", "--robot", "0", "--set", "mass=0"][..],
-                "mass = 0",
-            ),
-            (
-                &["--run-id", "ok", "--robot", "0", "--world-timeout", "0"][..],
-                "--world-timeout 0",
-            ),
-        ] {
-            let o = agent(args);
-            assert!(!o.status.success(), "{args:?} accepted");
-            let err = String::from_utf8_lossy(&o.stderr);
-            assert!(
-                err.contains(needle) && !err.contains("panicked"),
-                "{args:?}: {err}"
-            );
-            assert_eq!(err.trim().lines().count(), 1, "{args:?}: {err}");
-        }
+        super::refused_in_one_line(
+            "agent",
+            &[
+                (
+                    &["--run-id", "ok", "--robot", "8", "-n", "8"],
+                    "robot 8 does not exist in a run of 8 robots",
+                ),
+                (&["--run-id", "a/b", "--robot", "0"], "a/b"),
+                (
+                    &["--run-id", "ok", "--robot", "0", "--set", "mass=0"],
+                    "mass = 0",
+                ),
+                (
+                    &["--run-id", "ok", "--robot", "0", "--world-timeout", "0"],
+                    "--world-timeout 0",
+                ),
+            ],
+        );
     }
 }
 
 mod world {
     //! `world` on its own: help, bad input refused in one line, and agents that never came named.
 
-    use std::process::Command;
-    use tests::bounded::Bounded;
-
-    fn world(args: &[&str]) -> std::process::Output {
-        Command::new(tests::bin("world"))
-            .args(args)
-            .bounded_output()
-    }
-
     #[test]
     fn help_lists_the_run_options() {
-        let o = world(&["--help"]);
-        assert!(o.status.success());
-        let help = String::from_utf8_lossy(&o.stdout);
-        for opt in [
+        let options = [
             "--run-id",
             "--mode",
             "--scenario",
@@ -234,44 +236,40 @@ mod world {
             "--out",
             "--startup-timeout",
             "--hold-start",
-        ] {
-            assert!(help.contains(opt), "{opt} missing from world --help");
-        }
+        ];
+        super::help_names("world", &options);
     }
 
     #[test]
     fn bad_input_is_refused_in_one_line() {
-        for (args, needle) in [
-            (&["--run-id", "bad_id"][..], "bad_id"),
-            (&["--run-id", "ok", "--set", "delta_d=1"][..], "delta_d = 1"),
-            (
-                &["--run-id", "ok", "--hold-start", "nan"][..],
-                "--hold-start NaN",
-            ),
-            (
-                &["--run-id", "ok", "--tick-timeout", "1e300"][..],
-                "--tick-timeout 1e300",
-            ),
-            (
-                &["--run-id", "ok", "--startup-timeout", "-1"][..],
-                "--startup-timeout -1",
-            ),
-        ] {
-            let o = world(args);
-            assert!(!o.status.success(), "{args:?} accepted");
-            let err = String::from_utf8_lossy(&o.stderr);
-            assert!(
-                err.contains(needle) && !err.contains("panicked"),
-                "{args:?}: {err}"
-            );
-            assert_eq!(err.trim().lines().count(), 1, "{args:?}: {err}");
-        }
+        super::refused_in_one_line(
+            "world",
+            &[
+                (&["--run-id", "bad_id"], "bad_id"),
+                (&["--run-id", "ok", "--set", "delta_d=1"], "delta_d = 1"),
+                (
+                    &["--run-id", "ok", "--hold-start", "nan"],
+                    "--hold-start NaN",
+                ),
+                (
+                    &["--run-id", "ok", "--tick-timeout", "1e300"],
+                    "--tick-timeout 1e300",
+                ),
+                (
+                    &["--run-id", "ok", "--startup-timeout", "-1"],
+                    "--startup-timeout -1",
+                ),
+            ],
+        );
     }
 
     #[test]
     fn names_the_agents_that_never_came() {
         let id = format!("wcli{}", std::process::id());
-        let o = world(&["--run-id", &id, "-n", "3", "--startup-timeout", "0.3"]);
+        let o = super::run(
+            "world",
+            &["--run-id", &id, "-n", "3", "--startup-timeout", "0.3"],
+        );
         assert!(!o.status.success());
         let err = String::from_utf8_lossy(&o.stderr);
         assert!(

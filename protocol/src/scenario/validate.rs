@@ -364,26 +364,35 @@ mod tests {
         assert_eq!(num(f64::NAN), "NaN");
     }
 
+    /// paper-64 with `sets` (`--set` pairs), built and validated: the first violation's line.
+    fn paper_with(sets: &[&str]) -> Result<(), String> {
+        let mut b = crate::ScenarioBuilder::from_preset("paper-64").unwrap();
+        for set in sets {
+            b = b.set(set).unwrap();
+        }
+        b.build().map(|_| ()).map_err(|e| e.to_string())
+    }
+
     /// Each damping is allowed up to dt c / mass = 2 and refused beyond, naming its field; the
     /// spring up to dt √(k_e / mass) < 2. paper-64: dt = 0.005, mass = 1, b = 0.5, β = 0.5.
     #[test]
     fn a_damping_that_a_step_would_amplify_is_refused() {
-        let at = |sets: &[&str]| {
-            let mut b = crate::ScenarioBuilder::from_preset("paper-64").unwrap();
-            for set in sets {
-                b = b.set(set).unwrap();
-            }
-            b.build().map(|_| ()).map_err(|e| e.to_string())
+        let field = |sets: &[&str]| {
+            paper_with(sets)
+                .unwrap_err()
+                .split(' ')
+                .next()
+                .unwrap()
+                .to_string()
         };
-        let field = |sets: &[&str]| at(sets).unwrap_err().split(' ').next().unwrap().to_string();
-        assert_eq!(at(&["b=400", "beta=0"]), Ok(()));
+        assert_eq!(paper_with(&["b=400", "beta=0"]), Ok(()));
         assert_eq!(field(&["b=400.001", "beta=0"]), "b");
         // b + 2 β = 400 with b = 0.5.
-        assert_eq!(at(&["beta=199.75"]), Ok(()));
+        assert_eq!(paper_with(&["beta=199.75"]), Ok(()));
         assert_eq!(field(&["beta=199.76"]), "beta");
         // Tuned, γ up to γ_M = 10: b + 20 β = 400.
         assert_eq!(
-            at(&["gamma_tuning=true", "gamma_min=0.1", "beta=19.975"]),
+            paper_with(&["gamma_tuning=true", "gamma_min=0.1", "beta=19.975"]),
             Ok(())
         );
         assert_eq!(
@@ -391,34 +400,30 @@ mod tests {
             "beta"
         );
         // c_e counts only where a damper holds robot 0.
-        assert_eq!(at(&["c_e=1000"]), Ok(()));
-        assert_eq!(at(&["environment=\"damper\"", "c_e=399.5"]), Ok(()));
+        assert_eq!(paper_with(&["c_e=1000"]), Ok(()));
+        assert_eq!(paper_with(&["environment=\"damper\"", "c_e=399.5"]), Ok(()));
         assert_eq!(field(&["environment=\"damper\"", "c_e=399.6"]), "c_e");
         // dt √(k_e / mass) = 2 at k_e = 160,000.
-        assert_eq!(at(&["environment=\"spring\"", "k_e=159999"]), Ok(()));
+        assert_eq!(
+            paper_with(&["environment=\"spring\"", "k_e=159999"]),
+            Ok(())
+        );
         assert_eq!(field(&["environment=\"spring\"", "k_e=160000"]), "k_e");
-        assert_eq!(at(&["k_e=1e9"]), Ok(()));
+        assert_eq!(paper_with(&["k_e=1e9"]), Ok(()));
     }
 
     /// κ_d Δ up to √f64::MAX (about 1.34e154) is allowed: the cost of a robot presenting no
     /// coupling, (κ_d Δ)², stays finite. paper-64: Δ = 1.
     #[test]
     fn a_desired_stiffness_whose_cost_leaves_f64_is_refused() {
-        let at = |sets: &[&str]| {
-            let mut b = crate::ScenarioBuilder::from_preset("paper-64").unwrap();
-            for set in sets {
-                b = b.set(set).unwrap();
-            }
-            b.build().map(|_| ()).map_err(|e| e.to_string())
-        };
-        assert_eq!(at(&["kappa_d=1.3e154"]), Ok(()));
-        let e = at(&["kappa_d=1.4e154"]).unwrap_err();
+        assert_eq!(paper_with(&["kappa_d=1.3e154"]), Ok(()));
+        let e = paper_with(&["kappa_d=1.4e154"]).unwrap_err();
         assert!(
             e.starts_with("kappa_d = 1.4e154 makes κ_d Δ = 1.4e154"),
             "{e}"
         );
-        assert_eq!(at(&["kappa_d=1e150", "delta=100"]), Ok(()));
-        let e = at(&["kappa_d=1e150", "delta=1e5"]).unwrap_err();
+        assert_eq!(paper_with(&["kappa_d=1e150", "delta=100"]), Ok(()));
+        let e = paper_with(&["kappa_d=1e150", "delta=1e5"]).unwrap_err();
         assert!(e.contains("with delta = 100000"), "{e}");
     }
 }
