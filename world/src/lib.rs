@@ -75,6 +75,21 @@ pub enum WorldError {
     #[error("tick {tick}: robot {robot}'s state is not finite")]
     Diverged { tick: u64, robot: usize },
     #[error(
+        "tick {tick}: robot {robot} came within delta_s of the obstacle ({} <= {}), where its field's force is infinite; dt = {} is too large for this scenario, or k_o = {} too weak to hold the robot off",
+        protocol::scenario::num(*distance),
+        protocol::scenario::num(*delta_s),
+        protocol::scenario::num(*dt),
+        protocol::scenario::num(*k_o)
+    )]
+    ObstacleCrossed {
+        tick: u64,
+        robot: usize,
+        distance: f64,
+        delta_s: f64,
+        dt: f64,
+        k_o: f64,
+    },
+    #[error(
         "tick {tick}: the energy ledger's {quantity} is {value}, past the range of f64 numbers: the run has diverged and can no longer be measured"
     )]
     LedgerDiverged {

@@ -507,7 +507,7 @@ impl World {
             .iter()
             .position(|s| s.x.iter().chain(&s.v).any(|c| !c.is_finite()))
         {
-            return Err(WorldError::Diverged { tick: k + 1, robot });
+            return Err(self.diverged(k, robot));
         }
         self.relist(k + 1);
         self.tick += 1;
@@ -520,6 +520,24 @@ impl World {
             next_scales: Scales::from_broadcasts(self.states.len(), k + 1, broadcasts),
         });
         Ok(())
+    }
+
+    /// Why robot `robot`'s state left f64 in the step from tick k: the obstacle's barrier
+    /// crossed at tick k (an infinite force), or else the step itself.
+    fn diverged(&self, k: u64, robot: usize) -> WorldError {
+        let p = &self.scenario;
+        let d = self.sensed[robot].obstacle_distance;
+        if p.k_o > 0.0 && d <= p.delta_s {
+            return WorldError::ObstacleCrossed {
+                tick: k,
+                robot,
+                distance: d,
+                delta_s: p.delta_s,
+                dt: p.dt,
+                k_o: p.k_o,
+            };
+        }
+        WorldError::Diverged { tick: k + 1, robot }
     }
 
     /// f_i(k) for every robot in contact, from its reported |S_i| and its own scale in effect.

@@ -227,6 +227,38 @@ mod tests {
     }
 
     #[test]
+    fn a_robot_driven_through_a_weak_obstacle_is_named_with_the_barrier_it_crossed() {
+        // k_o = 1e-30 barely pushes back: the front robot, driven at the obstacle, steps inside δ_s,
+        // where the field's force is infinite, and its next state is not finite.
+        let mut s = Scenario {
+            robots: 2,
+            k_o: 1e-30,
+            ..Default::default()
+        };
+        let start = World::new(&s, Mode::Nominal).unwrap().states().to_vec();
+        let front = usize::from(start[1].x[0] > start[0].x[0]);
+        let x = start[front].x;
+        s.obstacle = Some([x[0] + 20.0, x[1], x[2]]);
+        let mut w = World::new(&s, Mode::Nominal).unwrap();
+        let failed = (0..400).find_map(|_| {
+            let mut u = inputs(&w);
+            u[front].u = [400.0, 0.0, 0.0];
+            u[1 - front].u = [0.0; 3];
+            w.advance(&u, &[]).err()
+        });
+        let Some(WorldError::ObstacleCrossed {
+            robot, distance, ..
+        }) = failed
+        else {
+            panic!("{failed:?}");
+        };
+        assert_eq!(robot, front);
+        assert!(distance <= s.delta_s, "{distance}");
+        let text = failed.unwrap().to_string();
+        assert!(text.contains("or k_o = 1e-30 too weak"), "{text}");
+    }
+
+    #[test]
     fn a_cost_past_f64_stops_the_run_naming_the_robot() {
         // The pump's robot 0 is held by the damper, in contact from the start; it reports a
         // coupling sum |S_0| = 1e200, finite, whose cost (κ_d Δ - α |S_0|)^2 is not.
