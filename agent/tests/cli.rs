@@ -1,0 +1,55 @@
+//! The `agent` program on its own: help, and bad input refused with the field and the value.
+
+use std::process::Command;
+
+fn agent(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_agent"))
+        .args(args)
+        .output()
+        .expect("agent runs")
+}
+
+#[test]
+fn help_lists_the_run_options() {
+    let o = agent(&["--help"]);
+    assert!(o.status.success());
+    let help = String::from_utf8_lossy(&o.stdout);
+    for opt in [
+        "--run-id",
+        "--robot",
+        "--mode",
+        "--scenario",
+        "--set",
+        "--world-timeout",
+    ] {
+        assert!(help.contains(opt), "{opt} missing from agent --help");
+    }
+}
+
+#[test]
+fn bad_input_is_refused_in_one_line() {
+    for (args, needle) in [
+        (
+            &["--run-id", "ok", "--robot", "8", "-n", "8"][..],
+            "robot 8 does not exist in a run of 8 robots",
+        ),
+        (&["--run-id", "a/b", "--robot", "0"][..], "a/b"),
+        (
+            &["--run-id", "ok", "--robot", "0", "--set", "mass=0"][..],
+            "mass = 0",
+        ),
+        (
+            &["--run-id", "ok", "--robot", "0", "--world-timeout", "0"][..],
+            "--world-timeout 0",
+        ),
+    ] {
+        let o = agent(args);
+        assert!(!o.status.success(), "{args:?} accepted");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            err.contains(needle) && !err.contains("panicked"),
+            "{args:?}: {err}"
+        );
+        assert_eq!(err.trim().lines().count(), 1, "{args:?}: {err}");
+    }
+}

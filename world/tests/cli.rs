@@ -1,0 +1,71 @@
+//! The `world` program on its own: help, and bad input refused with the field and the value.
+
+use std::process::Command;
+
+fn world(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_world"))
+        .args(args)
+        .output()
+        .expect("world runs")
+}
+
+#[test]
+fn help_lists_the_run_options() {
+    let o = world(&["--help"]);
+    assert!(o.status.success());
+    let help = String::from_utf8_lossy(&o.stdout);
+    for opt in [
+        "--run-id",
+        "--mode",
+        "--scenario",
+        "--set",
+        "--out",
+        "--startup-timeout",
+        "--hold-start",
+    ] {
+        assert!(help.contains(opt), "{opt} missing from world --help");
+    }
+}
+
+#[test]
+fn bad_input_is_refused_in_one_line() {
+    for (args, needle) in [
+        (&["--run-id", "bad_id"][..], "bad_id"),
+        (&["--run-id", "ok", "--set", "delta_d=1"][..], "delta_d = 1"),
+        (
+            &["--run-id", "ok", "--hold-start", "nan"][..],
+            "--hold-start NaN",
+        ),
+        (
+            &["--run-id", "ok", "--tick-timeout", "1e300"][..],
+            "--tick-timeout 1e300",
+        ),
+        (
+            &["--run-id", "ok", "--startup-timeout", "-1"][..],
+            "--startup-timeout -1",
+        ),
+    ] {
+        let o = world(args);
+        assert!(!o.status.success(), "{args:?} accepted");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            err.contains(needle) && !err.contains("panicked"),
+            "{args:?}: {err}"
+        );
+        assert_eq!(err.trim().lines().count(), 1, "{args:?}: {err}");
+    }
+}
+
+#[test]
+fn names_the_agents_that_never_came() {
+    let id = format!("wcli{}", std::process::id());
+    let o = world(&["--run-id", &id, "-n", "3", "--startup-timeout", "0.3"]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("3 of 3 agents have not connected: robots 0, 1, 2"),
+        "{err}"
+    );
+    let run = protocol::shm::RunId::new(&id).unwrap();
+    run.remove_leftovers();
+}
