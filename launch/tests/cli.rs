@@ -1,4 +1,8 @@
 //! Bad input never panics: it exits non-zero with one line naming the field and the value.
+//!
+//! Being an integration test of the `launch` crate, this file also makes `cargo test` build the
+//! `launch` executable that the tests crate's tests run (`tests::bin`): moved there, a fresh
+//! `cargo test --workspace --release` leaves it unbuilt.
 
 use std::process::Command;
 

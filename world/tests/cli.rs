@@ -1,4 +1,8 @@
 //! The `world` program on its own: help, and bad input refused with the field and the value.
+//!
+//! Being an integration test of the `world` crate, this file also makes `cargo test` build the
+//! `world` executable that the tests crate's tests run (`tests::bin`): moved there, a fresh
+//! `cargo test --workspace --release` leaves it unbuilt.
 
 use std::process::Command;
 
