@@ -160,7 +160,7 @@ fn attach(
     tracing::debug!(robot = i, run = %run, "agent announced");
 
     let delay = Duration::from_secs_f64(args.delay_ms.max(0.0) / 1e3);
-    let mut handle = Handler::new(scenario, (args.mode, i), delay, &ports, &bell);
+    let mut handle = Handler::new((scenario, hash), (args.mode, i), delay, &ports, &bell);
     // How long the world has been silent: the naps that ended without a word, added up (no
     // clock is read on the way of a tick).
     let mut silent = Duration::ZERO;

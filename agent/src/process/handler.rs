@@ -124,9 +124,10 @@ pub(super) struct Handler<'a> {
 }
 
 impl<'a> Handler<'a> {
-    /// Robot `id`'s handler in mode `mode`, on its ports, before the world's first snapshot.
+    /// Robot `id`'s handler in mode `mode`, on its ports, before the world's first snapshot;
+    /// `hash` is the scenario's ([`protocol::Scenario::hash`]).
     pub(super) fn new(
-        scenario: &'a protocol::Scenario,
+        (scenario, hash): (&'a protocol::Scenario, u64),
         (mode, id): (Mode, usize),
         delay: Duration,
         ports: &'a super::Ports,
@@ -138,7 +139,7 @@ impl<'a> Handler<'a> {
             mode,
             id,
             robots: scenario.robots,
-            hash: scenario.hash(),
+            hash,
             answered: None,
             pid: shm::own_pid(),
             relay: BTreeMap::new(),
