@@ -173,8 +173,7 @@ pub fn gamma_star(d_norm: f64, p: &ControlParams) -> f64 {
 
 /// f_i = (κ_d Δ - α |S_i|)^2, the cost of presenting scale α with coupling sum |S_i|.
 pub fn cost(alpha: f64, s_norm: f64, p: &ControlParams) -> f64 {
-    let e = p.kappa_d * p.delta - alpha * s_norm;
-    e * e
+    protocol::contact_cost(p.kappa_d, p.delta, alpha, s_norm)
 }
 
 /// A number uniform in [0, 1), a pure function of (seed, robot, tick).

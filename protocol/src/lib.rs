@@ -45,7 +45,7 @@ pub mod tuning;
 pub mod wake;
 
 pub use message::{ControlInput, Member, RobotState, Scale, ScaleBroadcast, Sensed};
-pub use model::{Coupling, ObstacleField, Scales, edge_scale};
+pub use model::{Coupling, ObstacleField, Scales, contact_cost, edge_scale};
 pub use near::{Group, Near, NearView, Verlet};
 pub use scenario::{
     AlphaSchedule, DEFAULT_PRESET, Environment, Mode, PRESETS, Potential, Scenario, ScenarioArgs,

@@ -233,6 +233,13 @@ pub fn edge_scale(si: Option<Scale>, sj: Option<Scale>, alpha_0: f64) -> Scale {
     }
 }
 
+/// f_i = (κ_d Δ - α |S_i|)², the cost of a robot in contact presenting scale α with coupling
+/// sum |S_i| (the agent minimises it, the world measures it).
+pub fn contact_cost(kappa_d: f64, delta: f64, alpha: f64, s_norm: f64) -> f64 {
+    let e = kappa_d * delta - alpha * s_norm;
+    e * e
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -335,5 +342,13 @@ mod tests {
             }
         );
         assert_eq!(edge_scale(a, b, 30.0), edge_scale(b, a, 30.0));
+    }
+
+    #[test]
+    fn the_contact_cost_vanishes_where_the_scale_presents_the_desired_stiffness() {
+        // κ_d Δ = 6: α |S_i| = 6 costs nothing, no coupling at all costs 6², twice as much 6².
+        assert_eq!(contact_cost(2.0, 3.0, 1.5, 4.0), 0.0);
+        assert_eq!(contact_cost(2.0, 3.0, 0.0, 4.0), 36.0);
+        assert_eq!(contact_cost(2.0, 3.0, 3.0, 4.0), 36.0);
     }
 }

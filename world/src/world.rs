@@ -554,8 +554,7 @@ impl World {
                 continue;
             }
             let alpha = self.scales.own(i).map_or(p.alpha_0, |s| s.alpha);
-            let e = p.kappa_d * p.delta - alpha * inp.s_norm;
-            let f = e * e;
+            let f = protocol::contact_cost(p.kappa_d, p.delta, alpha, inp.s_norm);
             if !f.is_finite() {
                 return Err(WorldError::CostDiverged {
                     tick: self.tick,
