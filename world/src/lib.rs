@@ -90,6 +90,23 @@ pub enum WorldError {
         k_o: f64,
     },
     #[error(
+        "tick {tick}: robot {robot} moved {} m in the step of dt = {} to this tick, more than delta_d - delta_s = {}, the width of the barriers it must feel: dt is too large for the forces of this scenario (f_c = {}, k_o = {})",
+        protocol::scenario::num(*step),
+        protocol::scenario::num(*dt),
+        protocol::scenario::num(*width),
+        protocol::scenario::num(*f_c),
+        protocol::scenario::num(*k_o)
+    )]
+    StepTooLong {
+        tick: u64,
+        robot: usize,
+        step: f64,
+        width: f64,
+        dt: f64,
+        f_c: f64,
+        k_o: f64,
+    },
+    #[error(
         "tick {tick}: the energy ledger's {quantity} is {value}, past the range of f64 numbers: the run has diverged and can no longer be measured"
     )]
     LedgerDiverged {

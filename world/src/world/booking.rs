@@ -28,6 +28,7 @@ impl World {
         let Some(b) = self.booking.take() else {
             return Ok(());
         };
+        self.check_step_lengths(&b.before)?;
         let (next_edges, min) = edges_near(&self.states, &self.near, &self.coupling, &self.up);
         if min.0 <= self.scenario.delta_s {
             return Err(WorldError::BarrierCrossed {
@@ -59,6 +60,33 @@ impl World {
         self.scales = b.next_scales;
         self.measure_state();
         Ok(())
+    }
+
+    /// Every robot's step from `before` shorter than the barriers' width a = δ_d − δ_s: a step
+    /// longer than that can pass a barrier without feeling it (tunnel through the obstacle, or
+    /// land where f64 no longer resolves the formation).
+    fn check_step_lengths(&self, before: &[RobotState]) -> Result<(), WorldError> {
+        let p = &self.scenario;
+        let width = p.a();
+        let squared = |a: &RobotState, b: &RobotState| {
+            (Vector3::from(b.x) - Vector3::from(a.x)).norm_squared()
+        };
+        let longest = (before.iter().zip(&self.states))
+            .map(|(a, b)| squared(a, b))
+            .enumerate()
+            .max_by(|a, b| a.1.total_cmp(&b.1));
+        match longest {
+            Some((robot, s)) if s >= width * width => Err(WorldError::StepTooLong {
+                tick: self.tick,
+                robot,
+                step: s.sqrt(),
+                width,
+                dt: p.dt,
+                f_c: p.f_c,
+                k_o: p.k_o,
+            }),
+            _ => Ok(()),
+        }
     }
 
     /// Books the last step before something changes what it reads (a robot's status); a
@@ -278,5 +306,37 @@ mod tests {
         assert!(!value.is_finite());
         let text = failed.unwrap().to_string();
         assert!(text.contains("|S_i| = 1e200 as it reported"), "{text}");
+    }
+
+    #[test]
+    fn a_robot_flung_past_the_barriers_width_in_one_step_is_named() {
+        // 10^7 N on robot 0 for one step of dt = 0.005 moves it u dt² / m = 250 m, far more
+        // than δ_d − δ_s: no barrier could have held it. A push of 10^5 N (2.5 m) is allowed.
+        let s = Scenario {
+            robots: 2,
+            ..Default::default()
+        };
+        let push = |u0: f64| {
+            let mut w = World::new(&s, Mode::Nominal).unwrap();
+            let mut u = inputs(&w);
+            u[0].u = [u0, 0.0, 0.0];
+            u[1].u = [0.0; 3];
+            w.advance(&u, &[])
+        };
+        assert!(push(1e5).is_ok());
+        let failed = push(1e7);
+        let Err(WorldError::StepTooLong {
+            tick,
+            robot,
+            step,
+            width,
+            ..
+        }) = failed
+        else {
+            panic!("{failed:?}");
+        };
+        assert_eq!((tick, robot), (1, 0));
+        assert!((step - 250.0).abs() < 1e-9, "{step}");
+        assert_eq!(width, s.delta_d - s.delta_s);
     }
 }
