@@ -3,14 +3,15 @@
 //! Being an integration test of the `agent` crate, this file also makes `cargo test` build the
 //! `agent` executable that the tests crate's tests run (`tests::bin`): moved there, a fresh
 //! `cargo test --workspace --release` leaves it unbuilt.
+//! Its runs are bounded as the tests crate's are ([`tests::bounded`], a dev-dependency).
 
 use std::process::Command;
+use tests::bounded::Bounded;
 
 fn agent(args: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_agent"))
         .args(args)
-        .output()
-        .expect("agent runs")
+        .bounded_output()
 }
 
 #[test]

@@ -3,14 +3,15 @@
 //! Being an integration test of the `launch` crate, this file also makes `cargo test` build the
 //! `launch` executable that the tests crate's tests run (`tests::bin`): moved there, a fresh
 //! `cargo test --workspace --release` leaves it unbuilt.
+//! Its runs are bounded as the tests crate's are ([`tests::bounded`], a dev-dependency).
 
 use std::process::Command;
+use tests::bounded::Bounded;
 
 fn launch(args: &[&str]) -> (bool, String, String) {
     let out = Command::new(env!("CARGO_BIN_EXE_launch"))
         .args(args)
-        .output()
-        .expect("launch runs");
+        .bounded_output();
     (
         out.status.success(),
         String::from_utf8_lossy(&out.stdout).into_owned(),

@@ -3,14 +3,15 @@
 //! Being an integration test of the `world` crate, this file also makes `cargo test` build the
 //! `world` executable that the tests crate's tests run (`tests::bin`): moved there, a fresh
 //! `cargo test --workspace --release` leaves it unbuilt.
+//! Its runs are bounded as the tests crate's are ([`tests::bounded`], a dev-dependency).
 
 use std::process::Command;
+use tests::bounded::Bounded;
 
 fn world(args: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_world"))
         .args(args)
-        .output()
-        .expect("world runs")
+        .bounded_output()
 }
 
 #[test]
