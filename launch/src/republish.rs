@@ -40,8 +40,7 @@ pub fn republish(
     rate: Option<f64>,
 ) -> Result<u64, RepublishError> {
     let header = world::runlog::RunLogReader::open(log)?.header;
-    let s = &header.scenario;
-    let rate = rate.unwrap_or(1.0 / s.dt);
+    let rate = rate.unwrap_or(1.0 / header.scenario.dt);
     if !(rate.is_finite() && rate > 0.0) {
         return Err(RepublishError::Rate(rate));
     }
@@ -49,76 +48,85 @@ pub fn republish(
         return Err(RepublishError::InUse(run.to_string()));
     }
     run.remove_leftovers();
-    let n = s.robots;
-    let hash = s.hash();
-    let published = {
-        let node = run.node("world", true)?;
-        let services = Services::open(&node, run, n)?;
-        // Room for twice the first tick's neighbour lists, as the world has.
-        let first = world::World::new(s, header.mode)?.near().word_count();
-        let ports = services.world_ports(n, 2 * first)?;
-        let input: Vec<_> = services
-            .inputs()
-            .map(|(_, g)| g.publisher_builder().max_loaned_samples(4).create())
-            .collect::<Result<_, _>>()
-            .map_err(port("input publisher"))?;
-        let bell = protocol::wake::Bell::open_or_create(run)?;
-        RunEntry::for_this_world(run, header.mode.as_str(), n, None, hash).register()?;
-        let waitset = shm::waitset()?;
-        let _timer = waitset
-            .attach_interval(Duration::from_secs_f64(1.0 / rate))
-            .map_err(port("timer"))?;
-        let mut count = 0u64;
-        let mut relay: Vec<protocol::ScaleBroadcast> = Vec::new();
-        let mut stop: Option<RepublishError> = None;
-        // A signal ends the replay early: the observer says so here, and stops the reading.
-        let mut signalled = false;
-        let sender = Tick {
-            ports: &ports,
-            inputs: &input,
-            bell: &bell,
-            hash,
-            n,
-        };
-        let result =
-            world::runlog::replay_observed(log, &crate::inprocess::ReferenceLaw, |w, frame| {
-                let r = waitset
-                    .wait_and_process_once(|_| CallbackProgression::Continue)
-                    .map_err(std::io::Error::other)?;
-                if matches!(
-                    r,
-                    WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
-                ) {
-                    signalled = true;
-                    return Err(std::io::Error::new(
-                        std::io::ErrorKind::Interrupted,
-                        "stopped by a signal",
-                    ));
-                }
-                if let Err(e) = sender.send(w, frame, &relay) {
-                    stop = Some(e);
-                    return Err(std::io::Error::other("publishing failed"));
-                }
-                relay = frame.broadcasts.clone();
-                count += 1;
-                Ok(())
-            });
-        if let Some(e) = stop {
-            RunEntry::unregister(run.as_str());
-            return Err(e);
-        }
-        match result {
-            Ok(_) => count,
-            Err(world::runlog::RunLogError::Io { .. }) if signalled => count,
-            Err(e) => {
-                RunEntry::unregister(run.as_str());
-                return Err(e.into());
-            }
-        }
-    };
+    let published = publish(log, run, &header, rate);
+    // The ports are gone with `publish`: nothing of the run is left, published or not.
     RunEntry::unregister(run.as_str());
     run.remove_leftovers();
-    Ok(published)
+    published
+}
+
+/// Opens the run's services as its world would, registers the run, and sends every tick of
+/// `log` at `rate` ticks per second until its end or a signal.
+fn publish(
+    log: &std::path::Path,
+    run: &RunId,
+    header: &world::runlog::Header,
+    rate: f64,
+) -> Result<u64, RepublishError> {
+    let s = &header.scenario;
+    let (n, hash) = (s.robots, s.hash());
+    let node = run.node("world", true)?;
+    let services = Services::open(&node, run, n)?;
+    // Room for twice the first tick's neighbour lists, as the world has.
+    let first = world::World::new(s, header.mode)?.near().word_count();
+    let ports = services.world_ports(n, 2 * first)?;
+    let input: Vec<_> = services
+        .inputs()
+        .map(|(_, g)| g.publisher_builder().max_loaned_samples(4).create())
+        .collect::<Result<_, _>>()
+        .map_err(port("input publisher"))?;
+    let bell = protocol::wake::Bell::open_or_create(run)?;
+    RunEntry::for_this_world(run, header.mode.as_str(), n, None, hash).register()?;
+    let waitset = shm::waitset()?;
+    let _timer = waitset
+        .attach_interval(Duration::from_secs_f64(1.0 / rate))
+        .map_err(port("timer"))?;
+    let sender = Tick {
+        ports: &ports,
+        inputs: &input,
+        bell: &bell,
+        hash,
+        n,
+    };
+    let mut count = 0u64;
+    let mut relay: Vec<protocol::ScaleBroadcast> = Vec::new();
+    let mut stop: Option<RepublishError> = None;
+    // A signal ends the replay early: the observer says so here, and stops the reading.
+    let mut signalled = false;
+    let result =
+        world::runlog::replay_observed(log, &crate::inprocess::ReferenceLaw, |w, frame| {
+            if !next_tick(&waitset)? {
+                signalled = true;
+                return Err(std::io::Error::new(
+                    std::io::ErrorKind::Interrupted,
+                    "stopped by a signal",
+                ));
+            }
+            if let Err(e) = sender.send(w, frame, &relay) {
+                stop = Some(e);
+                return Err(std::io::Error::other("publishing failed"));
+            }
+            relay = frame.broadcasts.clone();
+            count += 1;
+            Ok(())
+        });
+    match (stop, result) {
+        (Some(e), _) => Err(e),
+        (None, Ok(_)) => Ok(count),
+        (None, Err(world::runlog::RunLogError::Io { .. })) if signalled => Ok(count),
+        (None, Err(e)) => Err(e.into()),
+    }
+}
+
+/// Waits for the rate's next tick: false when a signal asks the replay to stop.
+fn next_tick(waitset: &WaitSet<ipc::Service>) -> std::io::Result<bool> {
+    let r = waitset
+        .wait_and_process_once(|_| CallbackProgression::Continue)
+        .map_err(std::io::Error::other)?;
+    Ok(!matches!(
+        r,
+        WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
+    ))
 }
 
 /// What one re-published tick is sent through.
