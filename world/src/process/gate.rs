@@ -57,23 +57,33 @@ impl Gate {
 
     /// Validates a message and its sender; the robot it speaks for, None when refused.
     pub(super) fn admit(&mut self, group: usize, u: &Uplink, world: &mut World) -> Option<usize> {
-        let n = self.pids.len();
+        let verdict = self.well_formed(group, u).and_then(|robot| match u.kind {
+            Uplink::HELLO => self.hello(robot, u).map(|()| Some(robot)),
+            Uplink::GONE => self.gone(robot, u).map(|()| None),
+            Uplink::INPUT => self.input(robot, u),
+            _ => Err("unknown message kind"),
+        });
+        verdict.unwrap_or_else(|reason| {
+            self.reject(world, u, reason);
+            None
+        })
+    }
+
+    /// The message on its own: of this protocol and scenario, for a robot of `group`, its
+    /// numbers finite and its scales positive. The robot it names.
+    fn well_formed(&self, group: usize, u: &Uplink) -> Result<usize, &'static str> {
         if u.protocol_version != shm::PROTOCOL_VERSION {
-            self.reject(world, u, "another protocol version");
-            return None;
+            return Err("another protocol version");
         }
         if u.scenario_hash != self.hash {
-            self.reject(world, u, "another scenario (hash)");
-            return None;
+            return Err("another scenario (hash)");
         }
         let robot = u.robot as usize;
-        if robot >= n {
-            self.reject(world, u, "robot id out of range");
-            return None;
+        if robot >= self.pids.len() {
+            return Err("robot id out of range");
         }
         if shm::input_group(robot) != group {
-            self.reject(world, u, "sent on another robot group's input service");
-            return None;
+            return Err("sent on another robot group's input service");
         }
         let i = &u.input;
         let finite =
@@ -86,59 +96,53 @@ impl Gate {
         let scale_ok = u.has_broadcast == 0
             || (b.alpha.is_finite() && b.alpha > 0.0 && b.gamma.is_finite() && b.gamma > 0.0);
         if !finite || !scale_ok {
-            self.reject(world, u, "non-finite or non-positive number");
-            return None;
+            return Err("non-finite or non-positive number");
         }
-        if u.kind == Uplink::HELLO {
-            match self.pids[robot] {
-                Some(p) if p == u.pid && self.hosts[robot] == u.host => {}
-                // Another process claims a robot whose process still lives: refused.
-                Some(_) if self.lives(robot) => {
-                    self.reject(world, u, "robot already run by a live process");
-                    return None;
-                }
-                _ => {
-                    self.pids[robot] = Some(u.pid);
-                    self.hosts[robot] = u.host;
-                    self.gone[robot] = false;
-                    self.joining[robot] = true;
-                }
-            }
-            self.heard[robot] = Instant::now();
-            return Some(robot);
-        }
-        if u.kind == Uplink::GONE {
-            // Only about a process of another host, and only about the one the world accepted.
-            if u.host != 0 && self.pids[robot] == Some(u.pid) && self.hosts[robot] == u.host {
-                self.gone[robot] = true;
-            } else if u.host == 0 {
-                self.reject(world, u, "gone for a process of the world's host");
-            }
-            return None;
-        }
-        if u.kind != Uplink::INPUT {
-            self.reject(world, u, "unknown message kind");
-            return None;
-        }
+        Ok(robot)
+    }
+
+    /// A hello: the process it names speaks for `robot` from now on, unless another process
+    /// that still lives does.
+    fn hello(&mut self, robot: usize, u: &Uplink) -> Result<(), &'static str> {
         match self.pids[robot] {
-            // A robot taken down for lateness: its process's inputs no longer count.
-            None if self.expelled[robot] == Some(u.pid) => return None,
-            None => {
-                self.reject(world, u, "not the robot's process");
-                return None;
+            Some(p) if p == u.pid && self.hosts[robot] == u.host => {}
+            Some(_) if self.lives(robot) => return Err("robot already run by a live process"),
+            _ => {
+                self.pids[robot] = Some(u.pid);
+                self.hosts[robot] = u.host;
+                self.gone[robot] = false;
+                self.joining[robot] = true;
             }
-            Some(p) if p != u.pid || self.hosts[robot] != u.host => {
-                self.reject(world, u, "not the robot's process");
-                return None;
-            }
-            Some(_) => {}
-        }
-        if u.input.robot != u.robot || (u.has_broadcast != 0 && u.broadcast.sender != u.robot) {
-            self.reject(world, u, "robot id inconsistent");
-            return None;
         }
         self.heard[robot] = Instant::now();
-        Some(robot)
+        Ok(())
+    }
+
+    /// A bridge's word that a process of its host is gone: only about a process of another
+    /// host, and heeded only about the one the world accepted.
+    fn gone(&mut self, robot: usize, u: &Uplink) -> Result<(), &'static str> {
+        if u.host == 0 {
+            return Err("gone for a process of the world's host");
+        }
+        if self.pids[robot] == Some(u.pid) && self.hosts[robot] == u.host {
+            self.gone[robot] = true;
+        }
+        Ok(())
+    }
+
+    /// An input: from the robot's accepted process, consistent with the robot it names. None
+    /// (without a word) from the process of a robot taken down for lateness.
+    fn input(&mut self, robot: usize, u: &Uplink) -> Result<Option<usize>, &'static str> {
+        match self.pids[robot] {
+            None if self.expelled[robot] == Some(u.pid) => return Ok(None),
+            Some(p) if p == u.pid && self.hosts[robot] == u.host => {}
+            _ => return Err("not the robot's process"),
+        }
+        if u.input.robot != u.robot || (u.has_broadcast != 0 && u.broadcast.sender != u.robot) {
+            return Err("robot id inconsistent");
+        }
+        self.heard[robot] = Instant::now();
+        Ok(Some(robot))
     }
 
     /// Whether the accepted process of `robot` may still run: on the world's host, whether it
@@ -288,6 +292,44 @@ mod tests {
         );
         assert_eq!(g.admit(0, &hello(2, 500), &mut w), Some(2));
         assert_eq!(g.admit(0, &input(2, 500, 9, 0), &mut w), Some(2));
+    }
+
+    #[test]
+    fn a_gone_counts_only_from_another_host_and_malformed_messages_are_refused() {
+        let (mut g, mut w) = (Gate::new(40, HASH), world());
+        let on = |host, u: Uplink| Uplink { host, ..u };
+        assert_eq!(g.admit(0, &on(2, hello(4, 900)), &mut w), Some(4));
+        let gone = |host, pid| Uplink {
+            kind: Uplink::GONE,
+            ..on(host, hello(4, pid))
+        };
+        // About another process of that host, or from the world's own host: robot 4 lives on.
+        assert_eq!(g.admit(0, &gone(2, 901), &mut w), None);
+        assert_eq!(g.admit(0, &gone(0, 900), &mut w), None);
+        assert!(g.lives(4));
+        assert_eq!(g.admit(0, &gone(2, 900), &mut w), None);
+        assert!(!g.lives(4));
+        let unknown = Uplink {
+            kind: 9,
+            ..hello(5, 1)
+        };
+        assert_eq!(g.admit(0, &unknown, &mut w), None);
+        let mut nan = on(2, input(4, 900, 0, 0));
+        nan.input.u[1] = f64::NAN;
+        assert_eq!(g.admit(0, &nan, &mut w), None);
+        let mut other = on(2, input(4, 900, 0, 0));
+        other.input.robot = 5;
+        assert_eq!(g.admit(0, &other, &mut w), None);
+        assert_eq!(g.admit(0, &on(2, input(4, 900, 0, 0)), &mut w), Some(4));
+        assert_eq!(
+            reasons(&w),
+            [
+                "gone for a process of the world's host",
+                "unknown message kind",
+                "non-finite or non-positive number",
+                "robot id inconsistent"
+            ]
+        );
     }
 
     #[test]
