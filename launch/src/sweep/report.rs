@@ -31,6 +31,21 @@ pub fn write(f: &SweepFile, dir: &Path) -> Result<PathBuf, SweepError> {
 }
 
 fn markdown(f: &SweepFile, dir: &Path) -> String {
+    let mut md = heading(f);
+    md.push_str("## Figures\n\n");
+    md.push_str(&figures(dir));
+    md.push_str("## Over seeds: median [interquartile range]\n\n");
+    md.push_str(&table(f));
+    let _ = writeln!(
+        md,
+        "\n## Where the paper's claims fail\n\nA row fails a claim when its cost ratio nominal / mode is below {RATIO_MIN}, its barycentre deviation reaches {DEVIATION_MAX_PCT} %, two robots or a robot and the obstacle come closer than δ_s, or its passivity slack is below 0 by more than the ledger's residual.\n"
+    );
+    md.push_str(&failures(f));
+    md
+}
+
+/// The title, the modes, the base scenario and the axes.
+fn heading(f: &SweepFile) -> String {
     let s = &f.base_scenario;
     let mut md = String::new();
     let _ = writeln!(md, "# Study over {}: {} cases\n", s.name, f.cases);
@@ -39,9 +54,14 @@ fn markdown(f: &SweepFile, dir: &Path) -> String {
     for a in &f.study.axes {
         let _ = writeln!(md, "- `{}` ∈ {{{}}}", a.field, a.values.join(", "));
     }
-    md.push_str("\nEach case runs in process; `sweep.csv` gives every row and the `launch run` line that reproduces it.\n\n## Figures\n\n");
-    let figures = dir.join("figures");
-    if let Ok(entries) = std::fs::read_dir(&figures) {
+    md.push_str("\nEach case runs in process; `sweep.csv` gives every row and the `launch run` line that reproduces it.\n\n");
+    md
+}
+
+/// Every PNG of `dir/figures`, in the order of their names.
+fn figures(dir: &Path) -> String {
+    let mut md = String::new();
+    if let Ok(entries) = std::fs::read_dir(dir.join("figures")) {
         let mut pngs: Vec<PathBuf> = entries
             .flatten()
             .map(|e| e.path())
@@ -53,7 +73,12 @@ fn markdown(f: &SweepFile, dir: &Path) -> String {
             let _ = writeln!(md, "![{0}]({0})\n", rel.display());
         }
     }
-    md.push_str("## Over seeds: median [interquartile range]\n\n");
+    md
+}
+
+/// One row per group of cases that differ only by seed.
+fn table(f: &SweepFile) -> String {
+    let mut md = String::new();
     let axes: Vec<&str> = (f.study.axes.iter())
         .map(|a| a.field.as_str())
         .filter(|a| *a != "seed")
@@ -86,17 +111,17 @@ fn markdown(f: &SweepFile, dir: &Path) -> String {
         ]);
         let _ = writeln!(md, "| {} |", cells.join(" | "));
     }
-    let _ = writeln!(
-        md,
-        "\n## Where the paper's claims fail\n\nA row fails a claim when its cost ratio nominal / mode is below {RATIO_MIN}, its barycentre deviation reaches {DEVIATION_MAX_PCT} %, two robots or a robot and the obstacle come closer than δ_s, or its passivity slack is below 0 by more than the ledger's residual.\n"
-    );
-    let mut any = false;
+    md
+}
+
+/// Each row that fails a claim, with the claims it fails; or that none does.
+fn failures(f: &SweepFile) -> String {
+    let mut md = String::new();
     for r in &f.rows {
         let failed = Claims::failed(r);
         if failed.is_empty() {
             continue;
         }
-        any = true;
         let values: Vec<String> = r.axes.iter().map(|(k, v)| format!("{k}={v}")).collect();
         let what: Vec<String> = failed
             .iter()
@@ -111,7 +136,7 @@ fn markdown(f: &SweepFile, dir: &Path) -> String {
             what.join("; ")
         );
     }
-    if !any {
+    if md.is_empty() {
         md.push_str("None: every row holds every claim.\n");
     }
     md
