@@ -216,26 +216,8 @@ pub fn run_mode(
     out: &Path,
     opts: &ProcessOptions,
 ) -> Result<ModeOutcome, LaunchError> {
-    let run = opts.run_id.child(mode.as_str())?;
-    let live = run.live_nodes();
-    if live > 0 {
-        return Err(LaunchError::RunIdInUse {
-            run: run.to_string(),
-            live,
-        });
-    }
-    run.remove_leftovers();
-    let dir = out.join(mode.as_str());
-    std::fs::create_dir_all(&dir).map_err(io(format!("creating {}", dir.display())))?;
-    let ctx = ModeContext {
-        run: run.clone(),
-        mode,
-        world_log: dir.join("world.log"),
-        agents_log: dir.join("agents.log"),
-        dir,
-        scenario_file,
-        opts,
-    };
+    let ctx = ModeContext::prepare(scenario_file, mode, out, opts)?;
+    let run = ctx.run.clone();
     let agents_file = File::create(&ctx.agents_log)
         .map_err(io(format!("creating {}", ctx.agents_log.display())))?;
     let world = ctx.spawn_world(&Program::find(Role::World, &opts.exe))?;
@@ -265,31 +247,90 @@ pub fn run_mode(
         None => None,
     };
     tracing::info!(run = %run, robots, local = local.len(), "started world and agents");
-    let (status, mut events) = supervise(&mut procs, &mut bridge, spawn_agent)?;
-    if interrupted() {
-        // The world wrote what it had, marked incomplete, when it was stopped in a tick.
+    let (status, events) = supervise(&mut procs, &mut bridge, spawn_agent)?;
+    let ended = Ended {
+        status,
+        events,
+        bridge,
+        local: local.len(),
+    };
+    ctx.outcome(procs, ended)
+}
+
+/// How a mode's world ended, and what was seen while it ran.
+struct Ended {
+    status: ExitStatus,
+    events: Vec<FaultEvent>,
+    bridge: Option<crate::hosts::WorldBridge>,
+    /// The number of robots run on this host.
+    local: usize,
+}
+
+impl<'a> ModeContext<'a> {
+    /// A mode's run id, checked free and cleared of what a crashed run left, and its
+    /// directory made.
+    fn prepare(
+        scenario_file: &'a Path,
+        mode: Mode,
+        out: &Path,
+        opts: &'a ProcessOptions,
+    ) -> Result<Self, LaunchError> {
+        let run = opts.run_id.child(mode.as_str())?;
+        let live = run.live_nodes();
+        if live > 0 {
+            return Err(LaunchError::RunIdInUse {
+                run: run.to_string(),
+                live,
+            });
+        }
+        run.remove_leftovers();
+        let dir = out.join(mode.as_str());
+        std::fs::create_dir_all(&dir).map_err(io(format!("creating {}", dir.display())))?;
+        Ok(Self {
+            run,
+            mode,
+            world_log: dir.join("world.log"),
+            agents_log: dir.join("agents.log"),
+            dir,
+            scenario_file,
+            opts,
+        })
+    }
+
+    /// The outcome the world wrote, with what the launcher saw merged in: the incomplete
+    /// outcome of a run stopped by a signal; an error naming the cause of a failed one.
+    fn outcome(&self, mut procs: ModeProcesses, ended: Ended) -> Result<ModeOutcome, LaunchError> {
+        let Ended {
+            status,
+            mut events,
+            bridge,
+            local,
+        } = ended;
+        if interrupted() {
+            // The world wrote what it had, marked incomplete, when it was stopped in a tick.
+            drop(procs);
+            return match ModeOutcome::read(&self.dir.join("outcome.bin")) {
+                Ok(mut o) if !o.summary.complete => {
+                    merge(&mut o, events);
+                    Ok(o)
+                }
+                _ => Err(LaunchError::Interrupted),
+            };
+        }
+        if !status.success() {
+            return Err(world_failed(self, &mut procs, local, status));
+        }
+        wait_for_agents(self, &mut procs)?;
+        if let Some(b) = bridge {
+            events.extend(finish_bridge(b, self.mode)?);
+        }
         drop(procs);
-        return match ModeOutcome::read(&ctx.dir.join("outcome.bin")) {
-            Ok(mut o) if !o.summary.complete => {
-                merge(&mut o, events);
-                Ok(o)
-            }
-            _ => Err(LaunchError::Interrupted),
-        };
+        let path = self.dir.join("outcome.bin");
+        let mut outcome =
+            ModeOutcome::read(&path).map_err(io(format!("reading {}", path.display())))?;
+        merge(&mut outcome, events);
+        Ok(outcome)
     }
-    if !status.success() {
-        return Err(world_failed(&ctx, &mut procs, local.len(), status));
-    }
-    wait_for_agents(&ctx, &mut procs)?;
-    if let Some(b) = bridge {
-        events.extend(finish_bridge(b, mode)?);
-    }
-    drop(procs);
-    let path = ctx.dir.join("outcome.bin");
-    let mut outcome =
-        ModeOutcome::read(&path).map_err(io(format!("reading {}", path.display())))?;
-    merge(&mut outcome, events);
-    Ok(outcome)
 }
 
 /// Supervises a mode until its world exits: an agent that fails during the run is an event,
