@@ -10,7 +10,7 @@ pub(super) fn world_down(
     remote: &[u32],
     shared: &Shared,
 ) -> Result<(), BridgeError> {
-    let (session, run, n) = (&relay.session, &relay.run, relay.n);
+    let (run, n) = (&relay.run, relay.n);
     let node = run.quiet_node("bridge-down", false)?;
     let services = Services::open(&node, run, n)?;
     let state = services
@@ -24,30 +24,7 @@ pub(super) fn world_down(
         .create()
         .map_err(ipc("bridge alpha subscriber"))?;
     let bell = Bell::open_or_create(run)?;
-    // One sender per host, so that a host whose link is down holds up no other; its oldest
-    // frames are dropped while its queue is full (its robots are declared gone meanwhile), and
-    // the newest, the run's end among them, go out once the link is back.
-    let mut senders = Vec::new();
-    for &h in remote {
-        let publisher = session
-            .declare_publisher(keys::down(run.as_str(), &names[h as usize]))
-            .congestion_control(CongestionControl::Block)
-            .express(true)
-            .wait()
-            .map_err(zerr("declaring the downlink publisher"))?;
-        let queue = Arc::new(Frames::default());
-        senders.push(queue.clone());
-        // Not joined: a put to a host whose link is down blocks until Zenoh gives the link up.
-        std::thread::spawn(move || {
-            while let Some(frame) = queue.pop() {
-                if let Err(e) = publisher.put(frame.as_slice()).wait() {
-                    tracing::error!("sending to a host: {}", protocol::error::chain(&*e));
-                    break;
-                }
-                tracing::debug!(bytes = frame.len(), "frame sent");
-            }
-        });
-    }
+    let senders = downlink_senders(relay, names, remote)?;
     let _ = relay.ready.send(());
     let mut done = false;
     let mut sent = Instant::now();
@@ -84,6 +61,40 @@ pub(super) fn world_down(
     }
     shared.done.store(done, Ordering::SeqCst);
     Ok(())
+}
+
+/// One sender per host, so that a host whose link is down holds up no other: a thread that
+/// puts its frames on its downlink. Its oldest frames are dropped while its queue is full (its
+/// robots are declared gone meanwhile), and the newest, the run's end among them, go out once
+/// the link is back.
+fn downlink_senders(
+    relay: &Relay,
+    names: &[String],
+    remote: &[u32],
+) -> Result<Vec<Arc<Frames>>, BridgeError> {
+    let mut senders = Vec::new();
+    for &h in remote {
+        let publisher = relay
+            .session
+            .declare_publisher(keys::down(relay.run.as_str(), &names[h as usize]))
+            .congestion_control(CongestionControl::Block)
+            .express(true)
+            .wait()
+            .map_err(zerr("declaring the downlink publisher"))?;
+        let queue = Arc::new(Frames::default());
+        senders.push(queue.clone());
+        // Not joined: a put to a host whose link is down blocks until Zenoh gives the link up.
+        std::thread::spawn(move || {
+            while let Some(frame) = queue.pop() {
+                if let Err(e) = publisher.put(frame.as_slice()).wait() {
+                    tracing::error!("sending to a host: {}", protocol::error::chain(&*e));
+                    break;
+                }
+                tracing::debug!(bytes = frame.len(), "frame sent");
+            }
+        });
+    }
+    Ok(senders)
 }
 
 /// Frames waiting for one host's link: at most [`Frames::MAX`], the oldest dropped first.
