@@ -18,6 +18,9 @@ pub const ROOT_FRAME: &str = "world";
 /// Robot sphere diameter, m.
 const ROBOT_DIAMETER: f64 = 2.0;
 
+/// The most points of the barycentre's path a frame carries (about 50 kB of them).
+const PATH_POINTS: usize = 2048;
+
 /// The scene's memory across frames: the barycentre's path and the neighbour grid.
 #[derive(Debug, Default)]
 pub struct SceneState {
@@ -158,27 +161,7 @@ impl SceneState {
             points: self.edges(&frame.robots, s.range),
             ..Default::default()
         });
-        let mut barycenter = entity("barycenter");
-        if let Some(b) = barycenter_of(&frame.robots) {
-            barycenter
-                .spheres
-                .push(sphere(b, 1.0, rgba(1.0, 1.0, 1.0, 0.9)));
-            if self
-                .path
-                .last()
-                .is_none_or(|p| p.x != b[0] || p.y != b[1] || p.z != b[2])
-            {
-                self.path.push(p3(b));
-            }
-            barycenter.lines.push(LinePrimitive {
-                r#type: LineType::LineStrip as i32,
-                pose: Some(pose([0.0; 3])),
-                thickness: 0.2,
-                color: Some(rgba(1.0, 1.0, 1.0, 0.7)),
-                points: self.path.clone(),
-                ..Default::default()
-            });
-        }
+        let barycenter = self.barycenter(entity("barycenter"), &frame.robots);
         SceneUpdate {
             deletions: vec![],
             entities: vec![
@@ -189,6 +172,39 @@ impl SceneState {
                 barycenter,
             ],
         }
+    }
+
+    /// The barycentre of the robots up, and its path so far: at most [`PATH_POINTS`] points,
+    /// every other one dropped when it is full, so that a frame of a long run stays small (the
+    /// path then drawn at half its resolution, its first and newest points kept).
+    fn barycenter(&mut self, mut e: SceneEntity, robots: &[ViewEntry]) -> SceneEntity {
+        let Some(b) = barycenter_of(robots) else {
+            return e;
+        };
+        e.spheres.push(sphere(b, 1.0, rgba(1.0, 1.0, 1.0, 0.9)));
+        if self
+            .path
+            .last()
+            .is_none_or(|p| p.x != b[0] || p.y != b[1] || p.z != b[2])
+        {
+            if self.path.len() >= PATH_POINTS {
+                let mut k = 0;
+                self.path.retain(|_| {
+                    k += 1;
+                    k % 2 == 1
+                });
+            }
+            self.path.push(p3(b));
+        }
+        e.lines.push(LinePrimitive {
+            r#type: LineType::LineStrip as i32,
+            pose: Some(pose([0.0; 3])),
+            thickness: 0.2,
+            color: Some(rgba(1.0, 1.0, 1.0, 0.7)),
+            points: self.path.clone(),
+            ..Default::default()
+        });
+        e
     }
 
     /// Both ends of every edge within R between robots up, as a line list.
@@ -342,5 +358,29 @@ mod tests {
         }
         assert_eq!(state.path.len(), 3);
         assert_eq!(state.path[2].x, 3.0);
+    }
+
+    #[test]
+    fn the_path_of_a_long_run_stays_bounded_from_its_start_to_its_newest_point() {
+        let s = Scenario::default();
+        let mut state = SceneState::default();
+        let mut last = None;
+        for k in 0..5 * PATH_POINTS {
+            let x = k as f64;
+            let f = frame(&[[x, 0.0, 0.0], [x + 2.0, 0.0, 0.0]]);
+            last = Some(state.update(&f, &s, Mode::Nominal, [50.0, 0.0, 0.0]));
+            assert!(state.path.len() <= PATH_POINTS, "{k}: {}", state.path.len());
+        }
+        let drawn = &last.unwrap().entities[4];
+        assert_eq!(drawn.id, "barycenter");
+        let points = &drawn.lines[0].points;
+        assert!(points.len() > PATH_POINTS / 2, "{}", points.len());
+        assert_eq!(points[0].x, 1.0, "the first barycentre");
+        assert_eq!(
+            points.last().unwrap().x,
+            5.0 * PATH_POINTS as f64,
+            "the newest"
+        );
+        assert!(points.windows(2).all(|w| w[0].x < w[1].x), "in order");
     }
 }
