@@ -29,7 +29,14 @@ pub fn serve(
         .wait()
         .map_err(zerr("declaring the start queryable"))?;
     tracing::info!(host = %name, endpoint = %file.endpoints()[me as usize], "host ready");
-    let runs: Arc<Mutex<BTreeMap<String, HostRun>>> = Default::default();
+    let runs: Mutex<BTreeMap<String, HostRun>> = Default::default();
+    let serving = Serving {
+        file,
+        me,
+        session: &session,
+        opts,
+        runs: &runs,
+    };
     while !stop.load(Ordering::SeqCst) {
         let query = match queryable.recv_timeout(Duration::from_millis(200)) {
             Ok(Some(q)) => q,
@@ -43,7 +50,7 @@ pub fn serve(
             .payload()
             .and_then(|p| decode::<StartRequest>(&p.to_bytes()))
         {
-            Some(req) => start_run(file, me, &session, opts, &runs, req),
+            Some(req) => serving.start_run(req),
             None => StartReply::Refused("the request does not decode".into()),
         };
         if let StartReply::Refused(why) = &reply {
@@ -84,82 +91,108 @@ pub(super) fn reap(runs: &Mutex<BTreeMap<String, HostRun>>) {
     }
 }
 
-pub(super) fn start_run(
-    file: &HostsFile,
+/// What a host answers start requests with.
+struct Serving<'a> {
+    file: &'a HostsFile,
     me: u32,
-    session: &zenoh::Session,
-    opts: &HostOptions,
-    runs: &Arc<Mutex<BTreeMap<String, HostRun>>>,
-    req: StartRequest,
-) -> StartReply {
-    reap(runs);
-    if let Some(r) = runs
-        .lock()
-        .unwrap_or_else(|e| e.into_inner())
-        .get(&req.run_id)
-    {
-        // A repeated request (its answer was lost): the run goes on.
-        return StartReply::Started(r.pids.lock().unwrap_or_else(|e| e.into_inner()).clone());
+    session: &'a zenoh::Session,
+    opts: &'a HostOptions,
+    runs: &'a Mutex<BTreeMap<String, HostRun>>,
+}
+
+impl Serving<'_> {
+    /// Answers a start request: the run's agents started (or already running), or why not.
+    fn start_run(&self, req: StartRequest) -> StartReply {
+        reap(self.runs);
+        if let Some(reply) = answered(self.runs, self.me, &req) {
+            return reply;
+        }
+        let prepared = match prepare(self.file, self.me, self.opts, &req) {
+            Ok(p) => p,
+            Err(e) => return StartReply::Refused(e),
+        };
+        let req_id = req.run_id.clone();
+        let (run, started) = self.spawn(req, prepared);
+        self.await_start(&req_id, run, &started)
     }
-    if req.protocol_version != shm::PROTOCOL_VERSION {
-        return StartReply::Refused(format!(
-            "the world's host speaks protocol version {}, this host {}",
-            req.protocol_version,
-            shm::PROTOCOL_VERSION
-        ));
-    }
-    if req.host != me {
-        return StartReply::Refused(format!(
-            "the request is for host index {}, this is host {me} of its hosts file",
-            req.host
-        ));
-    }
-    let req_id = req.run_id.clone();
-    let prepared = match prepare(file, me, opts, &req) {
-        Ok(p) => p,
-        Err(e) => return StartReply::Refused(e),
-    };
-    let stop = Arc::new(AtomicBool::new(false));
-    let pids = Arc::new(Mutex::new(Vec::new()));
-    let (started_tx, started_rx) = mpsc::channel();
-    let thread = {
-        let (session, stop, pids, opts) =
-            (session.clone(), stop.clone(), pids.clone(), opts.clone());
-        let name = file.names()[me as usize].clone();
-        std::thread::spawn(move || {
+
+    /// The run's own thread ([`host_run`]), and where it says whether its agents started.
+    fn spawn(&self, req: StartRequest, prepared: Prepared) -> (HostRun, mpsc::Receiver<Started>) {
+        let stop = Arc::new(AtomicBool::new(false));
+        let pids = Arc::new(Mutex::new(Vec::new()));
+        let (started_tx, started_rx) = mpsc::channel();
+        let (session, opts) = (self.session.clone(), self.opts.clone());
+        let (stop_, pids_) = (stop.clone(), pids.clone());
+        let name = self.file.names()[self.me as usize].clone();
+        let thread = std::thread::spawn(move || {
             let run_id = req.run_id.clone();
             let ctx = HostContext {
                 session: &session,
                 name: &name,
                 opts: &opts,
-                stop: &stop,
-                pids: &pids,
+                stop: &stop_,
+                pids: &pids_,
             };
             if let Err(e) = host_run(ctx, req, prepared, started_tx) {
                 tracing::error!(run = %run_id, "{}", protocol::error::chain(&e));
             }
-        })
-    };
-    match started_rx.recv_timeout(Duration::from_secs(30)) {
-        Ok(Ok((run_id, started))) => {
-            runs.lock()
-                .unwrap_or_else(|e| e.into_inner())
-                .insert(run_id, HostRun { stop, pids, thread });
-            StartReply::Started(started)
-        }
-        Ok(Err(e)) => {
-            let _ = thread.join();
-            StartReply::Refused(e)
-        }
-        Err(_) => {
-            // Stopped, and joined by the next reap.
-            stop.store(true, Ordering::SeqCst);
-            runs.lock()
-                .unwrap_or_else(|e| e.into_inner())
-                .insert(format!("{}-late", req_id), HostRun { stop, pids, thread });
-            StartReply::Refused("the run did not start within 30 s".into())
+        });
+        (HostRun { stop, pids, thread }, started_rx)
+    }
+
+    /// Waits up to 30 s for the run's agents to start: the run kept, or why it did not start.
+    fn await_start(
+        &self,
+        req_id: &str,
+        run: HostRun,
+        started: &mpsc::Receiver<Started>,
+    ) -> StartReply {
+        let runs = || self.runs.lock().unwrap_or_else(|e| e.into_inner());
+        match started.recv_timeout(Duration::from_secs(30)) {
+            Ok(Ok((run_id, started))) => {
+                runs().insert(run_id, run);
+                StartReply::Started(started)
+            }
+            Ok(Err(e)) => {
+                let _ = run.thread.join();
+                StartReply::Refused(e)
+            }
+            Err(_) => {
+                // Stopped, and joined by the next reap.
+                run.stop.store(true, Ordering::SeqCst);
+                runs().insert(format!("{req_id}-late"), run);
+                StartReply::Refused("the run did not start within 30 s".into())
+            }
         }
     }
+}
+
+/// The answer to a request that needs no new run: a repeated one (its answer was lost;
+/// the run goes on), or one of another protocol or for another host.
+fn answered(
+    runs: &Mutex<BTreeMap<String, HostRun>>,
+    me: u32,
+    req: &StartRequest,
+) -> Option<StartReply> {
+    let runs = runs.lock().unwrap_or_else(|e| e.into_inner());
+    if let Some(r) = runs.get(&req.run_id) {
+        let pids = r.pids.lock().unwrap_or_else(|e| e.into_inner()).clone();
+        return Some(StartReply::Started(pids));
+    }
+    if req.protocol_version != shm::PROTOCOL_VERSION {
+        return Some(StartReply::Refused(format!(
+            "the world's host speaks protocol version {}, this host {}",
+            req.protocol_version,
+            shm::PROTOCOL_VERSION
+        )));
+    }
+    if req.host != me {
+        return Some(StartReply::Refused(format!(
+            "the request is for host index {}, this is host {} of its hosts file",
+            req.host, me
+        )));
+    }
+    None
 }
 
 /// A run's id and its agents (robot, pid), once started; why not otherwise.
@@ -592,5 +625,58 @@ impl Tell<'_> {
                 unix_ms: world::unix_ms(),
             }),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn request(host: u32) -> StartRequest {
+        StartRequest {
+            protocol_version: shm::PROTOCOL_VERSION,
+            run_id: "r-tunable".into(),
+            mode: Mode::Tunable,
+            scenario: String::new(),
+            host,
+            robots: vec![1],
+            near_words: 0,
+            restart: protocol::hosts::RestartPolicy::Never,
+            max_restarts: 0,
+            agent_args: vec![],
+        }
+    }
+
+    #[test]
+    fn a_repeated_request_gets_the_running_agents_and_a_foreign_one_is_refused() {
+        let runs: Mutex<BTreeMap<String, HostRun>> = Default::default();
+        assert_eq!(
+            answered(&runs, 1, &request(1)),
+            None,
+            "a new run for host 1"
+        );
+        let refused = |reply| match reply {
+            Some(StartReply::Refused(why)) => why,
+            other => panic!("{other:?}"),
+        };
+        let why = refused(answered(&runs, 2, &request(1)));
+        assert!(why.contains("for host index 1, this is host 2"), "{why}");
+        let old = StartRequest {
+            protocol_version: 0,
+            ..request(1)
+        };
+        let why = refused(answered(&runs, 1, &old));
+        assert!(why.contains("speaks protocol version 0"), "{why}");
+        let run = HostRun {
+            stop: Default::default(),
+            pids: Arc::new(Mutex::new(vec![(1, 4242)])),
+            thread: std::thread::spawn(|| {}),
+        };
+        runs.lock().unwrap().insert("r-tunable".into(), run);
+        assert_eq!(
+            answered(&runs, 1, &request(1)),
+            Some(StartReply::Started(vec![(1, 4242)])),
+            "the answer that was lost, again"
+        );
     }
 }
