@@ -37,65 +37,23 @@ impl WorldBridge {
         start: impl Fn(u32) -> StartRequest,
         startup_timeout: Duration,
     ) -> Result<Self, BridgeError> {
-        let shared = Arc::new(Shared::default());
-        let remote = hosts.plan.remote_hosts();
-        let names = hosts.plan.names.clone();
-        let n = scenario.robots;
-        let hash = scenario.hash();
-        let (ready_tx, ready_rx) = mpsc::channel();
-        let relay = Relay {
-            session: hosts.session.clone(),
-            run: run.clone(),
-            n,
-            ready: ready_tx,
-        };
-        let down = {
-            let (relay, shared, names, remote) =
-                (relay.clone(), shared.clone(), names.clone(), remote.clone());
-            std::thread::Builder::new()
-                .name(format!("bridge-down-{}", mode.as_str()))
-                .spawn(move || world_down(&relay, &names, &remote, &shared))
-                .map_err(|e| BridgeError::Io {
-                    what: "starting the bridge".into(),
-                    source: e,
-                })?
-        };
-        let up = {
-            let (shared, plan) = (shared.clone(), hosts.plan.clone());
-            let timeout = hosts.link_timeout;
-            std::thread::Builder::new()
-                .name(format!("bridge-up-{}", mode.as_str()))
-                .spawn(move || world_up(&relay, hash, &plan, timeout, &shared))
-                .map_err(|e| BridgeError::Io {
-                    what: "starting the bridge".into(),
-                    source: e,
-                })?
-        };
-        let mut bridge = Self {
-            shared,
-            threads: vec![down, up],
-            names: names.clone(),
-            link_timeout: hosts.link_timeout,
-            unreachable: BTreeSet::new(),
-        };
+        let (mut bridge, ready) = Self::spawn_relays(hosts, run, scenario, mode)?;
         // Both sides listen before any host starts its agents.
         for _ in 0..2 {
-            match ready_rx.recv_timeout(Duration::from_secs(30)) {
-                Ok(()) => {}
-                Err(_) => {
-                    bridge.shared.stop.store(true, Ordering::SeqCst);
-                    return Err(bridge.join_error().unwrap_or(BridgeError::Host {
-                        host: names[0].clone(),
-                        detail: "the bridge did not start".into(),
-                    }));
-                }
+            if ready.recv_timeout(Duration::from_secs(30)).is_err() {
+                bridge.shared.stop.store(true, Ordering::SeqCst);
+                return Err(bridge.join_error().unwrap_or(BridgeError::Host {
+                    host: bridge.names[0].clone(),
+                    detail: "the bridge did not start".into(),
+                }));
             }
         }
         let deadline = Instant::now() + startup_timeout;
-        for &h in &remote {
-            match request_start(&hosts.session, &names[h as usize], &start(h), deadline) {
+        for h in hosts.plan.remote_hosts() {
+            let name = &bridge.names[h as usize];
+            match request_start(&hosts.session, name, &start(h), deadline) {
                 Ok(agents) => {
-                    tracing::info!(host = %names[h as usize], ?agents, "host started its agents (robot, pid)");
+                    tracing::info!(host = %name, ?agents, "host started its agents (robot, pid)");
                 }
                 Err(e) => {
                     bridge.shared.stop.store(true, Ordering::SeqCst);
@@ -105,6 +63,58 @@ impl WorldBridge {
             }
         }
         Ok(bridge)
+    }
+
+    /// The relays' two threads, downstream ([`world_down`]) and upstream ([`world_up`]), and
+    /// where each says that it listens.
+    fn spawn_relays(
+        hosts: &HostsRun,
+        run: &RunId,
+        scenario: &Scenario,
+        mode: Mode,
+    ) -> Result<(Self, mpsc::Receiver<()>), BridgeError> {
+        let shared = Arc::new(Shared::default());
+        let remote = hosts.plan.remote_hosts();
+        let names = hosts.plan.names.clone();
+        let hash = scenario.hash();
+        let (ready_tx, ready_rx) = mpsc::channel();
+        let relay = Relay {
+            session: hosts.session.clone(),
+            run: run.clone(),
+            n: scenario.robots,
+            ready: ready_tx,
+        };
+        let thread = |side: &str, f: Box<dyn FnOnce() -> Result<(), BridgeError> + Send>| {
+            std::thread::Builder::new()
+                .name(format!("bridge-{side}-{}", mode.as_str()))
+                .spawn(f)
+                .map_err(|e| BridgeError::Io {
+                    what: "starting the bridge".into(),
+                    source: e,
+                })
+        };
+        let down = {
+            let (relay, shared, names) = (relay.clone(), shared.clone(), names.clone());
+            thread(
+                "down",
+                Box::new(move || world_down(&relay, &names, &remote, &shared)),
+            )?
+        };
+        let up = {
+            let (shared, plan, timeout) = (shared.clone(), hosts.plan.clone(), hosts.link_timeout);
+            thread(
+                "up",
+                Box::new(move || world_up(&relay, hash, &plan, timeout, &shared)),
+            )?
+        };
+        let bridge = Self {
+            shared,
+            threads: vec![down, up],
+            names,
+            link_timeout: hosts.link_timeout,
+            unreachable: BTreeSet::new(),
+        };
+        Ok((bridge, ready_rx))
     }
 
     /// Stops the threads and returns the first error one of them ended with.
