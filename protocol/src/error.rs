@@ -14,6 +14,19 @@ pub fn chain(e: &(dyn std::error::Error + 'static)) -> String {
     line
 }
 
+/// Text a user or a client gave, as an error line shows it: control characters escaped (none reaches
+/// the operator's terminal), at most [`SHOWN`] characters of it.
+pub fn shown(text: &str) -> String {
+    let escaped: String = text.escape_debug().collect();
+    match escaped.char_indices().nth(SHOWN) {
+        Some((end, _)) => format!("{}… ({} characters)", &escaped[..end], text.chars().count()),
+        None => escaped,
+    }
+}
+
+/// How much of a client's text an error line shows.
+pub const SHOWN: usize = 40;
+
 #[cfg(test)]
 mod tests {
     use super::*;

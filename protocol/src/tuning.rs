@@ -2,6 +2,7 @@
 //! set of them in effect (carried by every snapshot), and one change as a run records it.
 
 use crate::Scenario;
+use crate::error::shown;
 use crate::scenario::{ScenarioBuilder, ScenarioError};
 use iceoryx2::prelude::ZeroCopySend;
 use serde::{Deserialize, Serialize};
@@ -129,19 +130,6 @@ pub enum TuningError {
 fn names() -> String {
     Tunable::ALL.map(Tunable::name).join(", ")
 }
-
-/// Text a client sent, as an error line shows it: control characters escaped (none reaches
-/// the operator's terminal), at most [`SHOWN`] characters of it.
-pub fn shown(text: &str) -> String {
-    let escaped: String = text.escape_debug().collect();
-    match escaped.char_indices().nth(SHOWN) {
-        Some((end, _)) => format!("{}… ({} characters)", &escaped[..end], text.chars().count()),
-        None => escaped,
-    }
-}
-
-/// How much of a client's text an error line shows.
-pub const SHOWN: usize = 40;
 
 impl Tuning {
     /// The tunable parameters of a scenario.

@@ -97,11 +97,15 @@ fn change(p: &Parameter) -> Result<(Tunable, f64), TuningError> {
     match &p.value {
         Some(ParameterValue::Float64(v)) => Ok((name, *v)),
         Some(ParameterValue::Integer(v)) => Ok((name, *v as f64)),
-        Some(ParameterValue::String(v)) => {
-            Err(not_a_number(name, format!("'{}'", tuning::shown(v))))
-        }
+        Some(ParameterValue::String(v)) => Err(not_a_number(
+            name,
+            format!("'{}'", protocol::error::shown(v)),
+        )),
         Some(ParameterValue::Bool(v)) => Err(not_a_number(name, v.to_string())),
-        Some(other) => Err(not_a_number(name, tuning::shown(&format!("{other:?}")))),
+        Some(other) => Err(not_a_number(
+            name,
+            protocol::error::shown(&format!("{other:?}")),
+        )),
         None => Err(not_a_number(name, "nothing".into())),
     }
 }
