@@ -13,6 +13,7 @@
 //! robots = "4-7"                    # ranges and single indices: "0-3,9"
 //! ```
 
+use crate::error::shown;
 use crate::message::ScaleBroadcast;
 use crate::shm::{AlphaHeader, SnapshotEntry, SnapshotHeader, Uplink};
 use serde::{Deserialize, Serialize};
@@ -49,19 +50,25 @@ pub enum HostsError {
     Read { path: String, detail: String },
     #[error("{path}: {detail}")]
     Parse { path: String, detail: String },
-    #[error("host '{name}': name must be 1 to 32 letters, digits, '-' or '_'")]
+    #[error(
+        "host '{}': name must be 1 to 32 letters, digits, '-' or '_'",
+        shown(name)
+    )]
     Name { name: String },
     #[error("host '{name}' is named twice")]
     Duplicate { name: String },
-    #[error("host '{host}': endpoint '{value}' is not tcp/<address>:<port>")]
+    #[error(
+        "host '{host}': endpoint '{}' is not tcp/<address>:<port>",
+        shown(value)
+    )]
     Endpoint { host: String, value: String },
-    #[error("host '{host}': endpoint '{value}' is also host '{other}''s")]
+    #[error("host '{host}': endpoint '{}' is also host '{other}''s", shown(value))]
     SameEndpoint {
         host: String,
         other: String,
         value: String,
     },
-    #[error("host '{host}': robots '{value}': {detail}")]
+    #[error("host '{host}': robots '{}': {detail}", shown(value))]
     Robots {
         host: String,
         value: String,
@@ -73,11 +80,14 @@ pub enum HostsError {
         first: String,
         second: String,
     },
-    #[error("[world]: robots = '{value}': the world's host runs every robot no [[host]] names")]
+    #[error(
+        "[world]: robots = '{}': the world's host runs every robot no [[host]] names",
+        shown(value)
+    )]
     WorldRobots { value: String },
     #[error("host '{host}' runs no robot (robots is missing or empty)")]
     NoRobots { host: String },
-    #[error("no host named '{name}' (hosts: {known})")]
+    #[error("no host named '{}' (hosts: {known})", shown(name))]
     Unknown { name: String, known: String },
 }
 
@@ -236,13 +246,13 @@ fn check_endpoint(host: &str, value: &str) -> Result<(), HostsError> {
 
 /// "4-7,9" → [4, 5, 6, 7, 9], each below `robots`.
 fn parse_robots(value: &str, robots: usize) -> Result<Vec<usize>, String> {
-    let mut out = Vec::new();
+    let mut named = vec![false; robots];
     for part in value.split(',').map(str::trim).filter(|p| !p.is_empty()) {
         let index = |s: &str| -> Result<usize, String> {
             let r: usize = s
                 .trim()
                 .parse()
-                .map_err(|_| format!("'{s}' is not a robot index"))?;
+                .map_err(|_| format!("'{}' is not a robot index", shown(s)))?;
             if r >= robots {
                 return Err(format!("robot {r} does not exist in a run of {robots}"));
             }
@@ -255,15 +265,13 @@ fn parse_robots(value: &str, robots: usize) -> Result<Vec<usize>, String> {
         if a > b {
             return Err(format!("'{part}' runs backwards"));
         }
-        out.extend(a..=b);
+        // Each robot at most once: the list never outgrows the run, however long the value.
+        if let Some(r) = (a..=b).find(|&r| named[r]) {
+            return Err(format!("robot {r} is named twice"));
+        }
+        named[a..=b].fill(true);
     }
-    out.sort_unstable();
-    let n = out.len();
-    out.dedup();
-    if out.len() != n {
-        return Err("a robot is named twice".into());
-    }
-    Ok(out)
+    Ok((0..robots).filter(|&r| named[r]).collect())
 }
 
 /// What the world's host asks a host to run: one mode's agents for its robots.
@@ -436,6 +444,17 @@ mod tests {
         let e = HostsFile::parse(&unknown, "h").unwrap_err().to_string();
         assert!(e.starts_with("h line 12: unknown field `robot`"), "{e}");
         assert!(!e.contains('\n'), "one line: {e}");
+        let again = FILE.replace("robots = \"6\"", "robots = \"6, 6\"");
+        let e = HostsFile::parse(&again, "h").unwrap().plan(8).unwrap_err();
+        assert!(e.to_string().contains("robot 6 is named twice"), "{e}");
+        // However long the value, the list stops at the first robot named again.
+        let long = format!("robots = \"{}\"", "6-6,".repeat(1_000_000));
+        let long = FILE.replace("robots = \"6\"", &long);
+        let e = HostsFile::parse(&long, "h").unwrap().plan(8).unwrap_err();
+        let e = e.to_string();
+        assert!(e.contains("robot 6 is named twice"), "{e:.200}");
+        assert!(e.len() < 200, "the value is cut: {e:.200}");
+        assert!(e.contains("(4000000 characters)"), "{e}");
         let backwards = FILE.replace("\"6\"", "\"6-2\"");
         assert!(HostsFile::parse(&backwards, "h").unwrap().plan(8).is_err());
         let same = FILE.replace("10.0.0.3", "10.0.0.2");
