@@ -346,7 +346,8 @@ mod tests {
 
     #[test]
     fn the_contact_cost_vanishes_where_the_scale_presents_the_desired_stiffness() {
-        // κ_d Δ = 6: α |S_i| = 6 costs nothing, no coupling at all costs 6², twice as much 6².
+        // κ_d Δ = 6: α |S_i| = 6 costs nothing; no coupling, or twice the stiffness wanted
+        // (α |S_i| = 12), costs 6² = 36.
         assert_eq!(contact_cost(2.0, 3.0, 1.5, 4.0), 0.0);
         assert_eq!(contact_cost(2.0, 3.0, 0.0, 4.0), 36.0);
         assert_eq!(contact_cost(2.0, 3.0, 3.0, 4.0), 36.0);
