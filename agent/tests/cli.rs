@@ -3,32 +3,23 @@
 //! Being an integration test of the `agent` crate, this file also makes `cargo test` build the
 //! `agent` executable that the tests crate's tests run (`tests::bin`): moved there, a fresh
 //! `cargo test --workspace --release` leaves it unbuilt.
-//! Its runs are bounded as the tests crate's are ([`tests::bounded`], a dev-dependency).
+//! Its checks are the tests crate's ([`tests::cli`], a dev-dependency), which bound each run.
 
-use std::process::Command;
-use tests::bounded::Bounded;
+use tests::cli::{assert_help_lists, assert_refused};
 
-fn agent(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_agent"))
-        .args(args)
-        .bounded_output()
-}
+const AGENT: &str = env!("CARGO_BIN_EXE_agent");
 
 #[test]
 fn help_lists_the_run_options() {
-    let o = agent(&["--help"]);
-    assert!(o.status.success());
-    let help = String::from_utf8_lossy(&o.stdout);
-    for opt in [
+    let opts = [
         "--run-id",
         "--robot",
         "--mode",
         "--scenario",
         "--set",
         "--world-timeout",
-    ] {
-        assert!(help.contains(opt), "{opt} missing from agent --help");
-    }
+    ];
+    assert_help_lists(AGENT, &["--help"], &opts);
 }
 
 #[test]
@@ -48,13 +39,6 @@ fn bad_input_is_refused_in_one_line() {
             "--world-timeout 0",
         ),
     ] {
-        let o = agent(args);
-        assert!(!o.status.success(), "{args:?} accepted");
-        let err = String::from_utf8_lossy(&o.stderr);
-        assert!(
-            err.contains(needle) && !err.contains("panicked"),
-            "{args:?}: {err}"
-        );
-        assert_eq!(err.trim().lines().count(), 1, "{args:?}: {err}");
+        assert_refused(AGENT, args, &[needle]);
     }
 }

@@ -3,31 +3,13 @@
 //! Being an integration test of the `launch` crate, this file also makes `cargo test` build the
 //! `launch` executable that the tests crate's tests run (`tests::bin`): moved there, a fresh
 //! `cargo test --workspace --release` leaves it unbuilt.
-//! Its runs are bounded as the tests crate's are ([`tests::bounded`], a dev-dependency).
+//! Its checks are the tests crate's ([`tests::cli`], a dev-dependency), which bound each run.
 
-use std::process::Command;
-use tests::bounded::Bounded;
+const LAUNCH: &str = env!("CARGO_BIN_EXE_launch");
 
-fn launch(args: &[&str]) -> (bool, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_launch"))
-        .args(args)
-        .bounded_output();
-    (
-        out.status.success(),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
-
+/// `launch args…` is refused in one line holding each of `needles`.
 fn assert_refused(args: &[&str], needles: &[&str]) {
-    let (ok, _, err) = launch(args);
-    assert!(!ok, "{args:?} was accepted");
-    assert!(!err.contains("panicked"), "{args:?} panicked: {err}");
-    let line = err.trim();
-    assert_eq!(line.lines().count(), 1, "{args:?}: not one line: {err}");
-    for n in needles {
-        assert!(line.contains(n), "{args:?}: '{n}' missing from: {line}");
-    }
+    tests::cli::assert_refused(LAUNCH, args, needles);
 }
 
 #[test]
@@ -137,9 +119,7 @@ fn a_study_that_cannot_run_is_refused_in_one_line_before_it_starts() {
 
 #[test]
 fn help_lists_the_options() {
-    let (ok, help, _) = launch(&["run", "--help"]);
-    assert!(ok);
-    for opt in [
+    let opts = [
         "--transport",
         "--mode",
         "--robots",
@@ -151,7 +131,6 @@ fn help_lists_the_options() {
         "--scenario",
         "--record-every",
         "--out",
-    ] {
-        assert!(help.contains(opt), "{opt} missing from run --help");
-    }
+    ];
+    tests::cli::assert_help_lists(LAUNCH, &["run", "--help"], &opts);
 }

@@ -1,6 +1,7 @@
 //! Helpers for the integration tests: the workspace's binaries, and in-process runs shared by tests.
 
 pub mod bounded;
+pub mod cli;
 pub mod clients;
 pub mod sim;
 pub mod view;

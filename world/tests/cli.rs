@@ -3,23 +3,15 @@
 //! Being an integration test of the `world` crate, this file also makes `cargo test` build the
 //! `world` executable that the tests crate's tests run (`tests::bin`): moved there, a fresh
 //! `cargo test --workspace --release` leaves it unbuilt.
-//! Its runs are bounded as the tests crate's are ([`tests::bounded`], a dev-dependency).
+//! Its checks are the tests crate's ([`tests::cli`], a dev-dependency), which bound each run.
 
-use std::process::Command;
-use tests::bounded::Bounded;
+use tests::cli::{assert_help_lists, assert_refused, run};
 
-fn world(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_world"))
-        .args(args)
-        .bounded_output()
-}
+const WORLD: &str = env!("CARGO_BIN_EXE_world");
 
 #[test]
 fn help_lists_the_run_options() {
-    let o = world(&["--help"]);
-    assert!(o.status.success());
-    let help = String::from_utf8_lossy(&o.stdout);
-    for opt in [
+    let opts = [
         "--run-id",
         "--mode",
         "--scenario",
@@ -27,9 +19,8 @@ fn help_lists_the_run_options() {
         "--out",
         "--startup-timeout",
         "--hold-start",
-    ] {
-        assert!(help.contains(opt), "{opt} missing from world --help");
-    }
+    ];
+    assert_help_lists(WORLD, &["--help"], &opts);
 }
 
 #[test]
@@ -50,21 +41,17 @@ fn bad_input_is_refused_in_one_line() {
             "--startup-timeout -1",
         ),
     ] {
-        let o = world(args);
-        assert!(!o.status.success(), "{args:?} accepted");
-        let err = String::from_utf8_lossy(&o.stderr);
-        assert!(
-            err.contains(needle) && !err.contains("panicked"),
-            "{args:?}: {err}"
-        );
-        assert_eq!(err.trim().lines().count(), 1, "{args:?}: {err}");
+        assert_refused(WORLD, args, &[needle]);
     }
 }
 
 #[test]
 fn names_the_agents_that_never_came() {
     let id = format!("wcli{}", std::process::id());
-    let o = world(&["--run-id", &id, "-n", "3", "--startup-timeout", "0.3"]);
+    let o = run(
+        WORLD,
+        &["--run-id", &id, "-n", "3", "--startup-timeout", "0.3"],
+    );
     assert!(!o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(
