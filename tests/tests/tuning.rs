@@ -2,7 +2,8 @@
 //! (`@foxglove/ws-protocol`, run by node): a paced run of processes refuses a change its
 //! scenario checks refuse, makes a valid one at a tick its world chooses, announces it to every
 //! agent and records it; the summary lists it, `launch replay` reproduces the tuned trajectory,
-//! and the control law run in process from the recording re-derives every agent's input.
+//! and the control law run in process from the recording re-derives every agent's input. A
+//! view served with `--view-read-only` offers no parameters and refuses a change.
 
 use serde_json::Value;
 use tests::ok;
@@ -138,5 +139,52 @@ fn a_change_from_foxglove_takes_effect_at_a_tick_the_world_announces_and_replays
     // a run has no pacing to set).
     let untuned = tests::in_process(&dir.path().join("untuned"), &run[..6]);
     assert_ne!(untuned["modes"]["tunable"]["trajectory_hash"], hash);
+    tests::assert_clean(&id, &["tunable"]);
+}
+
+#[test]
+fn a_read_only_view_offers_no_parameters_and_refuses_a_change() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("watched");
+    let id = tests::run_id("readonly");
+    let run = [
+        "-n",
+        "8",
+        "--set",
+        "obstacle_offset=16",
+        "--mode",
+        "tunable",
+        "--duration",
+        "4",
+        "--sync",
+        "paced",
+        "--rate",
+        "500",
+        "--view-read-only",
+    ];
+    let (child, url) = viewed_run(&out, Some(&id), &run);
+    // Foxglove's client asks for a change although the server offers no parameters.
+    let got = node("read-only-client.mjs", &url, &["--set", "kappa_d=2"]);
+    let o = child.wait_with_output().unwrap();
+    assert!(o.status.success(), "the watched run failed");
+
+    let capabilities = &lines(&got, "capabilities")[0]["capabilities"];
+    assert!(
+        !(capabilities.as_array().unwrap()).contains(&"parameters".into()),
+        "{capabilities}"
+    );
+    let status = &lines(&got, "status")[0]["status"];
+    assert_eq!(
+        status["message"],
+        "Server does not support parameters capability"
+    );
+    // The run went as the same run untuned in process goes.
+    let tunable = &tests::summary(&out)["modes"]["tunable"];
+    assert_eq!(tunable["tuning"].as_array().map(Vec::len), Some(0));
+    let untuned = tests::in_process(&dir.path().join("untuned"), &run[..8]);
+    assert_eq!(
+        untuned["modes"]["tunable"]["trajectory_hash"],
+        tunable["trajectory_hash"]
+    );
     tests::assert_clean(&id, &["tunable"]);
 }

@@ -127,6 +127,11 @@ pub struct Run {
     /// With --view: at most this many frames per wall-clock second.
     #[arg(long, requires = "view", default_value_t = 30.0, value_parser = world::process::positive_rate)]
     pub view_rate: f64,
+    /// With --view: offer no parameters, so that a client can watch the run but not tune it.
+    /// The view has no authentication: in a paced or real-time run, any client that can
+    /// connect to ADDR can otherwise tune it.
+    #[arg(long, requires = "view")]
+    pub view_read_only: bool,
     /// No progress bars.
     #[arg(long, short = 'q')]
     pub quiet: bool,
@@ -379,13 +384,14 @@ impl Run {
     }
 
     /// With --view: the Foxglove server, listening; in a paced or real-time run of processes,
-    /// it offers the live-tunable parameters of `scenario`.
+    /// unless --view-read-only, it offers the live-tunable parameters of `scenario`.
     fn start_view(&self, scenario: &Scenario) -> anyhow::Result<Option<crate::view::ViewServer>> {
         let Some(addr) = self.view else {
             return Ok(None);
         };
         let tunable = self.transport == RunTransport::Iceoryx2
-            && self.sync() != world::process::Sync::Lockstep;
+            && self.sync() != world::process::Sync::Lockstep
+            && !self.view_read_only;
         let tuning = tunable.then(|| crate::view::LiveTuning::new(scenario));
         let options = crate::view::ViewOptions {
             addr,
@@ -396,11 +402,17 @@ impl Run {
             "view: Foxglove WebSocket on ws://{} (open it in Foxglove: Open connection; layout docs/foxglove-layout.json){}",
             server.addr(),
             if tunable {
-                "; tune kappa_d, delta, alpha_0, alpha_min, alpha_max, f_c, tank_max, tank_fill in its Parameters panel"
+                "; tune kappa_d, delta, alpha_0, alpha_min, alpha_max, f_c, tank_max, tank_fill in its Parameters panel (so can any client that connects; --view-read-only offers none)"
             } else {
                 ""
             }
         );
+        if !addr.ip().is_loopback() {
+            eprintln!(
+                "view: {} is not a loopback address: any machine that reaches this one may connect, with no authentication",
+                addr.ip()
+            );
+        }
         Ok(Some(server))
     }
 
