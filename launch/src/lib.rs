@@ -12,6 +12,7 @@ pub mod hosts;
 pub mod inprocess;
 pub mod inspect;
 pub mod limits;
+pub mod log_bound;
 pub mod multiprocess;
 pub mod output;
 pub mod program;

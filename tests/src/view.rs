@@ -125,7 +125,7 @@ pub fn viewed_run(out: &Path, id: Option<&str>, args: &[&str]) -> (Reaped, Strin
 }
 
 /// A process that a failing test must not leave behind: killed when dropped, unless taken.
-pub struct Reaped(Option<Child>);
+pub struct Reaped(Option<Child>, Option<std::thread::JoinHandle<String>>);
 
 impl Reaped {
     pub fn id(&self) -> u32 {
@@ -134,6 +134,14 @@ impl Reaped {
 
     pub fn wait_with_output(mut self) -> std::io::Result<std::process::Output> {
         self.0.take().expect("a child").wait_with_output()
+    }
+
+    /// Waits for it to end; its output, with what it wrote to standard error after the line
+    /// that gave the address.
+    pub fn wait_logged(mut self) -> (std::process::Output, String) {
+        let o = self.0.take().expect("a child").wait_with_output().unwrap();
+        let log = self.1.take().map(|h| h.join().unwrap()).unwrap_or_default();
+        (o, log)
     }
 }
 
@@ -158,14 +166,17 @@ impl Drop for Reaped {
 pub fn serving(mut command: Command) -> (Reaped, String) {
     // The client's packages first: the run does not wait for them.
     crate::clients::node_packages();
-    let mut child = Reaped(Some(
-        command
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap(),
-    ));
+    let mut child = Reaped(
+        Some(
+            command
+                .stdin(Stdio::null())
+                .stdout(Stdio::null())
+                .stderr(Stdio::piped())
+                .spawn()
+                .unwrap(),
+        ),
+        None,
+    );
     let stderr = child.0.as_mut().and_then(|c| c.stderr.take());
     let mut err = BufReader::new(stderr.unwrap());
     let mut line = String::new();
@@ -185,6 +196,10 @@ pub fn serving(mut command: Command) -> (Reaped, String) {
         );
     };
     // Keep draining its standard error, so that it never blocks on a full pipe.
-    std::thread::spawn(move || std::io::copy(&mut err, &mut std::io::sink()));
+    child.1 = Some(std::thread::spawn(move || {
+        let mut log = Vec::new();
+        let _ = std::io::Read::read_to_end(&mut err, &mut log);
+        String::from_utf8_lossy(&log).into_owned()
+    }));
     (child, url)
 }

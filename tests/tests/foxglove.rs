@@ -353,3 +353,42 @@ fn a_recording_is_served_with_playback_control() {
     let checked: Vec<(f64, Vec<Vec<f64>>)> = scenes.into_iter().map(|(t, s, _)| (t, s)).collect();
     check_scenes(&run.join("tunable/run.log"), &checked);
 }
+
+#[test]
+fn a_client_sending_what_the_server_cannot_read_gets_a_few_lines_of_the_log_and_a_count() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("flooded");
+    let run = [
+        "--mode",
+        "nominal",
+        "-n",
+        "4",
+        "--sync",
+        "paced",
+        "--duration",
+        "3",
+    ];
+    let (child, url) = viewed_run(&out, None, &run);
+    let sent = 2000;
+    let got = node("flood-client.mjs", &url, &["--count", &sent.to_string()]);
+    assert_eq!(got, [serde_json::json!({ "sent": sent })]);
+    let (o, log) = child.wait_logged();
+    assert!(o.status.success(), "the flooded run failed: {log}");
+
+    // Foxglove's server logs an error for each message; the log shows a burst of them and
+    // counts the rest.
+    let shown = log
+        .lines()
+        .filter(|l| l.contains("Invalid message"))
+        .count();
+    assert_eq!(shown, launch::log_bound::BURST as usize, "{log}");
+    let held: u64 = (log.lines())
+        .filter(|l| l.contains("messages of foxglove::websocket::connected_client"))
+        .map(|l| {
+            let words = l.split("launch::log_bound: ").nth(1).unwrap();
+            words.split(' ').next().unwrap().parse::<u64>().unwrap()
+        })
+        .sum();
+    assert_eq!(shown as u64 + held, sent as u64, "{log}");
+    assert!(log.lines().count() < 20, "{log}");
+}
