@@ -21,6 +21,7 @@ fn main() -> ExitCode {
                 .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
         )
         .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
     match world::process::run(&args).with_context(|| format!("world of run {}", args.run_id)) {
         Ok(world::process::WorldExit::Finished(o)) => {

@@ -93,6 +93,8 @@ fn rogue_messages_are_refused_and_counted() {
         "every reject names the rogue's pid: {rejected:#}"
     );
     let agents = std::fs::read_to_string(dir.path().join("multi/tunable/agents.log")).unwrap();
+    // A log written to a file has no terminal's colour codes.
+    assert!(!agents.contains('\u{1b}'), "{agents}");
     for reason in [
         "snapshot from another publisher than the world",
         "α relay with an invalid broadcast",
@@ -262,6 +264,7 @@ fn runs_are_private_and_strangers_are_refused() {
     let (status, err) = finish(child, Duration::from_secs(60));
     assert!(status.success(), "{err}");
     let log = std::fs::read_to_string(dir.path().join("tunable/world.log")).unwrap();
+    assert!(!log.contains('\u{1b}'), "{log}");
     assert!(
         log.lines()
             .any(|l| l.contains("message refused") && l.contains("another scenario")),
