@@ -116,7 +116,8 @@ pub fn neighbours<'a, T: Member>(
     })
 }
 
-/// Robot i's control input at one tick, from the snapshot and the scales in effect (issue 2, u_i).
+/// Robot i's control input at one tick, from the snapshot and the scales in effect:
+/// u_i = −Σ α_ij κ_ij (x_i − x_j) − Σ γ_ij β (v_i − v_j) + F^c − b v_i.
 pub fn control_input<T: Member>(
     i: usize,
     group: Group<'_, T>,
@@ -186,7 +187,8 @@ pub fn uniform(seed: u64, robot: usize, tick: u64) -> f64 {
     (bits >> 11) as f64 / (1u64 << 53) as f64
 }
 
-/// When a robot in contact recomputes and what it publishes (issue 2, schedule).
+/// When a robot in contact recomputes α* and what it publishes: every T̄ from the start of its
+/// contact, in effect from the next tick.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct ScaleSchedule {
     contact_start: Option<u64>,
