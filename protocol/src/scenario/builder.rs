@@ -194,6 +194,7 @@ impl ScenarioBuilder {
             return Err(ScenarioError::UnknownField {
                 field: key.to_string(),
                 origin: origin.to_string(),
+                nearest: Scenario::nearest_field(key),
             });
         }
         let shown = value.to_string();

@@ -239,8 +239,13 @@ fn default_k_e() -> f64 {
 pub enum ScenarioError {
     #[error("unknown preset '{0}' (available: {list})", list = PRESETS.iter().map(|p| p.0).collect::<Vec<_>>().join(", "))]
     UnknownPreset(String),
-    #[error("unknown scenario field '{field}'{origin}")]
-    UnknownField { field: String, origin: String },
+    #[error("unknown scenario field '{field}'{origin}{}", nearest.map(|n| format!("; did you mean {n}?")).unwrap_or_default())]
+    UnknownField {
+        field: String,
+        origin: String,
+        /// The field whose name is nearest, when one is near enough to be a slip.
+        nearest: Option<&'static str>,
+    },
     #[error("invalid value for '{field}' = {value}{origin}: {reason}")]
     BadValue {
         field: String,
@@ -322,6 +327,15 @@ impl Scenario {
             }
             names
         })
+    }
+
+    /// The field `key` most likely misspells: the nearest by edit distance, at most two edits
+    /// and fewer than half the key's length away.
+    pub fn nearest_field(key: &str) -> Option<&'static str> {
+        let (distance, nearest) = (Self::field_names().iter())
+            .map(|f| (strsim::damerau_levenshtein(key, f), f.as_str()))
+            .min_by_key(|&(d, _)| d)?;
+        (distance <= 2 && 2 * distance < key.chars().count()).then_some(nearest)
     }
 
     /// Whether `key` names a scenario field.
