@@ -213,14 +213,17 @@ fn two_shards_of_a_study_file_merge_into_the_unsharded_study() {
 fn a_bad_value_anywhere_is_refused_before_anything_runs() {
     let dir = tempfile::tempdir().unwrap();
     for (bad, says) in [
-        ("alpha_0=10,abc", "axis alpha_0: --set alpha_0=abc:"),
+        (
+            "alpha_0=10,abc",
+            "axis alpha_0: invalid value for 'alpha_0' = \"abc\" (in --set alpha_0=abc):",
+        ),
         (
             "alpha_0=10,1000",
             "axis alpha_0: --set alpha_0=1000: alpha_0 = 1000 must lie in",
         ),
         (
             "kappa=1,2",
-            "axis kappa: --set kappa=1: unknown scenario field 'kappa'",
+            "axis kappa: unknown scenario field 'kappa' (in --set kappa=1); did you mean kappa_d?",
         ),
     ] {
         let out = dir.path().join("bad");

@@ -34,11 +34,13 @@ pub enum SweepError {
         max = study::MAX_CASES
     )]
     TooManyCases { axes: String },
-    #[error("axis {axis}: --set {set}: {reason}")]
+    /// The scenario's error is the source, printed after this (`{:#}`); it names the
+    /// assignment itself unless it is a check of the whole scenario.
+    #[error("axis {axis}{}", if source.names_its_origin() { String::new() } else { format!(": --set {set}") })]
     Value {
         axis: String,
         set: String,
-        reason: String,
+        source: Box<protocol::ScenarioError>,
     },
     #[error("case {case}: {reason}")]
     Case { case: String, reason: String },

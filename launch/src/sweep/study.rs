@@ -206,10 +206,10 @@ impl Study {
                 self.base
                     .args(std::slice::from_ref(&set))
                     .build()
-                    .map_err(|e| SweepError::Value {
+                    .map_err(|source| SweepError::Value {
                         axis: a.field.clone(),
                         set: set.clone(),
-                        reason: e.to_string(),
+                        source: Box::new(source),
                     })?;
             }
         }
@@ -412,13 +412,21 @@ mod tests {
 
     #[test]
     fn a_bad_value_anywhere_is_named_with_its_axis() {
-        let s = study(&["kappa_d=0.5,1", "alpha_0=10,abc"]);
-        let e = s.check_values().unwrap_err().to_string();
-        assert!(e.starts_with("axis alpha_0: --set alpha_0=abc:"), "{e}");
-        let s = study(&["alpha_0=10,1000"]);
-        let e = s.check_values().unwrap_err().to_string();
-        assert!(e.contains("alpha_0 = 1000 must lie in"), "{e}");
-        let s = study(&["nope=1,2"]);
-        assert!(s.check_values().unwrap_err().to_string().contains("'nope'"));
+        // As the user sees it: the error and its source.
+        let shown = |s: Study| format!("{:#}", anyhow::Error::from(s.check_values().unwrap_err()));
+        let e = shown(study(&["kappa_d=0.5,1", "alpha_0=10,abc"]));
+        assert!(
+            e.starts_with(
+                "axis alpha_0: invalid value for 'alpha_0' = \"abc\" (in --set alpha_0=abc):"
+            ),
+            "{e}"
+        );
+        let e = shown(study(&["alpha_0=10,1000"]));
+        assert!(
+            e.starts_with("axis alpha_0: --set alpha_0=1000: alpha_0 = 1000 must lie in"),
+            "{e}"
+        );
+        let e = shown(study(&["nope=1,2"]));
+        assert!(e.contains("unknown scenario field 'nope'"), "{e}");
     }
 }

@@ -300,6 +300,20 @@ impl Default for Scenario {
     }
 }
 
+impl ScenarioError {
+    /// Whether the message already says where the value came from (`(in --set KEY=VALUE)`, a
+    /// file's name).
+    pub fn names_its_origin(&self) -> bool {
+        matches!(
+            self,
+            Self::UnknownField { .. }
+                | Self::BadValue { .. }
+                | Self::Syntax { .. }
+                | Self::File { .. }
+        )
+    }
+}
+
 impl Scenario {
     /// An embedded preset, validated.
     pub fn preset(name: &str) -> Result<Self, ScenarioError> {
