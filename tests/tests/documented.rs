@@ -106,4 +106,15 @@ fn every_key_of_a_runs_summary_is_described_in_outputs_md() {
         missing.is_empty(),
         "outputs.md does not name these keys: {missing:?}"
     );
+
+    // And the CSV files' columns are the ones the page gives, in order.
+    let flat = doc.replace('\n', " ");
+    for file in ["trajectory.csv", "contacts.csv", "energy.csv"] {
+        let text = std::fs::read_to_string(dir.path().join("tunable").join(file)).unwrap();
+        let header = text.lines().next().unwrap();
+        assert!(
+            flat.contains(&format!("`<mode>/{file}` (`{header}`)")),
+            "outputs.md does not give {file}'s columns as {header}"
+        );
+    }
 }

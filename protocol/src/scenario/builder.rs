@@ -40,7 +40,7 @@ pub struct ScenarioOptions {
     /// TOML file with scenario fields, merged over the preset.
     #[arg(long)]
     pub scenario: Option<std::path::PathBuf>,
-    /// Override one scenario field (repeatable), e.g. --set k_o=50.
+    /// Override one scenario field (repeatable), e.g. --set k_o=50; docs/model.md lists the fields.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub sets: Vec<String>,
     /// Seed of the initial-position jitter.
