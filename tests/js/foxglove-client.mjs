@@ -8,34 +8,15 @@
 // Prints JSON lines: {"advertised": [{topic, schemaName, encoding}]}, then one
 // {"topic", "logTime", "message"} per message, until every topic has N messages (or the server
 // closes the connection).
-import wsProtocol from "@foxglove/ws-protocol";
-import WebSocket from "ws";
+import { args, connect, finish, opt, url } from "./client.mjs";
 import { decoderFor } from "./published.mjs";
 
-const { FoxgloveClient } = wsProtocol;
-const args = process.argv.slice(2);
-const url = args[0];
-const opt = (name, fallback) => {
-  const i = args.indexOf(name);
-  return i >= 0 ? args[i + 1] : fallback;
-};
 const topics = opt("--topics", "").split(",").filter((t) => t.length > 0);
 const count = Number(opt("--count", "5"));
 const advertisedOnly = args.includes("--advertised-only");
 
-// The SDK's server names the v1 protocol of the spec `foxglove.sdk.v1` (inline schemas in
-// its advertisements, as in `foxglove.websocket.v1`, which this client's version names).
-const client = new FoxgloveClient({
-  ws: new WebSocket(url, [FoxgloveClient.SUPPORTED_SUBPROTOCOL, "foxglove.sdk.v1"]),
-});
+const client = connect(url);
 const decoders = new Map();
-
-// Every run of this client is bounded: what it waits for comes within --timeout seconds.
-const timeoutS = Number(opt("--timeout", "30"));
-setTimeout(() => {
-  console.error(`timed out after ${timeoutS} s`);
-  finish(4);
-}, timeoutS * 1000);
 const seen = new Map(topics.map((t) => [t, 0]));
 const subscriptions = new Map();
 let advertised = [];
@@ -43,11 +24,6 @@ let subscribed = false;
 
 function done() {
   return topics.every((t) => seen.get(t) >= count);
-}
-
-/// Exits once standard output is flushed (a pipe's writes may still be pending).
-function finish(code) {
-  process.stdout.write("", () => process.exit(code));
 }
 
 client.on("error", (e) => {

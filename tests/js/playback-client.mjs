@@ -9,36 +9,20 @@
 // {"serverInfo"}, {"playbackState"} (for each state the server sends), {"topic", "logTime",
 // "message", "after"} ("after": "seek" or "play").
 import WebSocket from "ws";
+import { finish, opt, url } from "./client.mjs";
 import { decoderFor } from "./published.mjs";
 
-const args = process.argv.slice(2);
-const url = args[0];
-const opt = (name, fallback) => {
-  const i = args.indexOf(name);
-  return i >= 0 ? args[i + 1] : fallback;
-};
 const topic = opt("--topic", "/tunable/scene");
 const seekNs = BigInt(Math.round(Number(opt("--seek", "5")) * 1e9));
 const speed = Number(opt("--speed", "4"));
 const count = Number(opt("--count", "3"));
 
 const ws = new WebSocket(url, ["foxglove.sdk.v1"]);
-
-// Every run of this client is bounded: what it waits for comes within --timeout seconds.
-const timeoutS = Number(opt("--timeout", "30"));
-setTimeout(() => {
-  console.error(`timed out after ${timeoutS} s`);
-  finish(4);
-}, timeoutS * 1000);
 ws.binaryType = "nodebuffer";
 let channel;
 let decoder;
 let phase = "seek";
 let playing = 0;
-
-function finish(code) {
-  process.stdout.write("", () => process.exit(code));
-}
 
 /// Client binary opcode 3: command u8 (0 play, 1 pause), speed f32, had_seek u8, seek_time u64,
 /// request id (u32 length, UTF-8), all little endian.

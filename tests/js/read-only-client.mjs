@@ -5,37 +5,10 @@
 // node read-only-client.mjs URL --set name=value[,name=value] [--timeout S]
 // Prints JSON lines: {"capabilities": [...]} from the server's info, then {"status": ...} for
 // the server's answer to the change; exits 0 once a status has come.
-import wsProtocol from "@foxglove/ws-protocol";
-import WebSocket from "ws";
+import { connect, finish, opt, parameters, print, url } from "./client.mjs";
 
-const { FoxgloveClient } = wsProtocol;
-const args = process.argv.slice(2);
-const url = args[0];
-const opt = (name, fallback) => {
-  const i = args.indexOf(name);
-  return i >= 0 ? args[i + 1] : fallback;
-};
-const wanted = opt("--set", "")
-  .split(",")
-  .filter((p) => p.length > 0)
-  .map((p) => {
-    const [name, value] = p.split("=");
-    return { name, value: Number(value), type: "float64" };
-  });
-const timeoutS = Number(opt("--timeout", "30"));
-
-const client = new FoxgloveClient({
-  ws: new WebSocket(url, [FoxgloveClient.SUPPORTED_SUBPROTOCOL, "foxglove.sdk.v1"]),
-});
-setTimeout(() => {
-  console.error(`timed out after ${timeoutS} s`);
-  finish(4);
-}, timeoutS * 1000);
-
-function finish(code) {
-  process.stdout.write("", () => process.exit(code));
-}
-const print = (o) => console.log(JSON.stringify(o));
+const wanted = parameters(opt("--set", ""));
+const client = connect(url);
 
 client.on("error", (e) => {
   console.error(`client error: ${e}`);

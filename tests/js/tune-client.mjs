@@ -10,43 +10,15 @@
 // /<mode>/tuning message until one shows every change; exits 0 once that message and an update
 // showing every change have both come (the server sends them on two queues, which deliver them
 // in either order).
-import wsProtocol from "@foxglove/ws-protocol";
-import WebSocket from "ws";
+import { connect, finish, opt, parameters, print, url } from "./client.mjs";
 import { decoderFor } from "./published.mjs";
 
-const { FoxgloveClient } = wsProtocol;
-const args = process.argv.slice(2);
-const url = args[0];
-const opt = (name, fallback) => {
-  const i = args.indexOf(name);
-  return i >= 0 ? args[i + 1] : fallback;
-};
-const pairs = (text) =>
-  text
-    .split(",")
-    .filter((p) => p.length > 0)
-    .map((p) => {
-      const [name, value] = p.split("=");
-      return { name, value: Number(value), type: "float64" };
-    });
 const mode = opt("--mode", "tunable");
 const afterTick = Number(opt("--after-tick", "0"));
-const wanted = pairs(opt("--set", ""));
-const refused = pairs(opt("--refused", ""));
-const timeoutS = Number(opt("--timeout", "30"));
+const wanted = parameters(opt("--set", ""));
+const refused = parameters(opt("--refused", ""));
 
-const client = new FoxgloveClient({
-  ws: new WebSocket(url, [FoxgloveClient.SUPPORTED_SUBPROTOCOL, "foxglove.sdk.v1"]),
-});
-setTimeout(() => {
-  console.error(`timed out after ${timeoutS} s`);
-  finish(4);
-}, timeoutS * 1000);
-
-function finish(code) {
-  process.stdout.write("", () => process.exit(code));
-}
-const print = (o) => console.log(JSON.stringify(o));
+const client = connect(url);
 
 let channel;
 let decoder;
