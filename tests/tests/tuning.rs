@@ -9,6 +9,18 @@ use serde_json::Value;
 use tests::ok;
 use tests::view::{node, viewed_run};
 
+/// The runs' scenario: 8 robots meeting the obstacle soon, in tunable mode.
+const SCENE: [&str; 6] = [
+    "-n",
+    "8",
+    "--set",
+    "obstacle_offset=16",
+    "--mode",
+    "tunable",
+];
+/// A paced run of processes, which offers its parameters to a view.
+const PACED: [&str; 4] = ["--sync", "paced", "--rate", "500"];
+
 /// The client's lines that have `key`.
 fn lines<'a>(got: &'a [Value], key: &str) -> Vec<&'a Value> {
     got.iter().filter(|l| l.get(key).is_some()).collect()
@@ -19,21 +31,7 @@ fn a_change_from_foxglove_takes_effect_at_a_tick_the_world_announces_and_replays
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("tuned");
     let id = tests::run_id("tune");
-    let run = [
-        "-n",
-        "8",
-        "--set",
-        "obstacle_offset=16",
-        "--mode",
-        "tunable",
-        "--sync",
-        "paced",
-        "--rate",
-        "500",
-        "--duration",
-        "20",
-        "--full-log",
-    ];
+    let run = [&SCENE[..], &PACED, &["--duration", "20", "--full-log"]].concat();
     let (child, url) = viewed_run(&out, Some(&id), &run);
     let got = node(
         "tune-client.mjs",
@@ -137,7 +135,7 @@ fn a_change_from_foxglove_takes_effect_at_a_tick_the_world_announces_and_replays
 
     // And the change made a difference: the same run untuned ends elsewhere (in process, where
     // a run has no pacing to set).
-    let untuned = tests::in_process(&dir.path().join("untuned"), &run[..6]);
+    let untuned = tests::in_process(&dir.path().join("untuned"), &SCENE);
     assert_ne!(untuned["modes"]["tunable"]["trajectory_hash"], hash);
     tests::assert_clean(&id, &["tunable"]);
 }
@@ -147,21 +145,8 @@ fn a_read_only_view_offers_no_parameters_and_refuses_a_change() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("watched");
     let id = tests::run_id("readonly");
-    let run = [
-        "-n",
-        "8",
-        "--set",
-        "obstacle_offset=16",
-        "--mode",
-        "tunable",
-        "--duration",
-        "4",
-        "--sync",
-        "paced",
-        "--rate",
-        "500",
-        "--view-read-only",
-    ];
+    let scene = [&SCENE[..], &["--duration", "4"]].concat();
+    let run = [&scene[..], &PACED, &["--view-read-only"]].concat();
     let (child, url) = viewed_run(&out, Some(&id), &run);
     // Foxglove's client asks for a change although the server offers no parameters.
     let got = node("read-only-client.mjs", &url, &["--set", "kappa_d=2"]);
@@ -181,7 +166,7 @@ fn a_read_only_view_offers_no_parameters_and_refuses_a_change() {
     // The run went as the same run untuned in process goes.
     let tunable = &tests::summary(&out)["modes"]["tunable"];
     assert_eq!(tunable["tuning"].as_array().map(Vec::len), Some(0));
-    let untuned = tests::in_process(&dir.path().join("untuned"), &run[..8]);
+    let untuned = tests::in_process(&dir.path().join("untuned"), &scene);
     assert_eq!(
         untuned["modes"]["tunable"]["trajectory_hash"],
         tunable["trajectory_hash"]
